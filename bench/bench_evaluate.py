@@ -38,7 +38,7 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
 from brain_motion_node import evaluate as ev  # noqa: E402
-from brain_motion_node import fastread, fastwrite  # noqa: E402
+from brain_motion_node import fastread, fastwrite, kernels  # noqa: E402
 from brain_motion_node.bags import IMU_TOPIC, ReadReport  # noqa: E402
 from brain_motion_node.pipeline import PipelineConfig  # noqa: E402
 from brain_motion_node.synth import ImpactSpec, StreamSpec, write_stream_bag  # noqa: E402
@@ -127,13 +127,13 @@ def main() -> int:
     ap.add_argument("--long-s", type=float, default=60.0)
     ap.add_argument("--long-hz", type=float, default=4000.0)
     ap.add_argument("--bags", nargs="*", help="bags to use instead of demo + the simulated one")
-    ap.add_argument("--jitter-n", type=int, default=1000,
+    ap.add_argument("--jitter-n", type=int, default=20000,
                     help="samples of the stamp-jitter probe (0: skip it)")
     a = ap.parse_args()
     print(f"date {datetime.datetime.now(datetime.timezone.utc):%Y-%m-%d %H:%M} UTC, "
           f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores, "
           f"Python {platform.python_version()}, load average {os.getloadavg()[0]:.2f} "
-          f"(start)")
+          f"(start); per-sample kernels {kernels.describe()}")
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
         if a.bags:

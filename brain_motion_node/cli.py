@@ -89,7 +89,8 @@ def cmd_evaluate(a) -> int:
         return _err("evaluate", str(exc))
     try:
         summary = evaluate(a.bags, a.output, config, jobs=a.jobs, resume=not a.no_resume,
-                           progress=None if a.quiet else progress_printer())
+                           progress=None if a.quiet else progress_printer(),
+                           report=not a.no_report)
     except BagError as exc:
         return _err("evaluate", str(exc))
     usable = [b for b in summary["bags"] if "error" not in b]
@@ -105,8 +106,8 @@ def cmd_evaluate(a) -> int:
         return _err("evaluate", f"{a.bags}: no usable bag ({len(failed)} skipped, reasons above)")
     n = len(summary["impacts"])
     k = sum(1 for i in summary["impacts"] if i["at_risk"])
-    print(f"evaluated {len(usable)} bag(s), {n} impact(s), {k} at risk -> {a.output}/summary.json, "
-          f"{a.output}/report.md")
+    print(f"evaluated {len(usable)} bag(s), {n} impact(s), {k} at risk -> {a.output}/summary.json"
+          + ("" if a.no_report else f", {a.output}/report.md"))
     return 0
 
 
@@ -272,6 +273,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--jobs", type=int, default=1)
     p.add_argument("--params", help="params file (ROS params-file form or plain mapping)")
     p.add_argument("--no-resume", action="store_true", help="re-evaluate every bag")
+    p.add_argument("--no-report", action="store_true",
+                   help="only the output bags and summary.json/.csv (no report.md, no PNGs)")
     p.add_argument("--quiet", action="store_true")
     p.set_defaults(func=cmd_evaluate)
 

@@ -45,6 +45,8 @@ from typing import NamedTuple, Optional, Sequence
 import numpy as np
 from filterpy.common import Q_continuous_white_noise
 
+from .kernels import kalman_shared_update as _kalman_shared
+
 __all__ = [
     "EstimatorConfig",
     "SkullKinematicsFilter",
@@ -353,46 +355,8 @@ class SkullKinematicsFilter:
         if (missing is None and r0 == r1 == r2 and p00 == p00y == p00z and p01 == p01y == p01z
                 and p11 == p11y == p11z and math.isfinite(z0 + z1 + z2)):
             # shared covariance: predict, gain, Joseph update, floors (as per axis below)
-            r = r0
-            p00 = p00 + 2.0 * dt * p01 + dt2 * p11 + q00
-            p01 = p01 + dt * p11 + q01
-            p11 = p11 + q11
-            s = p00 + r
-            k0 = p00 / s
-            k1 = p01 / s
-            m = 1.0 - k0
-            n00 = m * m * p00 + r * k0 * k0
-            n01 = m * (p01 - k1 * p00) + r * k0 * k1
-            n11 = k1 * k1 * p00 - 2.0 * k1 * p01 + p11 + r * k1 * k1
-            if n00 < floor:
-                n00 = floor
-            elif n00 > ceil:
-                n00 = ceil
-            if n11 < floor:
-                n11 = floor
-            elif n11 > ceil:
-                n11 = ceil
-            lim = math.sqrt(n00 * n11)
-            if n01 > lim:
-                n01 = lim
-            elif n01 < -lim:
-                n01 = -lim
-            wx, wy, wz, ax, ay, az = x
-            w = wx + dt * ax
-            y0 = z0 - w
-            w0 = w + k0 * y0
-            a0 = ax + k1 * y0
-            w = wy + dt * ay
-            y1 = z1 - w
-            w1 = w + k0 * y1
-            a1 = ay + k1 * y1
-            w = wz + dt * az
-            y2 = z2 - w
-            w2 = w + k0 * y2
-            a2 = az + k1 * y2
-            self._x = (w0, w1, w2, a0, a1, a2)
-            self._p = (n00, n00, n00, n01, n01, n01, n11, n11, n11)
-            self._innov = (y0, y1, y2)
+            self._x, self._p, self._innov = _kalman_shared(
+                dt, q00, q01, q11, r0, p00, p01, p11, floor, ceil, x, z0, z1, z2)
             return
 
         zs = (z0, z1, z2)

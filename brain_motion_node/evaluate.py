@@ -26,7 +26,7 @@ from pathlib import Path
 
 import numpy as np
 
-from . import cdr, fastread, fastwrite
+from . import cdr, fastread, fastwrite, kernels
 from .bags import (IMU_TOPIC, BagError, ReadReport, bag_name, discover_bags)
 from .pipeline import Pipeline, PipelineConfig
 
@@ -285,6 +285,8 @@ def evaluate(path: str, outdir: str, config: PipelineConfig | None = None, jobs:
             for i, s in enumerate(r["impacts"])
         ],
         "skipped_already_evaluated": skipped,
+        # the numbers do not depend on it (the builds agree bit for bit); the speed does
+        "kernels": kernels.describe(),
     }
     _atomic_write(out / "summary.json", json.dumps(summary, indent=1, default=float))
     _write_csv(out / "summary.csv", summary["impacts"])

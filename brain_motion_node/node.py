@@ -40,7 +40,7 @@ from brain_motion_msgs.msg import BrainState, InjuryRisk
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from sensor_msgs.msg import Imu
 
-from . import cdr
+from . import cdr, kernels
 from .bags import DIAGNOSTICS_TOPIC, RISK_TOPIC, STATE_TOPIC
 from .node_params import NODE_PARAMS
 from .pipeline import Pipeline, PipelineConfig
@@ -107,7 +107,8 @@ class BrainMotionNode(Node):
         self._resume()
         self.get_logger().info(
             f"listening on {topic} (best effort, depth {depth}); model {self.model_name}; "
-            f"flag at peak |theta| > {self.config.theta_threshold_rad:.4g} rad")
+            f"flag at peak |theta| > {self.config.theta_threshold_rad:.4g} rad; "
+            f"kernels {kernels.describe()}")
 
     # -- restart state ------------------------------------------------------------
     def _state_path(self) -> Path:
@@ -284,7 +285,8 @@ class BrainMotionNode(Node):
               ("processed", c["processed"])]
         kv += [(f"rejected.{k}", v) for k, v in c["rejected"].items()]
         kv += [(f"events.{k}", v) for k, v in c["events"].items()]
-        kv += [("lost_in_transport_estimated", self.lost_in_transport), ("load", f"{self._busy:.2f}")]
+        kv += [("lost_in_transport_estimated", self.lost_in_transport), ("load", f"{self._busy:.2f}"),
+               ("kernels", kernels.describe())]
         kv += [(f"estimator.{k}", v) for k, v in c["estimator"].items()]
         st.values = [KeyValue(key=k, value=str(v)) for k, v in kv]
         imp = DiagnosticStatus()

@@ -36,6 +36,11 @@ from typing import NamedTuple
 import numpy as np
 import scipy.linalg
 
+from . import kernels
+from .kernels import damage_modal_step as _damage_step
+from .kernels import hic_best_start as _hic_best_start
+from .kernels import COMPILED as _KERNELS_COMPILED
+
 G0_M_S2 = 9.80665
 """Standard gravity (m/s^2), used to express HIC accelerations in g."""
 
@@ -187,35 +192,9 @@ def foh_discretize(A, B, dt_s):
     return Phi, P1 - P2, P2
 
 
-def sdof_foh_coefficients(omega_n_rad_s: float, zeta: float, h_s: float):
-    """Exact first-order-hold step of q'' + 2 zeta w q' + w^2 q = u, in closed form.
-
-    Returns ``(p11, p12, p21, p22, g0a, g0b, g1a, g1b)`` such that::
-
-        [q, q'][k+1] = P [q, q'][k] + [g0a, g0b] u[k] + [g1a, g1b] u[k+1]
-
-    for u linear between the samples (0 < zeta < 1).  With s = zeta w,
-    wd = w sqrt(1 - zeta^2), A = [[0, 1], [-w^2, -2 s]], B = [0, 1]':
-    P = e^{A h} (damped cosine/sine), G_hold = A^-1 (P - I) B,
-    G1 = (A^-1 G_hold) / h - A^-1 B, G0 = G_hold - G1 (same as
-    :func:`foh_discretize`, which the tests compare it with).
-    """
-    w2 = omega_n_rad_s * omega_n_rad_s
-    sg = zeta * omega_n_rad_s
-    wd = omega_n_rad_s * math.sqrt(1.0 - zeta * zeta)
-    e = math.exp(-sg * h_s)
-    c = math.cos(wd * h_s)
-    sn = math.sin(wd * h_s)
-    p11 = e * (c + sg / wd * sn)
-    p12 = e * sn / wd
-    p21 = -e * w2 / wd * sn
-    p22 = e * (c - sg / wd * sn)
-    # A^-1 = [[-2 s / w^2, -1 / w^2], [1, 0]]
-    ha = (-2.0 * sg * p12 - (p22 - 1.0)) / w2     # A^-1 (P - I) B
-    hb = p12
-    g1a = ((-2.0 * sg * ha - hb) / w2) / h_s + 1.0 / w2
-    g1b = ha / h_s
-    return p11, p12, p21, p22, ha - g1a, hb - g1b, g1a, g1b
+# Exact first-order-hold step of one damped mode, in closed form (a kernel: compiled
+# where the build is; a new dt, as jittered stamps give at every sample, costs ~0.2 us)
+sdof_foh_coefficients = kernels.sdof_foh_coefficients
 
 
 class OnlineDamage:
@@ -291,8 +270,7 @@ class OnlineDamage:
                 raise ValueError(f"dt must be positive, got {dt_s!r} s")
             h = key * 1e-9
             (w1, z1), (w2, z2), (w3, z3) = self._modes
-            c = (sdof_foh_coefficients(w1, z1, h) + sdof_foh_coefficients(w2, z2, h)
-                 + sdof_foh_coefficients(w3, z3, h))
+            c = kernels.damage_foh_coefficients(w1, z1, w2, z2, w3, z3, h)
             if len(self._cache) >= self._cache_size:
                 # jittered stamps: every dt is new, keep the dict small and cheap
                 self._cache.clear()
@@ -307,30 +285,17 @@ class OnlineDamage:
         The first call after :meth:`reset` only stores the sample (the system
         is at rest with that input at that instant); ``dt_s`` is then ignored.
         """
-        v00, v01, v02, v10, v11, v12, v20, v21, v22 = self._Vflat
-        # modal input V' u
-        m1 = v00 * alpha_x + v10 * alpha_y + v20 * alpha_z
-        m2 = v01 * alpha_x + v11 * alpha_y + v21 * alpha_z
-        m3 = v02 * alpha_x + v12 * alpha_y + v22 * alpha_z
         if not self._started:
-            self._u0 = (m1, m2, m3)
+            v00, v01, v02, v10, v11, v12, v20, v21, v22 = self._Vflat
+            # modal input V' u
+            self._u0 = (v00 * alpha_x + v10 * alpha_y + v20 * alpha_z,
+                        v01 * alpha_x + v11 * alpha_y + v21 * alpha_z,
+                        v02 * alpha_x + v12 * alpha_y + v22 * alpha_z)
             self._started = True
             return
-        (a11, a12, a21, a22, a0a, a0b, a1a, a1b,
-         b11, b12, b21, b22, b0a, b0b, b1a, b1b,
-         c11, c12, c21, c22, c0a, c0b, c1a, c1b) = (
-            self._last_c if dt_s == self._last_dt else self._coeffs(dt_s))
-        q1, r1, q2, r2, q3, r3 = self._q
-        u1, u2, u3 = self._u0
-        n1 = a11 * q1 + a12 * r1 + a0a * u1 + a1a * m1
-        r1 = a21 * q1 + a22 * r1 + a0b * u1 + a1b * m1
-        n2 = b11 * q2 + b12 * r2 + b0a * u2 + b1a * m2
-        r2 = b21 * q2 + b22 * r2 + b0b * u2 + b1b * m2
-        n3 = c11 * q3 + c12 * r3 + c0a * u3 + c1a * m3
-        r3 = c21 * q3 + c22 * r3 + c0b * u3 + c1b * m3
-        self._q = (n1, r1, n2, r2, n3, r3)
-        self._u0 = (m1, m2, m3)
-        r2_ = n1 * n1 + n2 * n2 + n3 * n3
+        coef = self._last_c if dt_s == self._last_dt else self._coeffs(dt_s)
+        self._q, self._u0, r2_ = _damage_step(coef, self._q, self._u0, self._Vflat,
+                                              alpha_x, alpha_y, alpha_z)
         self.displacement_norm2 = r2_
         if r2_ > self._peak2:
             self._peak2 = r2_
@@ -424,10 +389,11 @@ class OnlineHic15:
     sample instants; the integral is the trapezoid rule on the samples.  A
     ring buffer holds (t, cumulative integral) for the last T; each new
     sample is paired with every buffered start, so the result is exact over
-    all sample-aligned windows.  Cost O(T fs) per sample: a plain-float loop
-    while the window holds at most ``numpy_above`` samples (15 at 1 kHz),
-    one vectorised numpy pass over a contiguous view of a doubled ring array
-    above that (300 samples at 20 kHz).
+    all sample-aligned windows.  Cost O(T fs) per sample: with the compiled
+    kernels (:mod:`brain_motion_node.kernels`) one C loop over a contiguous
+    view of a doubled ring array (~1.5 us for 300 samples, 20 kHz); in the
+    Python build a plain-float loop while the window holds at most
+    ``numpy_above`` samples (15 at 1 kHz) and one vectorised numpy pass above.
 
     Parameters
     ----------
@@ -481,8 +447,15 @@ class OnlineHic15:
         best = self.value
         best_t1 = None
         m = len(buf)
-        if m > self._numpy_above:
-            # buffered samples are the m written before this one
+        # buffered samples are the m written before this one; HIC^2 = dS^5 / w^3 is
+        # compared (no powers or roots), one sqrt for the best: the same operations in
+        # the three paths, so they agree bit for bit
+        if _KERNELS_COMPILED and m:
+            h, i = _hic_best_start(self._tb, self._Sb, (self._n - m) % self._cap, m, t_s, S2)
+            if h > best:
+                best = h
+                best_t1 = float(self._tb[(self._n - m) % self._cap + i])
+        elif m > self._numpy_above:
             s0 = (self._n - m) % self._cap
             tt = self._tb[s0:s0 + m]
             dS = S2 - self._Sb[s0:s0 + m]
@@ -491,21 +464,31 @@ class OnlineHic15:
             h2 = dS * dS
             h2 *= h2
             h2 *= dS
-            h2 /= w * w * w            # HIC^2 = dS^5 / w^3: no powers or roots
+            h2 /= w * w * w
             i = int(h2.argmax())
             h = math.sqrt(float(h2[i]))
             if h > best:
                 best = h
                 best_t1 = float(tt[i])
         else:
+            best2 = -1.0
             for t1, S1 in buf:
                 dS = S2 - S1
-                if dS > 0.0:
-                    w = t_s - t1
-                    h = dS * dS * math.sqrt(dS) / (w * math.sqrt(w))
-                    if h > best:
-                        best = h
-                        best_t1 = t1
+                if dS < 0.0:
+                    dS = 0.0
+                w = t_s - t1
+                h2 = dS * dS
+                h2 = h2 * h2
+                h2 = h2 * dS
+                h2 = h2 / (w * w * w)
+                if h2 > best2:
+                    best2 = h2
+                    t1_best = t1
+            if best2 >= 0.0:
+                h = math.sqrt(best2)
+                if h > best:
+                    best = h
+                    best_t1 = t1_best
         if best_t1 is not None:
             self.value = best
             self.window_s = (best_t1, t_s)

@@ -60,12 +60,17 @@ if ! up_to_date msgs "$msgs_hash"; then
   stamp msgs "$msgs_hash"
 fi
 
-pkg_hash=$(hash_of setup.py setup.cfg package.xml)
-if ! up_to_date package "$pkg_hash" || [ ! -x "$VENV/bin/brain-motion" ]; then
-  log "installing brain_motion_node (editable) into .venv"
+# the editable install also compiles brain_motion_node/kernels.py with Cython (setup.py):
+# redo it when that file changes or its build is gone
+pkg_hash=$(hash_of setup.py setup.cfg package.xml brain_motion_node/kernels.py)
+if ! up_to_date package "$pkg_hash" || [ ! -x "$VENV/bin/brain-motion" ] \
+    || ! compgen -G "$ROOT/brain_motion_node/_ckernels*.so" >/dev/null; then
+  log "installing brain_motion_node (editable, kernels compiled) into .venv"
   if ! "$VENV/bin/python" -m pip install --disable-pip-version-check --no-deps \
       --no-build-isolation -e "$ROOT" >"$STAMPS/pip-package.log" 2>&1; then
     grep -v "Location 'file:" "$STAMPS/pip-package.log" | tail -30 >&2; log "installing the package failed"; exit 1
   fi
   stamp package "$pkg_hash"
 fi
+kernels=$("$VENV/bin/python" -c 'from brain_motion_node import kernels; print(kernels.describe())')
+[ "$kernels" = compiled ] || log "per-sample kernels: $kernels (same numbers, slower)"

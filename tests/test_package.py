@@ -86,7 +86,8 @@ def _copy_tree(dst: Path) -> None:
     skip = {".venv", "out", "build", "install", "log", "__pycache__", ".git"}
 
     def ignore(_d, names):
-        return [n for n in names if n in skip or n.endswith(".egg-info")]
+        # and the in-tree kernel build of the editable install: colcon must make its own
+        return [n for n in names if n in skip or n.endswith(".egg-info") or n.startswith("_ckernels")]
     shutil.copytree(REPO, dst, ignore=ignore)
 
 
@@ -118,5 +119,8 @@ def test_colcon_builds_both_packages_and_the_node_runs(tmp_path):
     run_env["PATH"] = f"{BIN}:{run_env['PATH']}"
     rc, out = _start_node(cmd, run_env, cwd=tmp_path)
     assert rc == 0 and "listening on /head/imu" in out, out
+    # the colcon build compiled the per-sample kernels too (Cython is in this environment)
+    assert "kernels compiled" in out, out
+    assert list((inst / "brain_motion_node").rglob("_ckernels*.so")), "no compiled kernels installed"
     files = out.splitlines()[:2]
     assert all(str(inst) in f for f in files), files  # the built packages, not the venv's

@@ -67,8 +67,11 @@ def _accounted(p: Pipeline):
     assert c["samples_in"] == c["processed"] + sum(c["rejected"].values()) + c["pending"]
 
 
-@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow])
-@given(data=st.data(), n=st.integers(1, 120))
+# long streams of four vectors and two covariances per sample are big inputs on purpose:
+# an oversized draw is discarded by hypothesis, it must not fail the health check
+@settings(max_examples=60, deadline=None,
+          suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large])
+@given(data=st.data(), n=st.integers(1, 100))
 def test_arbitrary_input_never_raises_is_accounted_and_finite(data, n):
     p = Pipeline(PipelineConfig())
     ts = data.draw(stamps(n))

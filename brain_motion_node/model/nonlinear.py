@@ -19,13 +19,13 @@ from __future__ import annotations
 
 import math
 
+from .. import kernels
 from .params import BrainParams, load_params
 
 __all__ = ["NonlinearBrainModel", "DEFAULT_MAX_SUBSTEP_S"]
 
 _INF = math.inf
-_sin = math.sin
-_cos = math.cos
+_rk4 = kernels.brain_rk4_foh
 
 #: Default largest RK4 substep [s].
 DEFAULT_MAX_SUBSTEP_S = 5.0e-4
@@ -149,69 +149,10 @@ class NonlinearBrainModel:
             da = (theta_s_ddot - a0) / n
             dfx = (f_x - fx0) / n
             dfz = (f_z - fz0) / n
-        # The stage derivative is the expression of :meth:`accel` rewritten with
-        # P = dx cos + dz sin, Q = dz cos - dx sin (so P^2 + Q^2 = dx^2 + dz^2):
-        #   jx = al - Q, jz = be + P, rx = al theta - P, rz = be theta - Q,
-        #   jx P + jz Q = A,  jx rz - jz rx = d2 + B - theta A,
-        #   jx rx + jz rz = ab2 theta - A + theta B,  jx^2 + jz^2 = ab2 + d2 + 2 B,
-        # with A = al P + be Q, B = be P - al Q, d2 = dx^2 + dz^2, ab2 = al^2 + be^2:
-        # the same math in fewer operations (equal up to float rounding).
-        m, I, dx, dz, k, c, al, be, d2, ab2, den0, m2 = self._step_const
-        sin = _sin
-        cos = _cos
-        th = self.theta_b
-        om = self.theta_b_dot
-        hh = 0.5 * h
-        h6 = h / 6.0
-        for i in range(n):
-            # Inputs at the start, middle and end of the substep.
-            if i == 0:
-                wA, aA, xA, zA = w0, a0, fx0, fz0
-            else:
-                wA = w0 + dw * i
-                aA = a0 + da * i
-                xA = fx0 + dfx * i
-                zA = fz0 + dfz * i
-            wM = wA + 0.5 * dw
-            aM = aA + 0.5 * da
-            xM = xA + 0.5 * dfx
-            zM = zA + 0.5 * dfz
-            wwA = wA * wA
-            wwM = wM * wM
-            # k1
-            s = sin(th); co = cos(th)
-            P = dx * co + dz * s; Q = dz * co - dx * s
-            A = al * P + be * Q; B = be * P - al * Q
-            q1 = (-k * th - c * om - I * aA - m * (A * om * om + aA * (d2 + B - th * A)
-                  - wwA * (ab2 * th - A + th * B) + (al - Q) * xA + (be + P) * zA)) / (den0 + m2 * B)
-            # k2
-            t2 = th + hh * om
-            v2 = om + hh * q1
-            s = sin(t2); co = cos(t2)
-            P = dx * co + dz * s; Q = dz * co - dx * s
-            A = al * P + be * Q; B = be * P - al * Q
-            q2 = (-k * t2 - c * v2 - I * aM - m * (A * v2 * v2 + aM * (d2 + B - t2 * A)
-                  - wwM * (ab2 * t2 - A + t2 * B) + (al - Q) * xM + (be + P) * zM)) / (den0 + m2 * B)
-            # k3
-            t3 = th + hh * v2
-            v3 = om + hh * q2
-            s = sin(t3); co = cos(t3)
-            P = dx * co + dz * s; Q = dz * co - dx * s
-            A = al * P + be * Q; B = be * P - al * Q
-            q3 = (-k * t3 - c * v3 - I * aM - m * (A * v3 * v3 + aM * (d2 + B - t3 * A)
-                  - wwM * (ab2 * t3 - A + t3 * B) + (al - Q) * xM + (be + P) * zM)) / (den0 + m2 * B)
-            # k4
-            wB = wA + dw
-            aB = aA + da
-            t4 = th + h * v3
-            v4 = om + h * q3
-            s = sin(t4); co = cos(t4)
-            P = dx * co + dz * s; Q = dz * co - dx * s
-            A = al * P + be * Q; B = be * P - al * Q
-            q4 = (-k * t4 - c * v4 - I * aB - m * (A * v4 * v4 + aB * (d2 + B - t4 * A)
-                  - wB * wB * (ab2 * t4 - A + t4 * B) + (al - Q) * (xA + dfx) + (be + P) * (zA + dfz))
-                  ) / (den0 + m2 * B)
-            th, om = th + h6 * (om + 2.0 * v2 + 2.0 * v3 + v4), om + h6 * (q1 + 2.0 * q2 + 2.0 * q3 + q4)
+        # n RK4 substeps (the stage derivative is :meth:`accel` rewritten in fewer
+        # operations, equal up to float rounding: see kernels.brain_rk4_foh)
+        th, om = _rk4(self.theta_b, self.theta_b_dot, n, h, w0, a0, fx0, fz0, dw, da, dfx, dfz,
+                      self._step_const)
         self.theta_b = th
         self.theta_b_dot = om
         return th, om

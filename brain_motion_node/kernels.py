@@ -1,0 +1,475 @@
+"""The per-sample arithmetic of the pipeline's hottest steps, on plain floats.
+
+One source, two builds: run as Python this is the reference; ``scripts/setup.sh``
+(through ``setup.py``) also compiles this same file with Cython (pure-Python mode,
+the annotations below are C types there) into ``brain_motion_node._ckernels``.
+:mod:`brain_motion_node.kernels_impl` picks the compiled build when it exists and was
+made from this exact file, else this module. The node and ``evaluate`` import the
+same choice, so they stay identical sample for sample in any installation.
+
+The compiled build gives the same numbers as this module bit for bit (tested):
+every expression keeps Python's evaluation order; doubles are IEEE binary64 in
+both; ``sin``, ``cos`` and ``sqrt`` are the same libm calls CPython's ``math`` makes;
+the C compiler is told not to fuse multiply-adds (``-ffp-contract=off``); division
+keeps Python's check for zero (Cython's default ``cdivision=False``). Where they can
+differ is on non-finite intermediates: ``math.sin(inf)`` raises in Python, C gives
+NaN. The inputs are finite here (the pipeline rejects non-finite samples and clips
+saturated ones) and the pipeline resets a model whose state went non-finite.
+
+Functions (units of the callers: rad, rad/s, rad/s^2, m/s^2, s):
+
+- :func:`brain_rk4_foh`: ``n`` RK4 substeps of the constrained 1-DOF brain model
+  (:class:`~brain_motion_node.model.nonlinear.NonlinearBrainModel`).
+- :func:`kalman_shared_update`: predict + Joseph update of the three per-axis
+  [omega, alpha] filters sharing one covariance
+  (:class:`~brain_motion_node.estimation.SkullKinematicsFilter`).
+- :func:`sdof_foh_coefficients`, :func:`damage_foh_coefficients`: the exact
+  first-order-hold step of a damped mode for a new dt, and
+  :func:`damage_modal_step`: one step of the three DAMAGE modes
+  (:class:`~brain_motion_node.risk.OnlineDamage`).
+- :func:`hic_best_start`: the best window start for one window end over a ring buffer
+  (:class:`~brain_motion_node.risk.OnlineHic15`).
+"""
+
+from __future__ import annotations
+
+# BEGIN python-imports (setup.py puts `import cython` and libc.math's cos, exp, sin, sqrt here
+# for the compiled build: the same libm functions, called from C)
+try:
+    import cython
+except ImportError:  # no Cython here: the Python build needs nothing from it
+    class cython:  # noqa: N801  (stands in for the module where the code asks)
+        compiled = False
+
+        @staticmethod
+        def boundscheck(_flag):
+            return lambda f: f
+
+        wraparound = boundscheck
+from math import cos, exp, sin, sqrt
+# END python-imports
+
+__all__ = ["brain_rk4_foh", "kalman_shared_update", "sdof_foh_coefficients",
+           "damage_foh_coefficients", "damage_modal_step", "hic_best_start"]
+
+
+def brain_rk4_foh(th: cython.double, om: cython.double, n: cython.Py_ssize_t, h: cython.double,
+                  w0: cython.double, a0: cython.double, fx0: cython.double, fz0: cython.double,
+                  dw: cython.double, da: cython.double, dfx: cython.double, dfz: cython.double,
+                  const: tuple) -> tuple:
+    """``n`` RK4 substeps of length ``h`` [s] from ``(th [rad], om [rad/s])``.
+
+    Inputs held first-order: skull rate ``w``, skull acceleration ``a``, specific force
+    ``fx``, ``fz`` start at ``w0, a0, fx0, fz0`` and grow by ``dw, da, dfx, dfz`` per
+    substep. ``const = (m, I, dx, dz, k, c, al, be, d2, ab2, den0, m2)`` with
+    ``d2 = dx^2 + dz^2``, ``ab2 = al^2 + be^2``, ``den0 = I + m (ab2 + d2)``, ``m2 = 2 m``.
+
+    The stage derivative is theta_b'' of the model rewritten with
+    P = dx cos + dz sin, Q = dz cos - dx sin (so P^2 + Q^2 = dx^2 + dz^2):
+    jx = al - Q, jz = be + P, rx = al theta - P, rz = be theta - Q,
+    jx P + jz Q = A, jx rz - jz rx = d2 + B - theta A,
+    jx rx + jz rz = ab2 theta - A + theta B, jx^2 + jz^2 = ab2 + d2 + 2 B,
+    with A = al P + be Q, B = be P - al Q (the derivation: docs/model.md).
+    Returns ``(theta_b, theta_b_dot)`` at the end.
+    """
+    m: cython.double
+    I: cython.double
+    dx: cython.double
+    dz: cython.double
+    k: cython.double
+    c: cython.double
+    al: cython.double
+    be: cython.double
+    d2: cython.double
+    ab2: cython.double
+    den0: cython.double
+    m2: cython.double
+    m, I, dx, dz, k, c, al, be, d2, ab2, den0, m2 = const
+    i: cython.Py_ssize_t
+    hh: cython.double = 0.5 * h
+    h6: cython.double = h / 6.0
+    wA: cython.double
+    aA: cython.double
+    xA: cython.double
+    zA: cython.double
+    wM: cython.double
+    aM: cython.double
+    xM: cython.double
+    zM: cython.double
+    wB: cython.double
+    aB: cython.double
+    wwA: cython.double
+    wwM: cython.double
+    s: cython.double
+    co: cython.double
+    P: cython.double
+    Q: cython.double
+    A: cython.double
+    B: cython.double
+    q1: cython.double
+    q2: cython.double
+    q3: cython.double
+    q4: cython.double
+    t2: cython.double
+    t3: cython.double
+    t4: cython.double
+    v2: cython.double
+    v3: cython.double
+    v4: cython.double
+    for i in range(n):
+        # inputs at the start, middle and end of the substep
+        if i == 0:
+            wA = w0
+            aA = a0
+            xA = fx0
+            zA = fz0
+        else:
+            wA = w0 + dw * i
+            aA = a0 + da * i
+            xA = fx0 + dfx * i
+            zA = fz0 + dfz * i
+        wM = wA + 0.5 * dw
+        aM = aA + 0.5 * da
+        xM = xA + 0.5 * dfx
+        zM = zA + 0.5 * dfz
+        wwA = wA * wA
+        wwM = wM * wM
+        # k1
+        s = sin(th)
+        co = cos(th)
+        P = dx * co + dz * s
+        Q = dz * co - dx * s
+        A = al * P + be * Q
+        B = be * P - al * Q
+        q1 = (-k * th - c * om - I * aA - m * (A * om * om + aA * (d2 + B - th * A)
+              - wwA * (ab2 * th - A + th * B) + (al - Q) * xA + (be + P) * zA)) / (den0 + m2 * B)
+        # k2
+        t2 = th + hh * om
+        v2 = om + hh * q1
+        s = sin(t2)
+        co = cos(t2)
+        P = dx * co + dz * s
+        Q = dz * co - dx * s
+        A = al * P + be * Q
+        B = be * P - al * Q
+        q2 = (-k * t2 - c * v2 - I * aM - m * (A * v2 * v2 + aM * (d2 + B - t2 * A)
+              - wwM * (ab2 * t2 - A + t2 * B) + (al - Q) * xM + (be + P) * zM)) / (den0 + m2 * B)
+        # k3
+        t3 = th + hh * v2
+        v3 = om + hh * q2
+        s = sin(t3)
+        co = cos(t3)
+        P = dx * co + dz * s
+        Q = dz * co - dx * s
+        A = al * P + be * Q
+        B = be * P - al * Q
+        q3 = (-k * t3 - c * v3 - I * aM - m * (A * v3 * v3 + aM * (d2 + B - t3 * A)
+              - wwM * (ab2 * t3 - A + t3 * B) + (al - Q) * xM + (be + P) * zM)) / (den0 + m2 * B)
+        # k4
+        wB = wA + dw
+        aB = aA + da
+        t4 = th + h * v3
+        v4 = om + h * q3
+        s = sin(t4)
+        co = cos(t4)
+        P = dx * co + dz * s
+        Q = dz * co - dx * s
+        A = al * P + be * Q
+        B = be * P - al * Q
+        q4 = (-k * t4 - c * v4 - I * aB - m * (A * v4 * v4 + aB * (d2 + B - t4 * A)
+              - wB * wB * (ab2 * t4 - A + t4 * B) + (al - Q) * (xA + dfx) + (be + P) * (zA + dfz))
+              ) / (den0 + m2 * B)
+        th, om = th + h6 * (om + 2.0 * v2 + 2.0 * v3 + v4), om + h6 * (q1 + 2.0 * q2 + 2.0 * q3 + q4)
+    return th, om
+
+
+def kalman_shared_update(dt: cython.double, q00: cython.double, q01: cython.double,
+                         q11: cython.double, r: cython.double, p00: cython.double,
+                         p01: cython.double, p11: cython.double, floor: cython.double,
+                         ceil: cython.double, x: tuple, z0: cython.double, z1: cython.double,
+                         z2: cython.double) -> tuple:
+    """One step of three [omega, alpha] Kalman filters with a shared covariance.
+
+    Constant-alpha model x' = [[1, dt], [0, 1]] x, process noise ``(q00, q01, q11)``
+    of Q(dt), measurement omega with variance ``r`` [rad^2/s^2] on every axis;
+    ``(p00, p01, p11)`` the shared posterior covariance, ``x = (omega x, y, z,
+    alpha x, y, z)`` the states, ``z0, z1, z2`` the gyro [rad/s] (all finite).
+    Joseph-form update, then the diagonal clamped to [floor, ceil] and the
+    off-diagonal to +-sqrt(p00 p11) (keeps P positive semi-definite).
+
+    Returns ``(x_new, p_new, innovation)``: the 6-tuple of states, the covariance as
+    the filter stores it ``(p00 x3, p01 x3, p11 x3)`` and the three innovations.
+    """
+    dt2: cython.double = dt * dt
+    s: cython.double
+    k0: cython.double
+    k1: cython.double
+    m: cython.double
+    n00: cython.double
+    n01: cython.double
+    n11: cython.double
+    lim: cython.double
+    wx: cython.double
+    wy: cython.double
+    wz: cython.double
+    ax: cython.double
+    ay: cython.double
+    az: cython.double
+    w: cython.double
+    y0: cython.double
+    y1: cython.double
+    y2: cython.double
+    p00 = p00 + 2.0 * dt * p01 + dt2 * p11 + q00
+    p01 = p01 + dt * p11 + q01
+    p11 = p11 + q11
+    s = p00 + r
+    k0 = p00 / s
+    k1 = p01 / s
+    m = 1.0 - k0
+    n00 = m * m * p00 + r * k0 * k0
+    n01 = m * (p01 - k1 * p00) + r * k0 * k1
+    n11 = k1 * k1 * p00 - 2.0 * k1 * p01 + p11 + r * k1 * k1
+    if n00 < floor:
+        n00 = floor
+    elif n00 > ceil:
+        n00 = ceil
+    if n11 < floor:
+        n11 = floor
+    elif n11 > ceil:
+        n11 = ceil
+    lim = sqrt(n00 * n11)
+    if n01 > lim:
+        n01 = lim
+    elif n01 < -lim:
+        n01 = -lim
+    wx, wy, wz, ax, ay, az = x
+    w = wx + dt * ax
+    y0 = z0 - w
+    wx = w + k0 * y0
+    ax = ax + k1 * y0
+    w = wy + dt * ay
+    y1 = z1 - w
+    wy = w + k0 * y1
+    ay = ay + k1 * y1
+    w = wz + dt * az
+    y2 = z2 - w
+    wz = w + k0 * y2
+    az = az + k1 * y2
+    return ((wx, wy, wz, ax, ay, az), (n00, n00, n00, n01, n01, n01, n11, n11, n11),
+            (y0, y1, y2))
+
+
+def sdof_foh_coefficients(omega_n_rad_s: cython.double, zeta: cython.double,
+                          h_s: cython.double) -> tuple:
+    """Exact first-order-hold step of q'' + 2 zeta w q' + w^2 q = u, in closed form.
+
+    Returns ``(p11, p12, p21, p22, g0a, g0b, g1a, g1b)`` such that::
+
+        [q, q'][k+1] = P [q, q'][k] + [g0a, g0b] u[k] + [g1a, g1b] u[k+1]
+
+    for u linear between the samples (0 < zeta < 1).  With s = zeta w,
+    wd = w sqrt(1 - zeta^2), A = [[0, 1], [-w^2, -2 s]], B = [0, 1]':
+    P = e^{A h} (damped cosine/sine), G_hold = A^-1 (P - I) B,
+    G1 = (A^-1 G_hold) / h - A^-1 B, G0 = G_hold - G1 (same as
+    :func:`foh_discretize`, which the tests compare it with).
+    """
+    w2: cython.double
+    sg: cython.double
+    wd: cython.double
+    e: cython.double
+    c: cython.double
+    sn: cython.double
+    p11: cython.double
+    p12: cython.double
+    p21: cython.double
+    p22: cython.double
+    ha: cython.double
+    hb: cython.double
+    g1a: cython.double
+    g1b: cython.double
+    w2 = omega_n_rad_s * omega_n_rad_s
+    sg = zeta * omega_n_rad_s
+    wd = omega_n_rad_s * sqrt(1.0 - zeta * zeta)
+    e = exp(-sg * h_s)
+    c = cos(wd * h_s)
+    sn = sin(wd * h_s)
+    p11 = e * (c + sg / wd * sn)
+    p12 = e * sn / wd
+    p21 = -e * w2 / wd * sn
+    p22 = e * (c - sg / wd * sn)
+    # A^-1 = [[-2 s / w^2, -1 / w^2], [1, 0]]
+    ha = (-2.0 * sg * p12 - (p22 - 1.0)) / w2     # A^-1 (P - I) B
+    hb = p12
+    g1a = ((-2.0 * sg * ha - hb) / w2) / h_s + 1.0 / w2
+    g1b = ha / h_s
+    return p11, p12, p21, p22, ha - g1a, hb - g1b, g1a, g1b
+
+
+def damage_foh_coefficients(w1: cython.double, z1: cython.double, w2: cython.double,
+                            z2: cython.double, w3: cython.double, z3: cython.double,
+                            h_s: cython.double) -> tuple:
+    """The 24 coefficients of :func:`sdof_foh_coefficients` for the three DAMAGE modes
+    (natural frequencies ``w*`` [rad/s], damping ratios ``z*``), mode after mode."""
+    return (sdof_foh_coefficients(w1, z1, h_s) + sdof_foh_coefficients(w2, z2, h_s)
+            + sdof_foh_coefficients(w3, z3, h_s))
+
+
+def damage_modal_step(coef: tuple, q: tuple, u0: tuple, V: tuple, alpha_x: cython.double,
+                      alpha_y: cython.double, alpha_z: cython.double) -> tuple:
+    """One first-order-hold step of the three decoupled DAMAGE modes.
+
+    ``coef``: the 24 per-mode coefficients of :func:`~brain_motion_node.risk.sdof_foh_coefficients`
+    for this dt, mode after mode; ``q = (q1, q1', q2, q2', q3, q3')`` the modal state
+    [m, m/s]; ``u0`` the modal input at the previous sample [m/s^2]; ``V`` the 3x3
+    orthonormal mode matrix row by row (delta = V q); ``alpha_*`` the head angular
+    acceleration at this sample [rad/s^2, used as m/s^2]. Returns
+    ``(q_new, u_new, |q_new|^2)`` with ``u_new = V' alpha`` the modal input.
+    """
+    v00: cython.double
+    v01: cython.double
+    v02: cython.double
+    v10: cython.double
+    v11: cython.double
+    v12: cython.double
+    v20: cython.double
+    v21: cython.double
+    v22: cython.double
+    m1: cython.double
+    m2: cython.double
+    m3: cython.double
+    a11: cython.double
+    a12: cython.double
+    a21: cython.double
+    a22: cython.double
+    a0a: cython.double
+    a0b: cython.double
+    a1a: cython.double
+    a1b: cython.double
+    b11: cython.double
+    b12: cython.double
+    b21: cython.double
+    b22: cython.double
+    b0a: cython.double
+    b0b: cython.double
+    b1a: cython.double
+    b1b: cython.double
+    c11: cython.double
+    c12: cython.double
+    c21: cython.double
+    c22: cython.double
+    c0a: cython.double
+    c0b: cython.double
+    c1a: cython.double
+    c1b: cython.double
+    q1: cython.double
+    r1: cython.double
+    q2: cython.double
+    r2: cython.double
+    q3: cython.double
+    r3: cython.double
+    u1: cython.double
+    u2: cython.double
+    u3: cython.double
+    n1: cython.double
+    n2: cython.double
+    n3: cython.double
+    (a11, a12, a21, a22, a0a, a0b, a1a, a1b,
+     b11, b12, b21, b22, b0a, b0b, b1a, b1b,
+     c11, c12, c21, c22, c0a, c0b, c1a, c1b) = coef
+    v00, v01, v02, v10, v11, v12, v20, v21, v22 = V
+    m1 = v00 * alpha_x + v10 * alpha_y + v20 * alpha_z
+    m2 = v01 * alpha_x + v11 * alpha_y + v21 * alpha_z
+    m3 = v02 * alpha_x + v12 * alpha_y + v22 * alpha_z
+    q1, r1, q2, r2, q3, r3 = q
+    u1, u2, u3 = u0
+    n1 = a11 * q1 + a12 * r1 + a0a * u1 + a1a * m1
+    r1 = a21 * q1 + a22 * r1 + a0b * u1 + a1b * m1
+    n2 = b11 * q2 + b12 * r2 + b0a * u2 + b1a * m2
+    r2 = b21 * q2 + b22 * r2 + b0b * u2 + b1b * m2
+    n3 = c11 * q3 + c12 * r3 + c0a * u3 + c1a * m3
+    r3 = c21 * q3 + c22 * r3 + c0b * u3 + c1b * m3
+    return (n1, r1, n2, r2, n3, r3), (m1, m2, m3), n1 * n1 + n2 * n2 + n3 * n3
+
+
+@cython.boundscheck(False)
+@cython.wraparound(False)
+def hic_best_start(tb: cython.double[:], Sb: cython.double[:], s0: cython.Py_ssize_t,
+                   m: cython.Py_ssize_t, t2: cython.double, S2: cython.double) -> tuple:
+    """Best HIC window start for the window end ``(t2 [s], S2 [g s])``.
+
+    ``tb[s0:s0 + m]``, ``Sb[s0:s0 + m]``: stamps and cumulative integrals of a [g s] of
+    the buffered window starts (caller guarantees the bounds). HIC of a window is
+    ``dS^2.5 / w^1.5 = sqrt(dS^5 / w^3)`` with ``dS = max(S2 - S1, 0)``, ``w = t2 - t1``.
+    Returns ``(hic [g^2.5 s], index)`` of the first maximum (``(0.0, -1)`` if m == 0).
+    """
+    best2: cython.double = -1.0
+    ibest: cython.Py_ssize_t = -1
+    j: cython.Py_ssize_t
+    dS: cython.double
+    w: cython.double
+    h2: cython.double
+    for j in range(s0, s0 + m):
+        dS = S2 - Sb[j]
+        if dS < 0.0:
+            dS = 0.0
+        w = t2 - tb[j]
+        h2 = dS * dS
+        h2 = h2 * h2
+        h2 = h2 * dS
+        h2 = h2 / (w * w * w)
+        if h2 > best2:
+            best2 = h2
+            ibest = j - s0
+    if ibest < 0:
+        return 0.0, -1
+    return sqrt(best2), ibest
+
+
+# -- which build the package uses ---------------------------------------------------------
+
+#: The Python build of each kernel (the reference the compiled one is tested against).
+PURE = {name: globals()[name] for name in __all__}
+#: True when the functions of this module are the compiled build.
+COMPILED = bool(cython.compiled)
+#: Why the Python build is in use ("" when compiled).
+WHY_PURE = ""
+
+
+def _use_compiled_build() -> str:
+    """Rebind the kernels to ``_ckernels`` if it was compiled from this very file.
+
+    Returns "" on success, else the reason the Python build stays.
+    """
+    import hashlib
+    import importlib
+    import os
+    from pathlib import Path
+
+    if os.environ.get("BRAIN_MOTION_PURE_PYTHON", "") not in ("", "0"):
+        return "BRAIN_MOTION_PURE_PYTHON is set"
+    try:
+        ext = importlib.import_module(__name__.rpartition(".")[0] + "._ckernels")
+    except ImportError:
+        return "no compiled build (_ckernels) is installed"
+    here = Path(__file__)
+    try:
+        built_from = (here.parent / "_ckernels.sha256").read_text().split()[0]
+    except (OSError, IndexError):
+        return "the compiled build has no _ckernels.sha256 beside it"
+    if built_from != hashlib.sha256(here.read_bytes()).hexdigest():
+        # an editable install whose kernels.py changed after the build: never run stale code
+        return "the compiled build is stale (kernels.py changed since; rerun scripts/setup.sh)"
+    g = globals()
+    for name in __all__:
+        g[name] = getattr(ext, name)
+    return ""
+
+
+if not COMPILED:
+    WHY_PURE = _use_compiled_build()
+    COMPILED = WHY_PURE == ""
+
+
+def describe() -> str:
+    """Which build is in use, for logs and reports: "compiled" or "python (<why>)"."""
+    return "compiled" if COMPILED else f"python ({WHY_PURE})"

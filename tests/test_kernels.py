@@ -1,0 +1,164 @@
+"""The compiled per-sample kernels (Cython build of brain_motion_node/kernels.py) against
+their Python build: in use where they should be, the same numbers bit for bit kernel by
+kernel and over whole bundled bags, and never used when stale."""
+
+import importlib
+import json
+import math
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from brain_motion_node import kernels, risk
+from brain_motion_node.model.nonlinear import NonlinearBrainModel
+
+from rosenv import BIN, REPO
+
+try:
+    import Cython  # noqa: F401
+    HAVE_CYTHON = True
+except ImportError:
+    HAVE_CYTHON = False
+
+PURE_REQUESTED = os.environ.get("BRAIN_MOTION_PURE_PYTHON", "") not in ("", "0")
+needs_compiled = pytest.mark.skipif(not kernels.COMPILED, reason=f"kernels: {kernels.describe()}")
+
+
+def bits(x):
+    """Exact identity of nested tuples of floats/ints (-0.0 and NaN payloads included)."""
+    if isinstance(x, tuple):
+        return tuple(bits(v) for v in x)
+    return float(x).hex() if isinstance(x, float) else x
+
+
+@pytest.mark.skipif(not HAVE_CYTHON or PURE_REQUESTED, reason="no Cython, or pure Python asked for")
+def test_the_compiled_build_is_in_use_where_cython_is():
+    # scripts/setup.sh compiles it; a failed or stale build must show here, not as slowness
+    assert kernels.COMPILED, kernels.describe()
+    assert kernels.brain_rk4_foh is not kernels.PURE["brain_rk4_foh"]
+
+
+finite = st.floats(-1e3, 1e3, allow_nan=False)
+
+
+@needs_compiled
+@settings(max_examples=300, deadline=None)
+@given(th=st.floats(-1.0, 1.0), om=st.floats(-200.0, 200.0), n=st.integers(1, 4),
+       h=st.floats(1e-5, 5e-4), w0=st.floats(-60.0, 60.0), a0=st.floats(-2e4, 2e4),
+       fx0=st.floats(-2e3, 2e3), fz0=st.floats(-2e3, 2e3), dw=finite, da=st.floats(-1e4, 1e4),
+       dfx=finite, dfz=finite, params=st.sampled_from(["default", "mri", "pmhs"]))
+def test_brain_rk4_is_bit_identical(th, om, n, h, w0, a0, fx0, fz0, dw, da, dfx, dfz, params):
+    try:
+        const = NonlinearBrainModel(params)._step_const
+    except Exception:
+        const = NonlinearBrainModel("default")._step_const
+    args = (th, om, n, h, w0, a0, fx0, fz0, dw, da, dfx, dfz, const)
+    assert bits(kernels.brain_rk4_foh(*args)) == bits(kernels.PURE["brain_rk4_foh"](*args))
+
+
+@needs_compiled
+@settings(max_examples=300, deadline=None)
+@given(dt=st.floats(1e-5, 0.1), p=st.tuples(st.floats(1e-12, 1e6), st.floats(-1e3, 1e3),
+                                             st.floats(1e-12, 1e9)),
+       r=st.floats(1e-12, 1e2), x=st.tuples(*[finite] * 6), z=st.tuples(*[finite] * 3))
+def test_kalman_shared_update_is_bit_identical(dt, p, r, x, z):
+    q = (1e3 * dt ** 3 / 3.0, 1e3 * dt ** 2 / 2.0, 1e3 * dt)
+    args = (dt, *q, r, *p, 1e-12, 1e12, x, *z)
+    assert bits(kernels.kalman_shared_update(*args)) == \
+        bits(kernels.PURE["kalman_shared_update"](*args))
+
+
+@needs_compiled
+@settings(max_examples=300, deadline=None)
+@given(modes=st.tuples(*[st.tuples(st.floats(1.0, 500.0), st.floats(0.01, 0.95))] * 3),
+       h=st.floats(1e-6, 0.05), q=st.tuples(*[finite] * 6), u0=st.tuples(*[finite] * 3),
+       alpha=st.tuples(*[st.floats(-5e4, 5e4)] * 3))
+def test_damage_kernels_are_bit_identical(modes, h, q, u0, alpha):
+    flat = tuple(v for m in modes for v in m)
+    c = kernels.damage_foh_coefficients(*flat, h)
+    assert bits(c) == bits(kernels.PURE["damage_foh_coefficients"](*flat, h))
+    V = tuple(np.linalg.qr(np.arange(1.0, 10.0).reshape(3, 3) + np.eye(3))[0].ravel())
+    assert bits(kernels.damage_modal_step(c, q, u0, V, *alpha)) == \
+        bits(kernels.PURE["damage_modal_step"](c, q, u0, V, *alpha))
+
+
+@needs_compiled
+@pytest.mark.parametrize("rate_hz", [1000.0, 4000.0, 20000.0])
+def test_online_hic_paths_agree_bit_for_bit(monkeypatch, rate_hz):
+    # the compiled scan, the numpy pass and the plain-float loop of OnlineHic15
+    rng = np.random.default_rng(int(rate_hz))
+    n = int(0.05 * rate_hz)
+    t = 10.0 + np.arange(n) / rate_hz + rng.uniform(-1e-7, 1e-7, n)
+    a = 9.80665 * 80.0 * np.exp(-((t - t[n // 2]) / 0.004) ** 2) + rng.normal(0.0, 5.0, n)
+    a[: n // 5] = -3.0  # negative stretches (dS < 0) too
+
+    def run(compiled, numpy_above):
+        monkeypatch.setattr(risk, "_KERNELS_COMPILED", compiled)
+        h = risk.OnlineHic15(numpy_above=numpy_above)
+        out = [bits(h.update(float(ti), float(ai))) for ti, ai in zip(t, a)]
+        return out, bits(h.window_s)
+
+    ref = run(True, 32)
+    assert run(False, 10 ** 9) == ref      # the plain loop at every window length
+    assert run(False, 0) == ref            # the numpy pass at every window length
+    assert ref[0][-1] != bits(0.0)
+    assert math.isclose(float.fromhex(ref[0][-1]), risk.hic(t, a), rel_tol=1e-12)
+
+
+def _evaluate(bag: Path, out: Path, pure: bool) -> dict:
+    env = dict(os.environ)
+    env.pop("BRAIN_MOTION_PURE_PYTHON", None)
+    if pure:
+        env["BRAIN_MOTION_PURE_PYTHON"] = "1"
+    r = subprocess.run([str(BIN / "brain-motion"), "evaluate", str(bag), "-o", str(out), "--no-report"],
+                       env=env, capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-2000:]
+    return json.loads((out / "summary.json").read_text())
+
+
+@needs_compiled
+@pytest.mark.parametrize("bag", ["demo.mcap", "sim_pmhs_pulse.mcap", "measured_zhan_impact1.mcap"])
+def test_evaluate_gives_the_same_bytes_with_either_build(tmp_path, bag):
+    pure = _evaluate(REPO / "bags" / bag, tmp_path / "pure", pure=True)
+    comp = _evaluate(REPO / "bags" / bag, tmp_path / "compiled", pure=False)
+    assert pure.pop("kernels").startswith("python (BRAIN_MOTION_PURE_PYTHON")
+    assert comp.pop("kernels") == "compiled"
+    for summary in (pure, comp):
+        for b in summary["bags"]:
+            b.pop("output")  # the only path that differs
+    assert pure == comp
+    outs = sorted(p.relative_to(tmp_path / "pure") for p in (tmp_path / "pure").rglob("*.mcap"))
+    assert outs
+    for rel in outs:
+        assert (tmp_path / "pure" / rel).read_bytes() == (tmp_path / "compiled" / rel).read_bytes(), rel
+
+
+@needs_compiled
+def test_a_stale_compiled_build_is_not_used(tmp_path, monkeypatch):
+    # an editable install whose kernels.py changed after the build: the Python build runs
+    pkg = tmp_path / "bm_stale_copy"
+    pkg.mkdir()
+    (pkg / "__init__.py").write_text("")
+    src = Path(kernels.__file__).parent
+    shutil.copy(src / "kernels.py", pkg / "kernels.py")
+    shutil.copy(src / "_ckernels.sha256", pkg / "_ckernels.sha256")
+    for so in src.glob("_ckernels*.so"):
+        shutil.copy(so, pkg / so.name)
+    monkeypatch.syspath_prepend(str(tmp_path))
+    monkeypatch.delenv("BRAIN_MOTION_PURE_PYTHON", raising=False)
+    fresh = importlib.import_module("bm_stale_copy.kernels")
+    assert fresh.COMPILED, fresh.describe()                 # the copy, unchanged: used
+    with open(pkg / "kernels.py", "a") as f:
+        f.write("\n# edited after the build\n")
+    for name in [m for m in sys.modules if m.startswith("bm_stale_copy.kernels")]:
+        del sys.modules[name]
+    stale = importlib.import_module("bm_stale_copy.kernels")
+    assert not stale.COMPILED and "stale" in stale.WHY_PURE
+    assert stale.brain_rk4_foh is stale.PURE["brain_rk4_foh"]
