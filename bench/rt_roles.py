@@ -200,7 +200,8 @@ def sink(a) -> int:
                     diags.append({"wall_ns": now_ns(), "samples_in": int(kv.get("samples_in", 0)),
                                   "processed": int(kv.get("processed", 0)),
                                   "overload": int(kv.get("rejected.overload", 0)),
-                                  "rate_hz": float(kv.get("rate_hz", 0))})
+                                  "rate_hz": float(kv.get("rate_hz", 0)),
+                                  "gc_max_pause_ms": float(kv.get("gc_max_pause_ms", "nan"))})
         node.create_subscription(DiagnosticArray, "/diagnostics", on_diag, 100)
     ex = EventsExecutor()
     ex.add_node(node)

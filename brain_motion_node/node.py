@@ -22,6 +22,7 @@ import os
 
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")  # before numpy: tiny matrices, no BLAS threads
 
+import gc
 import json
 import signal
 import sys
@@ -59,8 +60,9 @@ class BrainMotionNode(Node):
             self.declare_parameter(name, value, _descriptor(desc))
         for name, value in defaults.items():
             self.declare_parameter(name, value, _descriptor(
-                "Pipeline parameter (docs/parameters.md, config/brain_motion.yaml)."))
+                "Pipeline parameter (meaning and units: config/brain_motion.yaml)."))
         self.add_on_set_parameters_callback(self._refuse_changes)
+        self.gc_pauses = GcPauses()
 
         p = {n: self.get_parameter(n).value for n in defaults}
         self.config = PipelineConfig.from_flat(p)
@@ -286,6 +288,8 @@ class BrainMotionNode(Node):
         kv += [(f"rejected.{k}", v) for k, v in c["rejected"].items()]
         kv += [(f"events.{k}", v) for k, v in c["events"].items()]
         kv += [("lost_in_transport_estimated", self.lost_in_transport), ("load", f"{self._busy:.2f}"),
+               ("gc_max_pause_ms", f"{self.gc_pauses.max_pause_s * 1e3:.2f}"),
+               ("gc_full_collections", self.gc_pauses.full_collections),
                ("kernels", kernels.describe())]
         kv += [(f"estimator.{k}", v) for k, v in c["estimator"].items()]
         st.values = [KeyValue(key=k, value=str(v)) for k, v in kv]
@@ -311,6 +315,9 @@ class BrainMotionNode(Node):
         c = self.pipeline.counters()
         c["lost_in_transport_estimated"] = self.lost_in_transport
         self.get_logger().info("accounting: " + json.dumps(c))
+        self.get_logger().info(f"longest garbage-collector pause {self.gc_pauses.max_pause_s * 1e3:.1f} ms, "
+                               f"{self.gc_pauses.full_collections} full collection(s)")
+        self.gc_pauses.close()
 
 
 def _use_fastdds_profile() -> None:
@@ -322,6 +329,40 @@ def _use_fastdds_profile() -> None:
     path = resources.files("brain_motion_node").joinpath("config", "fastdds_brain_motion.xml")
     if path.is_file():
         os.environ["FASTRTPS_DEFAULT_PROFILES_FILE"] = str(path)
+
+
+class GcPauses:
+    """The garbage collector's longest pause [s] and number of full collections.
+
+    A full collection walks every tracked object of the process (rclpy, numpy, scipy:
+    ~80k objects, 35 ms here on a quiet machine); at 8 kHz that is 280 samples queued.
+    ``main`` freezes the start-up objects (:func:`gc.freeze`) so that collections only
+    walk what the run allocates; this shows what is left, on ``/diagnostics``.
+    """
+
+    def __init__(self):
+        self.max_pause_s = 0.0
+        self.full_collections = 0
+        self._t0 = 0.0
+        gc.callbacks.append(self._on_gc)
+
+    def _on_gc(self, phase, info) -> None:
+        if phase == "start":
+            self._t0 = time.perf_counter()
+            return
+        d = time.perf_counter() - self._t0
+        if d > self.max_pause_s:
+            self.max_pause_s = d
+        if info.get("generation") == 2:
+            self.full_collections += 1
+
+    def reset(self) -> None:
+        self.max_pause_s = 0.0
+        self.full_collections = 0
+
+    def close(self) -> None:
+        if self._on_gc in gc.callbacks:
+            gc.callbacks.remove(self._on_gc)
 
 
 def main(args=None) -> int:
@@ -352,6 +393,11 @@ def main(args=None) -> int:
         from rclpy.experimental import EventsExecutor
         executor = EventsExecutor()
         executor.add_node(node)
+        # everything made so far lives as long as the process: keep it out of the
+        # collector's walks (a full collection of it stalls the callback for tens of ms)
+        gc.collect()
+        gc.freeze()
+        node.gc_pauses.reset()
         while rclpy.ok() and not stop["flag"]:
             executor.spin_once(timeout_sec=0.1)
     except (KeyboardInterrupt, ExternalShutdownException):

@@ -142,6 +142,9 @@ def test_burst_then_calm(tmp_path):
     diags = [d for d in recv["diagnostics"] if d["wall_ns"] >= calm["last_stamp_ns"] - 1_000_000_000]
     if len(diags) >= 1:
         assert diags[-1]["overload"] == acc["rejected"]["overload"], (diags, acc)
+    # the garbage collector's pauses are reported (diagnostics and the last log lines)
+    assert recv["diagnostics"] and all(np.isfinite(d["gc_max_pause_ms"]) for d in recv["diagnostics"])
+    assert "longest garbage-collector pause" in out
 
     # not falling behind: the last sample's state arrived within a generous bound
     i_last = int(np.argmax(stamps))
