@@ -53,14 +53,14 @@ BIN = Path(sys.executable).parent
 ROLES = str(REPO / "bench" / "rt_roles.py")
 CLK_TCK = os.sysconf("SC_CLK_TCK")
 
+sys.path.insert(0, str(REPO / "tests"))
+from rosenv import ros_env as _tests_ros_env  # noqa: E402
+
 
 def ros_env(domain_id: int) -> dict:
-    """A domain of our own, discovery on localhost only (as tests/rosenv.py does)."""
-    env = dict(os.environ)
-    env["ROS_DOMAIN_ID"] = str(domain_id)
-    env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
-    env.pop("ROS_LOCALHOST_ONLY", None)
-    env["ROS_HOME"] = tempfile.mkdtemp(prefix="bm_bench_home_")
+    """The tests' environment (a domain of our own, localhost discovery, own ROS_HOME),
+    with unbuffered output so that the roles' logs arrive as they happen."""
+    env = _tests_ros_env(domain_id)
     env["PYTHONUNBUFFERED"] = "1"
     return env
 

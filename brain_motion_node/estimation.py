@@ -45,6 +45,7 @@ from typing import NamedTuple, Optional, Sequence
 import numpy as np
 from filterpy.common import Q_continuous_white_noise
 
+from .kernels import kalman_axis_step as _kalman_axis
 from .kernels import kalman_shared_update as _kalman_shared
 
 __all__ = [
@@ -348,7 +349,6 @@ class SkullKinematicsFilter:
         else:
             q00, q01, q11 = self.process_noise(dt_s)
         dt = dt_s
-        dt2 = dt * dt
         p = self._p
         x = self._x
         p00, p00y, p00z, p01, p01y, p01z, p11, p11y, p11z = p
@@ -365,49 +365,11 @@ class SkullKinematicsFilter:
         p00_, p01_, p11_ = list(p[0:3]), list(p[3:6]), list(p[6:9])
         innovation = [0.0, 0.0, 0.0]
         for i in range(3):
-            a = a_[i]
-            p01 = p01_[i]
-            p11 = p11_[i]
-            # predict: x = F x, P = F P F^T + Q
-            w = w_[i] + dt * a
-            p00 = p00_[i] + 2.0 * dt * p01 + dt2 * p11 + q00
-            p01 = p01 + dt * p11 + q01
-            p11 = p11 + q11
             z = zs[i]
-            if (missing is None or not missing[i]) and math.isfinite(z):
-                r = rs[i]
-                s = p00 + r
-                k0 = p00 / s
-                k1 = p01 / s
-                y = z - w
-                innovation[i] = y
-                w += k0 * y
-                a += k1 * y
-                # Joseph form: (I-KH) P (I-KH)^T + K R K^T, H = [1, 0]
-                m = 1.0 - k0
-                n00 = m * m * p00 + r * k0 * k0
-                n01 = m * (p01 - k1 * p00) + r * k0 * k1
-                n11 = k1 * k1 * p00 - 2.0 * k1 * p01 + p11 + r * k1 * k1
-                p00, p01, p11 = n00, n01, n11
-            # floors/ceilings keep P positive definite and bounded
-            if p00 < floor:
-                p00 = floor
-            elif p00 > ceil:
-                p00 = ceil
-            if p11 < floor:
-                p11 = floor
-            elif p11 > ceil:
-                p11 = ceil
-            lim = math.sqrt(p00 * p11)
-            if p01 > lim:
-                p01 = lim
-            elif p01 < -lim:
-                p01 = -lim
-            w_[i] = w
-            a_[i] = a
-            p00_[i] = p00
-            p01_[i] = p01
-            p11_[i] = p11
+            update = (missing is None or not missing[i]) and math.isfinite(z)
+            w_[i], a_[i], p00_[i], p01_[i], p11_[i], innovation[i] = _kalman_axis(
+                dt, q00, q01, q11, rs[i], p00_[i], p01_[i], p11_[i], floor, ceil,
+                w_[i], a_[i], z if update else 0.0, update)
         self._x = (*w_, *a_)
         self._p = (*p00_, *p01_, *p11_)
         self._innov = tuple(innovation)

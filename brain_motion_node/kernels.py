@@ -20,8 +20,8 @@ Functions (units of the callers: rad, rad/s, rad/s^2, m/s^2, s):
 
 - :func:`brain_rk4_foh`: ``n`` RK4 substeps of the constrained 1-DOF brain model
   (:class:`~brain_motion_node.model.nonlinear.NonlinearBrainModel`).
-- :func:`kalman_shared_update`: predict + Joseph update of the three per-axis
-  [omega, alpha] filters sharing one covariance
+- :func:`kalman_shared_update`, :func:`kalman_axis_step`: predict + Joseph update of
+  the three per-axis [omega, alpha] filters, sharing one covariance or axis by axis
   (:class:`~brain_motion_node.estimation.SkullKinematicsFilter`).
 - :func:`sdof_foh_coefficients`, :func:`damage_foh_coefficients`: the exact
   first-order-hold step of a damped mode for a new dt, and
@@ -46,11 +46,43 @@ except ImportError:  # no Cython here: the Python build needs nothing from it
             return lambda f: f
 
         wraparound = boundscheck
+
+        @staticmethod
+        def cfunc(f):
+            return f
+
+        inline = cfunc
 from math import cos, exp, sin, sqrt
 # END python-imports
 
-__all__ = ["brain_rk4_foh", "kalman_shared_update", "sdof_foh_coefficients",
+__all__ = ["brain_rk4_foh", "kalman_shared_update", "kalman_axis_step", "sdof_foh_coefficients",
            "damage_foh_coefficients", "damage_modal_step", "hic_best_start"]
+
+
+@cython.cfunc
+@cython.inline
+def _brain_accel(t: cython.double, v: cython.double, w: cython.double, a: cython.double,
+                 ww: cython.double, fx: cython.double, fz: cython.double, m: cython.double,
+                 I: cython.double, dx: cython.double, dz: cython.double, k: cython.double,
+                 c: cython.double, al: cython.double, be: cython.double, d2: cython.double,
+                 ab2: cython.double, den0: cython.double, m2: cython.double) -> cython.double:
+    """theta_b'' [rad/s^2] at theta_b = t, theta_b' = v; skull rate w (ww = w * w),
+    acceleration a, specific force fx, fz. Constants as in :func:`brain_rk4_foh`.
+
+    The model's theta_b'' rewritten with P = dx cos + dz sin, Q = dz cos - dx sin (so
+    P^2 + Q^2 = dx^2 + dz^2): jx = al - Q, jz = be + P, rx = al t - P, rz = be t - Q,
+    jx P + jz Q = A, jx rz - jz rx = d2 + B - t A, jx rx + jz rz = ab2 t - A + t B,
+    jx^2 + jz^2 = ab2 + d2 + 2 B, with A = al P + be Q, B = be P - al Q: the same math as
+    ``NonlinearBrainModel.accel`` in fewer operations (docs/model.md has the derivation).
+    """
+    s: cython.double = sin(t)
+    co: cython.double = cos(t)
+    P: cython.double = dx * co + dz * s
+    Q: cython.double = dz * co - dx * s
+    A: cython.double = al * P + be * Q
+    B: cython.double = be * P - al * Q
+    return (-k * t - c * v - I * a - m * (A * v * v + a * (d2 + B - t * A)
+            - ww * (ab2 * t - A + t * B) + (al - Q) * fx + (be + P) * fz)) / (den0 + m2 * B)
 
 
 def brain_rk4_foh(th: cython.double, om: cython.double, n: cython.Py_ssize_t, h: cython.double,
@@ -63,13 +95,6 @@ def brain_rk4_foh(th: cython.double, om: cython.double, n: cython.Py_ssize_t, h:
     ``fx``, ``fz`` start at ``w0, a0, fx0, fz0`` and grow by ``dw, da, dfx, dfz`` per
     substep. ``const = (m, I, dx, dz, k, c, al, be, d2, ab2, den0, m2)`` with
     ``d2 = dx^2 + dz^2``, ``ab2 = al^2 + be^2``, ``den0 = I + m (ab2 + d2)``, ``m2 = 2 m``.
-
-    The stage derivative is theta_b'' of the model rewritten with
-    P = dx cos + dz sin, Q = dz cos - dx sin (so P^2 + Q^2 = dx^2 + dz^2):
-    jx = al - Q, jz = be + P, rx = al theta - P, rz = be theta - Q,
-    jx P + jz Q = A, jx rz - jz rx = d2 + B - theta A,
-    jx rx + jz rz = ab2 theta - A + theta B, jx^2 + jz^2 = ab2 + d2 + 2 B,
-    with A = al P + be Q, B = be P - al Q (the derivation: docs/model.md).
     Returns ``(theta_b, theta_b_dot)`` at the end.
     """
     m: cython.double
@@ -97,27 +122,16 @@ def brain_rk4_foh(th: cython.double, om: cython.double, n: cython.Py_ssize_t, h:
     xM: cython.double
     zM: cython.double
     wB: cython.double
-    aB: cython.double
-    wwA: cython.double
     wwM: cython.double
-    s: cython.double
-    co: cython.double
-    P: cython.double
-    Q: cython.double
-    A: cython.double
-    B: cython.double
     q1: cython.double
     q2: cython.double
     q3: cython.double
     q4: cython.double
-    t2: cython.double
-    t3: cython.double
-    t4: cython.double
     v2: cython.double
     v3: cython.double
     v4: cython.double
     for i in range(n):
-        # inputs at the start, middle and end of the substep
+        # inputs at the start (A), middle (M) and end (B) of the substep
         if i == 0:
             wA = w0
             aA = a0
@@ -132,55 +146,78 @@ def brain_rk4_foh(th: cython.double, om: cython.double, n: cython.Py_ssize_t, h:
         aM = aA + 0.5 * da
         xM = xA + 0.5 * dfx
         zM = zA + 0.5 * dfz
-        wwA = wA * wA
         wwM = wM * wM
-        # k1
-        s = sin(th)
-        co = cos(th)
-        P = dx * co + dz * s
-        Q = dz * co - dx * s
-        A = al * P + be * Q
-        B = be * P - al * Q
-        q1 = (-k * th - c * om - I * aA - m * (A * om * om + aA * (d2 + B - th * A)
-              - wwA * (ab2 * th - A + th * B) + (al - Q) * xA + (be + P) * zA)) / (den0 + m2 * B)
-        # k2
-        t2 = th + hh * om
-        v2 = om + hh * q1
-        s = sin(t2)
-        co = cos(t2)
-        P = dx * co + dz * s
-        Q = dz * co - dx * s
-        A = al * P + be * Q
-        B = be * P - al * Q
-        q2 = (-k * t2 - c * v2 - I * aM - m * (A * v2 * v2 + aM * (d2 + B - t2 * A)
-              - wwM * (ab2 * t2 - A + t2 * B) + (al - Q) * xM + (be + P) * zM)) / (den0 + m2 * B)
-        # k3
-        t3 = th + hh * v2
-        v3 = om + hh * q2
-        s = sin(t3)
-        co = cos(t3)
-        P = dx * co + dz * s
-        Q = dz * co - dx * s
-        A = al * P + be * Q
-        B = be * P - al * Q
-        q3 = (-k * t3 - c * v3 - I * aM - m * (A * v3 * v3 + aM * (d2 + B - t3 * A)
-              - wwM * (ab2 * t3 - A + t3 * B) + (al - Q) * xM + (be + P) * zM)) / (den0 + m2 * B)
-        # k4
         wB = wA + dw
-        aB = aA + da
-        t4 = th + h * v3
+        q1 = _brain_accel(th, om, wA, aA, wA * wA, xA, zA,
+                          m, I, dx, dz, k, c, al, be, d2, ab2, den0, m2)
+        v2 = om + hh * q1
+        q2 = _brain_accel(th + hh * om, v2, wM, aM, wwM, xM, zM,
+                          m, I, dx, dz, k, c, al, be, d2, ab2, den0, m2)
+        v3 = om + hh * q2
+        q3 = _brain_accel(th + hh * v2, v3, wM, aM, wwM, xM, zM,
+                          m, I, dx, dz, k, c, al, be, d2, ab2, den0, m2)
         v4 = om + h * q3
-        s = sin(t4)
-        co = cos(t4)
-        P = dx * co + dz * s
-        Q = dz * co - dx * s
-        A = al * P + be * Q
-        B = be * P - al * Q
-        q4 = (-k * t4 - c * v4 - I * aB - m * (A * v4 * v4 + aB * (d2 + B - t4 * A)
-              - wB * wB * (ab2 * t4 - A + t4 * B) + (al - Q) * (xA + dfx) + (be + P) * (zA + dfz))
-              ) / (den0 + m2 * B)
+        q4 = _brain_accel(th + h * v3, v4, wB, aA + da, wB * wB, xA + dfx, zA + dfz,
+                          m, I, dx, dz, k, c, al, be, d2, ab2, den0, m2)
         th, om = th + h6 * (om + 2.0 * v2 + 2.0 * v3 + v4), om + h6 * (q1 + 2.0 * q2 + 2.0 * q3 + q4)
     return th, om
+
+
+@cython.cfunc
+@cython.inline
+def _clamp_covariance(p00: cython.double, p01: cython.double, p11: cython.double,
+                      floor: cython.double, ceil: cython.double
+                      ) -> tuple[cython.double, cython.double, cython.double]:
+    """Diagonal into [floor, ceil], off-diagonal into +-sqrt(p00 p11): P stays positive
+    semi-definite and bounded (a predict-only run must not overflow)."""
+    lim: cython.double
+    if p00 < floor:
+        p00 = floor
+    elif p00 > ceil:
+        p00 = ceil
+    if p11 < floor:
+        p11 = floor
+    elif p11 > ceil:
+        p11 = ceil
+    lim = sqrt(p00 * p11)
+    if p01 > lim:
+        p01 = lim
+    elif p01 < -lim:
+        p01 = -lim
+    return p00, p01, p11
+
+
+@cython.cfunc
+@cython.inline
+def _kalman_covariance(dt: cython.double, q00: cython.double, q01: cython.double,
+                       q11: cython.double, r: cython.double, p00: cython.double,
+                       p01: cython.double, p11: cython.double, floor: cython.double,
+                       ceil: cython.double
+                       ) -> tuple[cython.double, cython.double, cython.double, cython.double,
+                                  cython.double]:
+    """Predict P over dt, the gain for a measurement of omega with variance r, the
+    Joseph-form update (I-KH) P (I-KH)' + K r K', then :func:`_clamp_covariance`.
+    Returns ``(k0, k1, p00, p01, p11)``."""
+    dt2: cython.double = dt * dt
+    s: cython.double
+    k0: cython.double
+    k1: cython.double
+    m: cython.double
+    n00: cython.double
+    n01: cython.double
+    n11: cython.double
+    p00 = p00 + 2.0 * dt * p01 + dt2 * p11 + q00
+    p01 = p01 + dt * p11 + q01
+    p11 = p11 + q11
+    s = p00 + r
+    k0 = p00 / s
+    k1 = p01 / s
+    m = 1.0 - k0
+    n00 = m * m * p00 + r * k0 * k0
+    n01 = m * (p01 - k1 * p00) + r * k0 * k1
+    n11 = k1 * k1 * p00 - 2.0 * k1 * p01 + p11 + r * k1 * k1
+    n00, n01, n11 = _clamp_covariance(n00, n01, n11, floor, ceil)
+    return k0, k1, n00, n01, n11
 
 
 def kalman_shared_update(dt: cython.double, q00: cython.double, q01: cython.double,
@@ -194,21 +231,17 @@ def kalman_shared_update(dt: cython.double, q00: cython.double, q01: cython.doub
     of Q(dt), measurement omega with variance ``r`` [rad^2/s^2] on every axis;
     ``(p00, p01, p11)`` the shared posterior covariance, ``x = (omega x, y, z,
     alpha x, y, z)`` the states, ``z0, z1, z2`` the gyro [rad/s] (all finite).
-    Joseph-form update, then the diagonal clamped to [floor, ceil] and the
-    off-diagonal to +-sqrt(p00 p11) (keeps P positive semi-definite).
+    The covariance recursion does not depend on the data, so sharing it gives each axis
+    exactly what :func:`kalman_axis_step` would.
 
     Returns ``(x_new, p_new, innovation)``: the 6-tuple of states, the covariance as
     the filter stores it ``(p00 x3, p01 x3, p11 x3)`` and the three innovations.
     """
-    dt2: cython.double = dt * dt
-    s: cython.double
     k0: cython.double
     k1: cython.double
-    m: cython.double
     n00: cython.double
     n01: cython.double
     n11: cython.double
-    lim: cython.double
     wx: cython.double
     wy: cython.double
     wz: cython.double
@@ -219,29 +252,7 @@ def kalman_shared_update(dt: cython.double, q00: cython.double, q01: cython.doub
     y0: cython.double
     y1: cython.double
     y2: cython.double
-    p00 = p00 + 2.0 * dt * p01 + dt2 * p11 + q00
-    p01 = p01 + dt * p11 + q01
-    p11 = p11 + q11
-    s = p00 + r
-    k0 = p00 / s
-    k1 = p01 / s
-    m = 1.0 - k0
-    n00 = m * m * p00 + r * k0 * k0
-    n01 = m * (p01 - k1 * p00) + r * k0 * k1
-    n11 = k1 * k1 * p00 - 2.0 * k1 * p01 + p11 + r * k1 * k1
-    if n00 < floor:
-        n00 = floor
-    elif n00 > ceil:
-        n00 = ceil
-    if n11 < floor:
-        n11 = floor
-    elif n11 > ceil:
-        n11 = ceil
-    lim = sqrt(n00 * n11)
-    if n01 > lim:
-        n01 = lim
-    elif n01 < -lim:
-        n01 = -lim
+    k0, k1, n00, n01, n11 = _kalman_covariance(dt, q00, q01, q11, r, p00, p01, p11, floor, ceil)
     wx, wy, wz, ax, ay, az = x
     w = wx + dt * ax
     y0 = z0 - w
@@ -257,6 +268,35 @@ def kalman_shared_update(dt: cython.double, q00: cython.double, q01: cython.doub
     az = az + k1 * y2
     return ((wx, wy, wz, ax, ay, az), (n00, n00, n00, n01, n01, n01, n11, n11, n11),
             (y0, y1, y2))
+
+
+def kalman_axis_step(dt: cython.double, q00: cython.double, q01: cython.double,
+                     q11: cython.double, r: cython.double, p00: cython.double,
+                     p01: cython.double, p11: cython.double, floor: cython.double,
+                     ceil: cython.double, w: cython.double, a: cython.double,
+                     z: cython.double, update: cython.bint) -> tuple:
+    """One [omega, alpha] filter (one axis): predict over dt, then, if ``update``, the
+    Joseph-form update with the gyro ``z`` [rad/s] of variance ``r``; else the prior is the
+    posterior (a saturated or non-finite channel). Arguments as in
+    :func:`kalman_shared_update`. Returns ``(omega, alpha, p00, p01, p11, innovation)``
+    (innovation 0 without an update)."""
+    k0: cython.double
+    k1: cython.double
+    y: cython.double = 0.0
+    if update:
+        k0, k1, p00, p01, p11 = _kalman_covariance(dt, q00, q01, q11, r, p00, p01, p11,
+                                                   floor, ceil)
+        w = w + dt * a
+        y = z - w
+        w = w + k0 * y
+        a = a + k1 * y
+    else:
+        w = w + dt * a
+        p00 = p00 + 2.0 * dt * p01 + dt * dt * p11 + q00
+        p01 = p01 + dt * p11 + q01
+        p11 = p11 + q11
+        p00, p01, p11 = _clamp_covariance(p00, p01, p11, floor, ceil)
+    return w, a, p00, p01, p11, y
 
 
 def sdof_foh_coefficients(omega_n_rad_s: cython.double, zeta: cython.double,

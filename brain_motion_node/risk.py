@@ -389,29 +389,24 @@ class OnlineHic15:
     sample instants; the integral is the trapezoid rule on the samples.  A
     ring buffer holds (t, cumulative integral) for the last T; each new
     sample is paired with every buffered start, so the result is exact over
-    all sample-aligned windows.  Cost O(T fs) per sample: with the compiled
-    kernels (:mod:`brain_motion_node.kernels`) one C loop over a contiguous
-    view of a doubled ring array (~1.5 us for 300 samples, 20 kHz); in the
-    Python build a plain-float loop while the window holds at most
-    ``numpy_above`` samples (15 at 1 kHz) and one vectorised numpy pass above.
+    all sample-aligned windows.  Cost O(T fs) per sample, over a contiguous
+    view of a doubled ring array: with the compiled kernels
+    (:mod:`brain_motion_node.kernels`) one C loop (~1.5 us for 300 samples,
+    20 kHz); in the Python build one vectorised numpy pass (~5-10 us).
 
     Parameters
     ----------
     max_window_s : float
         T, the longest window (s), 0.015 for HIC15, 0.036 for HIC36.
-    numpy_above : int
-        Window length (samples) from which the numpy path is used.
     capacity : int
         Most samples a window may hold (sample rate * T); more raises.
     """
 
-    def __init__(self, max_window_s: float = 0.015, numpy_above: int = 32,
-                 capacity: int = 8192):
+    def __init__(self, max_window_s: float = 0.015, capacity: int = 8192):
         if not max_window_s > 0.0:
             raise ValueError("max_window_s must be positive")
         self.max_window_s = float(max_window_s)
         self._win = self.max_window_s + 1e-9  # stamps carry rounding
-        self._numpy_above = int(numpy_above)
         self._cap = int(capacity)
         self._tb = np.zeros(2 * self._cap)
         self._Sb = np.zeros(2 * self._cap)
@@ -447,48 +442,26 @@ class OnlineHic15:
         best = self.value
         best_t1 = None
         m = len(buf)
-        # buffered samples are the m written before this one; HIC^2 = dS^5 / w^3 is
-        # compared (no powers or roots), one sqrt for the best: the same operations in
-        # the three paths, so they agree bit for bit
-        if _KERNELS_COMPILED and m:
-            h, i = _hic_best_start(self._tb, self._Sb, (self._n - m) % self._cap, m, t_s, S2)
-            if h > best:
-                best = h
-                best_t1 = float(self._tb[(self._n - m) % self._cap + i])
-        elif m > self._numpy_above:
+        if m:
+            # the buffered samples are the m written before this one
             s0 = (self._n - m) % self._cap
-            tt = self._tb[s0:s0 + m]
-            dS = S2 - self._Sb[s0:s0 + m]
-            np.maximum(dS, 0.0, out=dS)
-            w = t_s - tt
-            h2 = dS * dS
-            h2 *= h2
-            h2 *= dS
-            h2 /= w * w * w
-            i = int(h2.argmax())
-            h = math.sqrt(float(h2[i]))
+            if _KERNELS_COMPILED:
+                h, i = _hic_best_start(self._tb, self._Sb, s0, m, t_s, S2)
+            else:
+                # the same operations on arrays: HIC^2 = dS^5 / w^3 (no powers or roots),
+                # one sqrt for the best, so both builds agree bit for bit
+                dS = S2 - self._Sb[s0:s0 + m]
+                np.maximum(dS, 0.0, out=dS)
+                w = t_s - self._tb[s0:s0 + m]
+                h2 = dS * dS
+                h2 *= h2
+                h2 *= dS
+                h2 /= w * w * w
+                i = int(h2.argmax())
+                h = math.sqrt(float(h2[i]))
             if h > best:
                 best = h
-                best_t1 = float(tt[i])
-        else:
-            best2 = -1.0
-            for t1, S1 in buf:
-                dS = S2 - S1
-                if dS < 0.0:
-                    dS = 0.0
-                w = t_s - t1
-                h2 = dS * dS
-                h2 = h2 * h2
-                h2 = h2 * dS
-                h2 = h2 / (w * w * w)
-                if h2 > best2:
-                    best2 = h2
-                    t1_best = t1
-            if best2 >= 0.0:
-                h = math.sqrt(best2)
-                if h > best:
-                    best = h
-                    best_t1 = t1_best
+                best_t1 = float(self._tb[s0 + i])
         if best_t1 is not None:
             self.value = best
             self.window_s = (best_t1, t_s)

@@ -91,25 +91,41 @@ def test_damage_kernels_are_bit_identical(modes, h, q, u0, alpha):
 
 @needs_compiled
 @pytest.mark.parametrize("rate_hz", [1000.0, 4000.0, 20000.0])
-def test_online_hic_paths_agree_bit_for_bit(monkeypatch, rate_hz):
-    # the compiled scan, the numpy pass and the plain-float loop of OnlineHic15
+def test_online_hic_builds_agree_bit_for_bit(monkeypatch, rate_hz):
+    # OnlineHic15 with the compiled window scan against its numpy pass (the Python build)
     rng = np.random.default_rng(int(rate_hz))
     n = int(0.05 * rate_hz)
     t = 10.0 + np.arange(n) / rate_hz + rng.uniform(-1e-7, 1e-7, n)
     a = 9.80665 * 80.0 * np.exp(-((t - t[n // 2]) / 0.004) ** 2) + rng.normal(0.0, 5.0, n)
     a[: n // 5] = -3.0  # negative stretches (dS < 0) too
 
-    def run(compiled, numpy_above):
+    def run(compiled):
         monkeypatch.setattr(risk, "_KERNELS_COMPILED", compiled)
-        h = risk.OnlineHic15(numpy_above=numpy_above)
+        h = risk.OnlineHic15()
         out = [bits(h.update(float(ti), float(ai))) for ti, ai in zip(t, a)]
         return out, bits(h.window_s)
 
-    ref = run(True, 32)
-    assert run(False, 10 ** 9) == ref      # the plain loop at every window length
-    assert run(False, 0) == ref            # the numpy pass at every window length
+    ref = run(True)
+    assert run(False) == ref
     assert ref[0][-1] != bits(0.0)
     assert math.isclose(float.fromhex(ref[0][-1]), risk.hic(t, a), rel_tol=1e-12)
+
+
+@needs_compiled
+@settings(max_examples=200, deadline=None)
+@given(dt=st.floats(1e-5, 0.1), p=st.tuples(st.floats(1e-12, 1e6), st.floats(-1e3, 1e3),
+                                             st.floats(1e-12, 1e9)),
+       r=st.floats(1e-12, 1e2), wa=st.tuples(finite, finite), z=finite, update=st.booleans())
+def test_kalman_axis_step_is_bit_identical_and_equals_the_shared_update(dt, p, r, wa, z, update):
+    q = (1e3 * dt ** 3 / 3.0, 1e3 * dt ** 2 / 2.0, 1e3 * dt)
+    args = (dt, *q, r, *p, 1e-12, 1e12, *wa, z, update)
+    one = kernels.kalman_axis_step(*args)
+    assert bits(one) == bits(kernels.PURE["kalman_axis_step"](*args))
+    if update:
+        # three equal axes through the shared update give each what one axis gives
+        x, cov, innov = kernels.kalman_shared_update(dt, *q, r, *p, 1e-12, 1e12,
+                                                     (wa[0],) * 3 + (wa[1],) * 3, z, z, z)
+        assert bits((x[0], x[3], cov[0], cov[3], cov[6], innov[0])) == bits(one)
 
 
 def _evaluate(bag: Path, out: Path, pure: bool) -> dict:

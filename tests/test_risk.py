@@ -326,17 +326,16 @@ def test_flag_on_model_low_and_high_impact(omega, alpha, expect):
     assert not flag.at_risk
 
 
-def test_hic_numpy_and_loop_paths_agree():
+def test_online_hic_matches_brute_force_at_10_khz():
     rng = np.random.default_rng(11)
     t = np.cumsum(np.full(2000, 1e-4) * (1.0 + 0.01 * rng.random(2000)))   # ~10 kHz, 150/window
     a = np.abs(rng.normal(30.0, 20.0, 2000)) * G
-    loop, vec = OnlineHic15(numpy_above=10**9), OnlineHic15(numpy_above=0)
+    h = OnlineHic15()
     for ti, ai in zip(t, a):
-        loop.update(float(ti), float(ai))
-        vec.update(float(ti), float(ai))
-    assert vec.value == pytest.approx(loop.value, rel=1e-12)
-    assert vec.window_s == pytest.approx(loop.window_s)
-    assert vec.value == pytest.approx(hic(t, a), rel=1e-12)
+        h.update(float(ti), float(ai))
+    assert h.value == pytest.approx(hic(t, a), rel=1e-12)
+    t1, t2 = h.window_s
+    assert 0.0 < t2 - t1 <= 0.015 + 1e-9
 
 
 def test_impact_metrics_matches_components():
