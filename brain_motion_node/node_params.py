@@ -5,8 +5,9 @@ from .bags import IMU_TOPIC
 NODE_PARAMS = {
     # name: (default, description)
     "imu_topic": (IMU_TOPIC, "IMU input topic (sensor_msgs/Imu)."),
-    "qos_depth": (1000, "Depth of the best-effort input queue; bursty sensors need it deep "
-                        "(depth 5 lost 2% at 1 kHz here, 1000 lost nothing at 4 kHz)."),
+    "qos_depth": (4000, "Depth of the best-effort input queue; bursty sensors and a busy "
+                        "host need it deep (docs/realtime.md: depth 5 lost 2% at 1 kHz here; "
+                        "at 8 kHz beside a CPU hog 1000 shed 4-6%, 4000 0-3.3%)."),
     "output_depth": (1000, "Depth of the reliable output queues."),
     "diagnostics_period_s": (1.0, "Period of /diagnostics, s."),
     "no_data_warning_s": (5.0, "Warn once when no IMU sample arrived for this long, s."),

@@ -11,8 +11,12 @@ import sys
 DOCS = {
     "imu_topic": "IMU input topic (sensor_msgs/Imu). Remap or set it here.",
     "qos_depth": "Depth of the best-effort input queue. Mouthguards flush a FIFO every few ms; a "
-                 "depth of 5 (qos_profile_sensor_data) lost 2% at 1 kHz on this kind of machine, "
-                 "1000 lost nothing at 4 kHz.",
+                 "depth of 5 (qos_profile_sensor_data) lost 2% at 1 kHz on this kind of machine. "
+                 "The node sheds load only when it is more than half the queue (and "
+                 "overload_max_lag_s) behind, so the depth also sets how long a stall it rides "
+                 "out: 4000 holds 0.5 s at 8 kHz, a stall of up to 0.25 s is caught up without shedding (8 kHz "
+                 "beside a CPU hog: 1000 shed 4-6% in 3 of 3 runs, 4000 nothing in 3 of 6 "
+                 "and at most 3.3%; docs/realtime.md).",
     "output_depth": "Depth of the reliable /brain/state and /brain/injury_risk queues.",
     "diagnostics_period_s": "Period of /diagnostics (s): rates, samples in / processed / "
                             "rejected by reason, saturation, impacts.",
