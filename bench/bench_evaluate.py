@@ -45,20 +45,22 @@ from brain_motion_node.synth import ImpactSpec, StreamSpec, write_stream_bag  # 
 
 
 def rosbags_decode(bag: Path) -> int:
+    """Read and deserialize every /head/imu message of a bag, or of every bag of a folder."""
     from rosbags.highlevel import AnyReader
 
     n = 0
-    with AnyReader([bag]) as reader:
-        conns = [c for c in reader.connections if c.topic == IMU_TOPIC]
-        for conn, _t, raw in reader.messages(connections=conns):
-            reader.deserialize(raw, conn.msgtype)
-            n += 1
+    for one in (sorted(bag.glob("*.mcap")) if bag.is_dir() else [bag]):
+        with AnyReader([one]) as reader:
+            conns = [c for c in reader.connections if c.topic == IMU_TOPIC]
+            for conn, _t, raw in reader.messages(connections=conns):
+                reader.deserialize(raw, conn.msgtype)
+                n += 1
     return n
 
 
 def ours(bag: Path, out: Path) -> int:
     s = ev.evaluate(str(bag), str(out), PipelineConfig(), jobs=1, resume=False, report=False)
-    return s["bags"][0]["samples_in"]
+    return sum(b["samples_in"] for b in s["bags"])
 
 
 def timed(fn, *args):
@@ -104,7 +106,13 @@ def breakdown(bag: Path, out: Path) -> dict:
 
     gc.disable()
     try:
-        return _breakdown(bag, out)
+        if not bag.is_dir():
+            return _breakdown(bag, out)
+        total: dict = {}
+        for one in sorted(bag.glob("*.mcap")):
+            for k, v in _breakdown(one, out).items():
+                total[k] = (total.get(k, True) and v) if k == "fast_reader" else total.get(k, 0) + v
+        return total
     finally:
         gc.enable()
 
@@ -126,7 +134,8 @@ def main() -> int:
     ap.add_argument("--reps", type=int, default=5)
     ap.add_argument("--long-s", type=float, default=60.0)
     ap.add_argument("--long-hz", type=float, default=4000.0)
-    ap.add_argument("--bags", nargs="*", help="bags to use instead of demo + the simulated one")
+    ap.add_argument("--bags", nargs="*", help="bags to use instead of demo + the simulated one; "
+                    "a folder counts as one run over all its *.mcap (many small impact bags)")
     ap.add_argument("--jitter-n", type=int, default=20000,
                     help="samples of the stamp-jitter probe (0: skip it)")
     a = ap.parse_args()

@@ -206,7 +206,37 @@ def _inside(p: Path, d: Path) -> bool:
 
 #: temporary names the writers of this module use (renamed over the target when complete)
 _PARTIAL_GLOBS = ("*.mcap.partial", "summary.json.partial", "summary.csv.partial",
-                  "evaluated.json.partial", "report.md.partial")
+                  "evaluated.json.partial", "evaluated.jsonl.partial", "report.md.partial")
+#: the resume state in the output directory: one JSON line per evaluated bag
+JOURNAL = "evaluated.jsonl"
+
+
+def _read_journal(out: Path) -> dict:
+    """Bags already evaluated into ``out``: resolved input path -> its summary entry.
+
+    Later lines win; a line that does not parse (torn by a kill) is ignored, so its bag is
+    evaluated again. The single-file ``evaluated.json`` of older versions is read too.
+    """
+    done: dict = {}
+    legacy = out / "evaluated.json"
+    if legacy.exists():
+        try:
+            old = json.loads(legacy.read_text())
+            if isinstance(old, dict):
+                done.update(old)
+        except (json.JSONDecodeError, OSError, UnicodeDecodeError):
+            pass
+    try:
+        lines = (out / JOURNAL).read_text(encoding="utf-8", errors="replace").splitlines()
+    except OSError:
+        return done
+    for line in lines:
+        try:
+            rec = json.loads(line)
+            done[str(rec["key"])] = dict(rec["result"])
+        except (json.JSONDecodeError, KeyError, TypeError, ValueError):
+            continue
+    return done
 
 
 def evaluate(path: str, outdir: str, config: PipelineConfig | None = None, jobs: int = 1,
@@ -233,13 +263,7 @@ def evaluate(path: str, outdir: str, config: PipelineConfig | None = None, jobs:
         for stale in out.glob(pattern):
             stale.unlink(missing_ok=True)
     h = config_hash(config)
-    state_file = out / "evaluated.json"
-    done = {}
-    if resume and state_file.exists():
-        try:
-            done = json.loads(state_file.read_text())
-        except (json.JSONDecodeError, OSError):
-            done = {}
+    done = _read_journal(out) if resume else {}
     results: dict[str, dict] = {}
     todo = []
     for b in bags:
@@ -257,23 +281,35 @@ def evaluate(path: str, outdir: str, config: PipelineConfig | None = None, jobs:
     if progress:
         progress(finished, total, f"{skipped} already evaluated" if skipped else "")
 
+    # the resume state: one JSON line per finished bag, appended after its output is in
+    # place (rewriting one growing file per bag would make long runs quadratic)
+    journal = open(out / JOURNAL, "a" if resume else "w", encoding="utf-8")
+
     def _store(key, res):
         nonlocal finished
         results[key] = res
         if "error" not in res:
             done[key] = res
-            _atomic_write(state_file, json.dumps(done, indent=1))
+            journal.write(json.dumps({"key": key, "result": res}, default=float) + "\n")
+            journal.flush()
         finished += 1
         if progress:
             progress(finished, total, res["bag"] + (" (error)" if "error" in res else ""))
 
-    if jobs > 1 and len(todo) > 1:
-        with ProcessPoolExecutor(max_workers=jobs) as ex:
-            for b, res in zip(todo, ex.map(_worker, [(str(b), str(out), flat) for b in todo])):
-                _store(str(Path(b).resolve()), res)
-    else:
-        for b in todo:
-            _store(str(Path(b).resolve()), _worker((str(b), str(out), flat)))
+    try:
+        if jobs > 1 and len(todo) > 1:
+            with ProcessPoolExecutor(max_workers=jobs) as ex:
+                for b, res in zip(todo, ex.map(_worker, [(str(b), str(out), flat) for b in todo])):
+                    _store(str(Path(b).resolve()), res)
+        else:
+            for b in todo:
+                _store(str(Path(b).resolve()), _worker((str(b), str(out), flat)))
+    finally:
+        journal.close()
+    # compact the journal to one line per bag (resumed runs append to it)
+    _atomic_write(out / JOURNAL, "".join(json.dumps({"key": k, "result": v}, default=float) + "\n"
+                                         for k, v in done.items()))
+    (out / "evaluated.json").unlink(missing_ok=True)  # the resume state of older versions
 
     ordered = [results[str(Path(b).resolve())] for b in bags]
     summary = {

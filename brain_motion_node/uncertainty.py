@@ -37,6 +37,10 @@ from scipy.linalg import solve_discrete_are, solve_discrete_lyapunov
 _LOG_BIN = math.log(1.005)
 _INV_LOG_BIN = 1.0 / _LOG_BIN
 
+# (jerk density, model parameters, dt bin, R bin) -> the solved ratio (NaN: no solution)
+_SHARED: dict = {}
+_SHARED_SIZE = 4096
+
 
 class ThetaVariance:
     """Stationary ratio var(theta_b)/var(alpha) per (dt, gyro variance), cached.
@@ -52,6 +56,14 @@ class ThetaVariance:
         self._cache_size = cache_size
         self.failures = 0
         """Number of (dt, R) for which no stationary solution was found (variance 0)."""
+        # the ratio depends only on the filter's jerk density, the model's parameters and
+        # the (dt, R) bin: instances with the same ones (evaluate makes one per bag) share
+        # the solves through a process-wide table
+        try:
+            self._shared_key = (float(filter_.q), linear_model.params)
+            hash(self._shared_key)
+        except (AttributeError, TypeError):
+            self._shared_key = None
 
     def ratio(self, dt_s: float, gyro_var: float) -> float:
         # garbage covariances (subnormal, 1e300) must not break the numerics
@@ -66,10 +78,17 @@ class ThetaVariance:
         key = (kd, kr)
         r = self._cache.get(key)
         if r is None:
-            try:
-                r = self._stationary_ratio(math.exp(kd * _LOG_BIN), math.exp(kr * _LOG_BIN))
-            except (np.linalg.LinAlgError, ValueError, FloatingPointError):
-                r = float("nan")
+            shared = None if self._shared_key is None else self._shared_key + key
+            r = _SHARED.get(shared) if shared is not None else None
+            if r is None:
+                try:
+                    r = self._stationary_ratio(math.exp(kd * _LOG_BIN), math.exp(kr * _LOG_BIN))
+                except (np.linalg.LinAlgError, ValueError, FloatingPointError):
+                    r = float("nan")
+                if shared is not None:
+                    if len(_SHARED) >= _SHARED_SIZE:
+                        _SHARED.clear()
+                    _SHARED[shared] = r
             if not (r >= 0.0 and np.isfinite(r)):
                 self.failures += 1
                 r = 0.0  # reported as zero variance rather than a non-finite number

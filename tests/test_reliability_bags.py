@@ -25,7 +25,7 @@ import pytest
 from mcap.writer import CompressionType, IndexType, Writer
 
 from brain_motion_node import bags, cdr, msgdefs
-from brain_motion_node.evaluate import evaluate
+from brain_motion_node.evaluate import JOURNAL, _read_journal, evaluate
 from brain_motion_node.pipeline import PipelineConfig
 from brain_motion_node.synth import ImpactSpec, StreamSpec, kinematics, write_stream_bag
 
@@ -346,8 +346,9 @@ def test_sigkill_mid_run_leaves_only_complete_outputs_and_a_rerun_completes(tmp_
                           "--jobs", "1", "--quiet"], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
     deadline = time.monotonic() + 120
     while time.monotonic() < deadline and p.poll() is None:
-        # the resume state (written atomically after each bag's output) is there: kill
-        if (out / "evaluated.json").exists():
+        # the resume state (a journal line appended after each bag's output) has one: kill
+        journal = out / "evaluated.jsonl"
+        if journal.exists() and journal.read_text().count("\n") >= 1:
             break
         time.sleep(0.005)
     assert p.poll() is None, "evaluate finished before it could be killed"
@@ -362,7 +363,7 @@ def test_sigkill_mid_run_leaves_only_complete_outputs_and_a_rerun_completes(tmp_
         assert f.read_bytes() == (clean / f.name).read_bytes() and n > 0
     assert not (out / "summary.json").exists() or json.loads((out / "summary.json").read_text())
     left = sorted(x.name for x in out.glob("*.partial"))  # allowed, must be cleaned by the rerun
-    done_at_kill = json.loads((out / "evaluated.json").read_text())
+    done_at_kill = _read_journal(out)
 
     r = _cli(["evaluate", str(tmp_path / "in"), "-o", str(out), "--jobs", "1"], 300)
     assert r.returncode == 0, r.stderr
@@ -437,3 +438,27 @@ def test_a_bag_whose_every_sample_is_rejected_is_unusable(tmp_path):
     (b,) = s["bags"]
     assert f"{len(msgs)} read, all rejected (wrong_frame {len(msgs)})" in b["error"]
     assert not list((tmp_path / "o").glob("*.mcap*"))  # no output bag, no .partial
+
+
+def test_resume_journal_survives_a_torn_line_and_is_compacted(tmp_path):
+    names = _bag_dir(tmp_path / "in")
+    out = tmp_path / "out"
+    first = evaluate(str(tmp_path / "in"), str(out), PipelineConfig(), report=False)
+    lines = (out / JOURNAL).read_text().splitlines()
+    assert len(lines) == len(names)  # one line per bag after the run (compacted)
+    # a kill in the middle of an append leaves a torn last line: it is ignored, and the
+    # bag it named (here: the first one, whose line we drop) is evaluated again
+    torn = "\n".join(lines[1:]) + "\n" + lines[0][: len(lines[0]) // 2]
+    (out / JOURNAL).write_text(torn)
+    assert len(_read_journal(out)) == len(names) - 1
+    again = evaluate(str(tmp_path / "in"), str(out), PipelineConfig(), report=False)
+    assert again["skipped_already_evaluated"] == len(names) - 1
+    assert again["impacts"] == first["impacts"]
+    assert len((out / JOURNAL).read_text().splitlines()) == len(names)
+    # the single-file resume state of older versions is still honoured, then replaced
+    legacy = {k: v for k, v in _read_journal(out).items()}
+    (out / JOURNAL).unlink()
+    (out / "evaluated.json").write_text(json.dumps(legacy))
+    third = evaluate(str(tmp_path / "in"), str(out), PipelineConfig(), report=False)
+    assert third["skipped_already_evaluated"] == len(names)
+    assert not (out / "evaluated.json").exists() and (out / JOURNAL).exists()

@@ -26,6 +26,8 @@ For ``alpha = beta = 0``, ``I_cor = I + m (d_x^2 + d_z^2)`` as in A.10.
 
 from __future__ import annotations
 
+import copy
+import functools
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -236,7 +238,18 @@ def _from_mapping(data: Mapping[str, Any], where: str, default_name: str) -> Bra
 
 def _read_yaml(path: Path) -> Any:
     try:
-        text = path.read_text(encoding="utf-8")
+        st = path.stat()
+    except OSError as exc:
+        raise ValueError(f"{path}: cannot read ({exc.strerror or exc})") from None
+    # evaluate builds a pipeline per bag: parse a file once per (name, size, mtime), not
+    # per bag (PyYAML takes ~3 ms a file); a copy, so that callers cannot edit the cache
+    return copy.deepcopy(_parse_yaml(str(path), st.st_size, st.st_mtime_ns))
+
+
+@functools.lru_cache(maxsize=64)
+def _parse_yaml(path: str, _size: int, _mtime_ns: int) -> Any:
+    try:
+        text = Path(path).read_text(encoding="utf-8")
     except OSError as exc:
         raise ValueError(f"{path}: cannot read ({exc.strerror or exc})") from None
     try:
