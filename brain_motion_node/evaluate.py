@@ -120,21 +120,26 @@ def _emit(t, states, risks, on_state, on_risk):
             on_risk(t, r)
 
 
-def evaluate_bag(bag: Path, outdir: Path, config: PipelineConfig) -> dict:
-    """Evaluate one bag; write ``outdir/<bag>.mcap``; return its summary entry."""
+def evaluate_bag(bag: Path, outdir: Path, config: PipelineConfig,
+                 config_digest: str | None = None) -> dict:
+    """Evaluate one bag; write ``outdir/<bag>.mcap``; return its summary entry.
+
+    ``config_digest``: :func:`config_hash` of ``config`` if the caller has it already.
+    """
     name = bag_name(bag)
     report = ReadReport(str(bag))
     gc_was = gc.isenabled()
     gc.disable()  # read, run and write make many small objects and no cycles (run_columns)
     try:
-        return _evaluate_bag(bag, outdir, config, name, report)
+        return _evaluate_bag(bag, outdir, config, name, report,
+                             config_digest or config_hash(config))
     finally:
         if gc_was:
             gc.enable()
 
 
 def _evaluate_bag(bag: Path, outdir: Path, config: PipelineConfig, name: str,
-                  report: ReadReport) -> dict:
+                  report: ReadReport, digest: str) -> dict:
     cols = fastread.read_imu(bag, report)  # arrival (log-time) order, as the node sees it
     notes = report.notes()
     if not len(cols):
@@ -161,7 +166,7 @@ def _evaluate_bag(bag: Path, outdir: Path, config: PipelineConfig, name: str,
         "path": str(bag),
         "input_id": _input_id(bag),
         "output": str(out_path),
-        "config_hash": config_hash(config),
+        "config_hash": digest,
         "model": p.model_name,
         "samples_in": c["samples_in"],
         "processed": c["processed"],
@@ -174,11 +179,24 @@ def _evaluate_bag(bag: Path, outdir: Path, config: PipelineConfig, name: str,
     }
 
 
+_CONFIGS: dict = {}  # per process: the flat parameters as JSON -> (PipelineConfig, hash)
+
+
+def _config_for(flat: dict) -> tuple:
+    """The worker's config for ``flat``, built once per process (not once per bag)."""
+    key = json.dumps(flat, sort_keys=True, default=str)
+    hit = _CONFIGS.get(key)
+    if hit is None:
+        config = PipelineConfig.from_flat(flat)
+        hit = _CONFIGS[key] = (config, config_hash(config))
+    return hit
+
+
 def _worker(args):
     bag, outdir, flat = args
-    config = PipelineConfig.from_flat(flat)
+    config, digest = _config_for(flat)
     try:
-        return evaluate_bag(Path(bag), Path(outdir), config)
+        return evaluate_bag(Path(bag), Path(outdir), config, digest)
     except (EvaluationError, BagError) as exc:
         return {"bag": bag_name(Path(bag)), "path": str(bag), "error": str(exc)}
     except OSError as exc:
@@ -200,7 +218,7 @@ def _input_id(bag: Path) -> list:
 
 
 def _inside(p: Path, d: Path) -> bool:
-    p, d = Path(p).resolve(), Path(d).resolve()
+    """``p`` is ``d`` or below it (both resolved)."""
     return p == d or d in p.parents
 
 
@@ -247,14 +265,16 @@ def evaluate(path: str, outdir: str, config: PipelineConfig | None = None, jobs:
     out = Path(outdir)
     if out.exists() and not out.is_dir():
         raise BagError(f"{outdir}: exists and is not a directory (-o takes a directory)")
-    if Path(path).resolve() != out.resolve():
+    out_r = out.resolve()
+    # each bag's resolved path, once (a resolve is a few stat calls: it shows on 1000s of bags)
+    resolved = {b: str(Path(b).resolve()) for b in bags}
+    if Path(path).resolve() != out_r:
         # an output directory inside the input directory holds our outputs, not inputs
-        bags = [b for b in bags if not _inside(b, out)]
+        bags = [b for b in bags if not _inside(Path(resolved[b]), out_r)]
         if not bags:
             raise BagError(f"{path}: no bags found outside the output directory {outdir}")
     for b in bags:
-        target = (out / f"{bag_name(Path(b))}.mcap").resolve()
-        if target == Path(b).resolve() or out.resolve() == Path(b).resolve():
+        if Path(resolved[b]) in ((out_r / f"{bag_name(Path(b))}.mcap"), out_r):
             raise BagError(f"{outdir}: output would overwrite the input bag {b}")
     out.mkdir(parents=True, exist_ok=True)
     # a run killed part-way may have left temporary files; every one is rewritten below or
@@ -267,7 +287,7 @@ def evaluate(path: str, outdir: str, config: PipelineConfig | None = None, jobs:
     results: dict[str, dict] = {}
     todo = []
     for b in bags:
-        key = str(Path(b).resolve())
+        key = resolved[b]
         prev = done.get(key)
         if prev and prev.get("config_hash") == h and Path(prev.get("output", "")).exists() \
                 and prev.get("input_id") == _input_id(Path(b)):
@@ -300,10 +320,10 @@ def evaluate(path: str, outdir: str, config: PipelineConfig | None = None, jobs:
         if jobs > 1 and len(todo) > 1:
             with ProcessPoolExecutor(max_workers=jobs) as ex:
                 for b, res in zip(todo, ex.map(_worker, [(str(b), str(out), flat) for b in todo])):
-                    _store(str(Path(b).resolve()), res)
+                    _store(resolved[b], res)
         else:
             for b in todo:
-                _store(str(Path(b).resolve()), _worker((str(b), str(out), flat)))
+                _store(resolved[b], _worker((str(b), str(out), flat)))
     finally:
         journal.close()
     # compact the journal to one line per bag (resumed runs append to it)
@@ -311,7 +331,7 @@ def evaluate(path: str, outdir: str, config: PipelineConfig | None = None, jobs:
                                          for k, v in done.items()))
     (out / "evaluated.json").unlink(missing_ok=True)  # the resume state of older versions
 
-    ordered = [results[str(Path(b).resolve())] for b in bags]
+    ordered = [results[resolved[b]] for b in bags]
     summary = {
         "config_hash": h,
         "parameters": {k: v for k, v in flat.items()},

@@ -5,6 +5,7 @@ rosbags can decode the bags without the message packages. The project messages a
 from ``msgdefs/*.msg`` (copies of ``msg_defs/msg``, checked equal by tests/test_bags.py).
 """
 
+import functools
 from importlib import resources
 
 SEPARATOR = "=" * 80 + "\n"
@@ -19,6 +20,7 @@ STANDARD = {
 _HEADER_DEPS = SEPARATOR + "MSG: std_msgs/Header\n" + 'builtin_interfaces/Time stamp\nstring frame_id\n' + SEPARATOR + "MSG: builtin_interfaces/Time\n" + 'int32 sec\nuint32 nanosec\n'
 
 
+@functools.lru_cache(maxsize=None)  # read once: every output bag carries these schemas
 def _project(name: str) -> str:
     text = resources.files("brain_motion_node").joinpath("msgdefs", name + ".msg").read_text()
     return text if text.endswith("\n") else text + "\n"

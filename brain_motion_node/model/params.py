@@ -53,9 +53,10 @@ _REQUIRED = ("m", "I", "d_x", "d_z", "k", "c", "alpha", "beta", "g")
 _OPTIONAL = ("name", "description", "C", "gravity_n")
 
 
+@functools.lru_cache(maxsize=1)
 def bundled_params_dir() -> Path:
     """Directory of the bundled parameter YAML files (``brain_motion_node/params``)."""
-    return Path(__file__).resolve().parent.parent / "params"
+    return Path(__file__).resolve().parent.parent / "params"  # resolved once: it does not move
 
 
 @dataclass(frozen=True)
