@@ -26,8 +26,8 @@ def compiled_kernels():
     from setuptools import Extension
 
     here = Path(__file__).resolve().parent
-    src = here / package_name / "kernels.py"
-    text = src.read_text()
+    source = (here / package_name / "kernels.py").read_bytes()
+    text = source.decode("utf-8")
     begin = text.index("# BEGIN python-imports")
     end = text.index("# END python-imports")
     # the compiled build: kernels.py with its imports swapped for Cython's and libm's
@@ -38,7 +38,7 @@ def compiled_kernels():
     if not build_src.exists() or build_src.read_text() != generated:
         build_src.write_text(generated)
     (here / package_name / "_ckernels.sha256").write_text(
-        hashlib.sha256(src.read_bytes()).hexdigest() + "  kernels.py\n")
+        hashlib.sha256(source).hexdigest() + "  kernels.py\n")
     ext = Extension(
         package_name + "._ckernels",
         [os.path.relpath(build_src, here)],

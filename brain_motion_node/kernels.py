@@ -2,14 +2,16 @@
 
 One source, two builds: run as Python this is the reference; ``scripts/setup.sh``
 (through ``setup.py``) also compiles this same file with Cython (pure-Python mode,
-the annotations below are C types there) into ``brain_motion_node._ckernels``.
-:mod:`brain_motion_node.kernels_impl` picks the compiled build when it exists and was
-made from this exact file, else this module. The node and ``evaluate`` import the
-same choice, so they stay identical sample for sample in any installation.
+the annotations below are C types there) into ``brain_motion_node._ckernels``. At
+import, the end of this module rebinds its functions to the compiled build when that
+exists and was made from this exact file (else the Python build stays). The node and
+``evaluate`` import the same choice, so they stay identical sample for sample in any
+installation.
 
 The compiled build gives the same numbers as this module bit for bit (tested):
 every expression keeps Python's evaluation order; doubles are IEEE binary64 in
-both; ``sin``, ``cos`` and ``sqrt`` are the same libm calls CPython's ``math`` makes;
+both; ``sin``, ``cos``, ``exp`` and ``sqrt`` are the same libm calls CPython's
+``math`` makes;
 the C compiler is told not to fuse multiply-adds (``-ffp-contract=off``); division
 keeps Python's check for zero (Cython's default ``cdivision=False``). Where they can
 differ is on non-finite intermediates: ``math.sin(inf)`` raises in Python, C gives
@@ -25,7 +27,8 @@ Functions (units of the callers: rad, rad/s, rad/s^2, m/s^2, s):
   (:class:`~brain_motion_node.estimation.SkullKinematicsFilter`).
 - :func:`sdof_foh_coefficients`, :func:`damage_foh_coefficients`: the exact
   first-order-hold step of a damped mode for a new dt, and
-  :func:`damage_modal_step`: one step of the three DAMAGE modes
+  :func:`damage_modal_input`, :func:`damage_modal_step`: the modal input and one
+  step of the three DAMAGE modes
   (:class:`~brain_motion_node.risk.OnlineDamage`).
 - :func:`hic_best_start`: the best window start for one window end over a ring buffer
   (:class:`~brain_motion_node.risk.OnlineHic15`).
@@ -56,7 +59,8 @@ from math import cos, exp, sin, sqrt
 # END python-imports
 
 __all__ = ["brain_rk4_foh", "kalman_shared_update", "kalman_axis_step", "sdof_foh_coefficients",
-           "damage_foh_coefficients", "damage_modal_step", "hic_best_start"]
+           "damage_foh_coefficients", "damage_modal_input", "damage_modal_step",
+           "hic_best_start"]
 
 
 @cython.cfunc
@@ -189,6 +193,16 @@ def _clamp_covariance(p00: cython.double, p01: cython.double, p11: cython.double
 
 @cython.cfunc
 @cython.inline
+def _predict_covariance(dt: cython.double, q00: cython.double, q01: cython.double,
+                        q11: cython.double, p00: cython.double, p01: cython.double,
+                        p11: cython.double
+                        ) -> tuple[cython.double, cython.double, cython.double]:
+    """P = F P F' + Q(dt) for F = [[1, dt], [0, 1]]."""
+    return (p00 + 2.0 * dt * p01 + dt * dt * p11 + q00, p01 + dt * p11 + q01, p11 + q11)
+
+
+@cython.cfunc
+@cython.inline
 def _kalman_covariance(dt: cython.double, q00: cython.double, q01: cython.double,
                        q11: cython.double, r: cython.double, p00: cython.double,
                        p01: cython.double, p11: cython.double, floor: cython.double,
@@ -198,7 +212,6 @@ def _kalman_covariance(dt: cython.double, q00: cython.double, q01: cython.double
     """Predict P over dt, the gain for a measurement of omega with variance r, the
     Joseph-form update (I-KH) P (I-KH)' + K r K', then :func:`_clamp_covariance`.
     Returns ``(k0, k1, p00, p01, p11)``."""
-    dt2: cython.double = dt * dt
     s: cython.double
     k0: cython.double
     k1: cython.double
@@ -206,9 +219,7 @@ def _kalman_covariance(dt: cython.double, q00: cython.double, q01: cython.double
     n00: cython.double
     n01: cython.double
     n11: cython.double
-    p00 = p00 + 2.0 * dt * p01 + dt2 * p11 + q00
-    p01 = p01 + dt * p11 + q01
-    p11 = p11 + q11
+    p00, p01, p11 = _predict_covariance(dt, q00, q01, q11, p00, p01, p11)
     s = p00 + r
     k0 = p00 / s
     k1 = p01 / s
@@ -292,9 +303,7 @@ def kalman_axis_step(dt: cython.double, q00: cython.double, q01: cython.double,
         a = a + k1 * y
     else:
         w = w + dt * a
-        p00 = p00 + 2.0 * dt * p01 + dt * dt * p11 + q00
-        p01 = p01 + dt * p11 + q01
-        p11 = p11 + q11
+        p00, p01, p11 = _predict_covariance(dt, q00, q01, q11, p00, p01, p11)
         p00, p01, p11 = _clamp_covariance(p00, p01, p11, floor, ceil)
     return w, a, p00, p01, p11, y
 
@@ -354,6 +363,32 @@ def damage_foh_coefficients(w1: cython.double, z1: cython.double, w2: cython.dou
             + sdof_foh_coefficients(w3, z3, h_s))
 
 
+@cython.cfunc
+@cython.inline
+def _modal_input(V: tuple, alpha_x: cython.double, alpha_y: cython.double,
+                 alpha_z: cython.double) -> tuple[cython.double, cython.double, cython.double]:
+    """V' alpha: the DAMAGE modal input of an angular acceleration (V row by row)."""
+    v00: cython.double
+    v01: cython.double
+    v02: cython.double
+    v10: cython.double
+    v11: cython.double
+    v12: cython.double
+    v20: cython.double
+    v21: cython.double
+    v22: cython.double
+    v00, v01, v02, v10, v11, v12, v20, v21, v22 = V
+    return (v00 * alpha_x + v10 * alpha_y + v20 * alpha_z,
+            v01 * alpha_x + v11 * alpha_y + v21 * alpha_z,
+            v02 * alpha_x + v12 * alpha_y + v22 * alpha_z)
+
+
+def damage_modal_input(V: tuple, alpha_x: cython.double, alpha_y: cython.double,
+                       alpha_z: cython.double) -> tuple:
+    """The modal input ``V' alpha`` [m/s^2] of :func:`damage_modal_step` (its first sample)."""
+    return _modal_input(V, alpha_x, alpha_y, alpha_z)
+
+
 def damage_modal_step(coef: tuple, q: tuple, u0: tuple, V: tuple, alpha_x: cython.double,
                       alpha_y: cython.double, alpha_z: cython.double) -> tuple:
     """One first-order-hold step of the three decoupled DAMAGE modes.
@@ -365,15 +400,6 @@ def damage_modal_step(coef: tuple, q: tuple, u0: tuple, V: tuple, alpha_x: cytho
     acceleration at this sample [rad/s^2, used as m/s^2]. Returns
     ``(q_new, u_new, |q_new|^2)`` with ``u_new = V' alpha`` the modal input.
     """
-    v00: cython.double
-    v01: cython.double
-    v02: cython.double
-    v10: cython.double
-    v11: cython.double
-    v12: cython.double
-    v20: cython.double
-    v21: cython.double
-    v22: cython.double
     m1: cython.double
     m2: cython.double
     m3: cython.double
@@ -416,10 +442,7 @@ def damage_modal_step(coef: tuple, q: tuple, u0: tuple, V: tuple, alpha_x: cytho
     (a11, a12, a21, a22, a0a, a0b, a1a, a1b,
      b11, b12, b21, b22, b0a, b0b, b1a, b1b,
      c11, c12, c21, c22, c0a, c0b, c1a, c1b) = coef
-    v00, v01, v02, v10, v11, v12, v20, v21, v22 = V
-    m1 = v00 * alpha_x + v10 * alpha_y + v20 * alpha_z
-    m2 = v01 * alpha_x + v11 * alpha_y + v21 * alpha_z
-    m3 = v02 * alpha_x + v12 * alpha_y + v22 * alpha_z
+    m1, m2, m3 = _modal_input(V, alpha_x, alpha_y, alpha_z)
     q1, r1, q2, r2, q3, r3 = q
     u1, u2, u3 = u0
     n1 = a11 * q1 + a12 * r1 + a0a * u1 + a1a * m1

@@ -286,11 +286,7 @@ class OnlineDamage:
         is at rest with that input at that instant); ``dt_s`` is then ignored.
         """
         if not self._started:
-            v00, v01, v02, v10, v11, v12, v20, v21, v22 = self._Vflat
-            # modal input V' u
-            self._u0 = (v00 * alpha_x + v10 * alpha_y + v20 * alpha_z,
-                        v01 * alpha_x + v11 * alpha_y + v21 * alpha_z,
-                        v02 * alpha_x + v12 * alpha_y + v22 * alpha_z)
+            self._u0 = kernels.damage_modal_input(self._Vflat, alpha_x, alpha_y, alpha_z)
             self._started = True
             return
         coef = self._last_c if dt_s == self._last_dt else self._coeffs(dt_s)

@@ -87,6 +87,9 @@ def test_damage_kernels_are_bit_identical(modes, h, q, u0, alpha):
     V = tuple(np.linalg.qr(np.arange(1.0, 10.0).reshape(3, 3) + np.eye(3))[0].ravel())
     assert bits(kernels.damage_modal_step(c, q, u0, V, *alpha)) == \
         bits(kernels.PURE["damage_modal_step"](c, q, u0, V, *alpha))
+    assert bits(kernels.damage_modal_input(V, *alpha)) == \
+        bits(kernels.PURE["damage_modal_input"](V, *alpha)) == \
+        bits(kernels.damage_modal_step(c, q, u0, V, *alpha)[1])
 
 
 @needs_compiled
