@@ -29,11 +29,12 @@ def _plt():
     return plt
 
 
-def _save(fig, png: Path) -> None:
+def save_png(fig, png: Path, dpi: int = 90) -> None:
     """Atomic: an interrupted run never leaves a half-written PNG under its final name."""
+    png = Path(png)
     png.parent.mkdir(parents=True, exist_ok=True)
     tmp = png.with_name(png.stem + ".partial.png")
-    fig.savefig(tmp, dpi=90)
+    fig.savefig(tmp, dpi=dpi)
     os.replace(tmp, png)
 
 
@@ -113,7 +114,7 @@ def plot_impact(out: dict, impact_id: int, png: Path, theta_threshold: float, t_
     ax[2].set_ylabel("risk / flag")
     ax[2].set_xlabel("time [ms] from " + f"{tref:.3f} s")
     fig.tight_layout()
-    _save(fig, png)
+    save_png(fig, png)
     plt.close(fig)
 
 
@@ -136,7 +137,7 @@ def plot_distributions(impacts: list[dict], png: Path, theta_threshold: float) -
     ax[3].bar(["not at risk", "at risk"], [n - k, k], color=["C7", "C3"])
     ax[3].set_title(f"flag rate {k}/{n}")
     fig.tight_layout()
-    _save(fig, png)
+    save_png(fig, png)
     plt.close(fig)
 
 

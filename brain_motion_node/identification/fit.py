@@ -170,6 +170,8 @@ def _plot_transmissibility(freq, path):
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+
+    from ..report import save_png
     f = np.array(freq["f_hz"])
     m = (f > 0) & (f <= 120)
     fig, ax = plt.subplots(2, 1, figsize=(7, 5), sharex=True)
@@ -185,7 +187,7 @@ def _plot_transmissibility(freq, path):
     ax[1].set_xlabel("frequency [Hz]")
     fig.suptitle("transmissibility of the brain-skull system (all impacts)")
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    save_png(fig, path, dpi=110)
     plt.close(fig)
 
 

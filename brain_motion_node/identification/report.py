@@ -40,6 +40,14 @@ def figures(run, outdir, prefix: str = "") -> list[str]:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    from ..report import save_png
+
+    def _save(fig, png):
+        fig.tight_layout()
+        save_png(fig, png, dpi=110)
+        plt.close(fig)
+        return str(png)
+
     out = Path(outdir)
     out.mkdir(parents=True, exist_ok=True)
     test = run.test
@@ -77,11 +85,7 @@ def figures(run, outdir, prefix: str = "") -> list[str]:
     axes[-1, 0].set_xlabel("time in impact [ms]")
     axes[0, 0].legend(fontsize=8)
     fig.suptitle(f"{run.layer} layer: test residual (prediction - measurement)")
-    fig.tight_layout()
-    p = out / f"{prefix}residual_time.png"
-    fig.savefig(p, dpi=110)
-    plt.close(fig)
-    paths.append(str(p))
+    paths.append(_save(fig, out / f"{prefix}residual_time.png"))
 
     # 2. residual spectrum
     fig, ax = plt.subplots(figsize=(7, 3.6))
@@ -93,11 +97,7 @@ def figures(run, outdir, prefix: str = "") -> list[str]:
     ax.set_title(f"test residual spectrum (Welch, mean over impacts); baseline peak "
                  f"{res['residual']['spectrum_peak_hz']:.0f} Hz")
     ax.legend(fontsize=8)
-    fig.tight_layout()
-    p = out / f"{prefix}residual_spectrum.png"
-    fig.savefig(p, dpi=110)
-    plt.close(fig)
-    paths.append(str(p))
+    paths.append(_save(fig, out / f"{prefix}residual_spectrum.png"))
 
     # 3. overlays
     fig, axes = plt.subplots(len(picks), 1, figsize=(8, 2.4 * len(picks)), squeeze=False)
@@ -120,11 +120,7 @@ def figures(run, outdir, prefix: str = "") -> list[str]:
     axes[-1, 0].set_xlabel("time in impact [ms]")
     axes[0, 0].legend(fontsize=8)
     fig.suptitle(f"{run.layer} layer: before / after on test impacts (largest baseline error)")
-    fig.tight_layout()
-    p = out / f"{prefix}overlay.png"
-    fig.savefig(p, dpi=110)
-    plt.close(fig)
-    paths.append(str(p))
+    paths.append(_save(fig, out / f"{prefix}overlay.png"))
 
     # 4. error bars per impact
     mb = test.metrics(base_p)["per_impact"]
@@ -140,11 +136,7 @@ def figures(run, outdir, prefix: str = "") -> list[str]:
     ax.set_ylabel("test nrmse per impact [%]")
     ax.set_title(f"{run.layer} layer: error per test impact")
     ax.legend(fontsize=8)
-    fig.tight_layout()
-    p = out / f"{prefix}error_bars.png"
-    fig.savefig(p, dpi=110)
-    plt.close(fig)
-    paths.append(str(p))
+    paths.append(_save(fig, out / f"{prefix}error_bars.png"))
     return paths
 
 

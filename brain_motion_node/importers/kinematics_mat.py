@@ -36,7 +36,7 @@ from pathlib import Path
 import numpy as np
 
 from .to_bag import (DEFAULT_TIME_OFFSET_S, G0_M_S2, J211_TO_HEAD, ImporterError, ImuSeries,
-                     write_series_bag)
+                     write_series_bags)
 
 __all__ = ["read_kinematics_mat", "import_kinematics_mat", "AXES_CHOICES"]
 
@@ -139,8 +139,4 @@ def import_kinematics_mat(path, outdir, axes: str = "sae_j211", prefix: str | No
                           time_offset_s: float = DEFAULT_TIME_OFFSET_S) -> list[Path]:
     """Write one bag per impact into ``outdir``; returns the bag paths."""
     series = read_kinematics_mat(path, axes, prefix, reference)
-    outdir = Path(outdir)
-    if outdir.exists() and not outdir.is_dir():
-        raise ImporterError(outdir, "output must be a directory")
-    return [write_series_bag(outdir / f"{s.name}.mcap", s, time_offset_s, source_path=path)
-            for s in series]
+    return write_series_bags(outdir, series, time_offset_s, source_path=path)

@@ -32,7 +32,7 @@ from pathlib import Path
 import numpy as np
 
 from .to_bag import (DEFAULT_TIME_OFFSET_S, G0_M_S2, J211_TO_HEAD, ImporterError, ImuSeries,
-                     write_series_bag)
+                     write_series_bags)
 
 __all__ = ["MOUTHGUARD_RATE_HZ", "read_mouthguard_pairs", "import_mouthguard_pairs"]
 
@@ -138,8 +138,4 @@ def import_mouthguard_pairs(path, outdir, rate_hz: float = MOUTHGUARD_RATE_HZ,
                             reference_as_imu: bool = False, prefix: str = "impact") -> list[Path]:
     """Write one bag per impact into ``outdir``; returns the bag paths in impact order."""
     series = read_mouthguard_pairs(path, rate_hz, reference_as_imu, prefix)
-    outdir = Path(outdir)
-    if outdir.exists() and not outdir.is_dir():
-        raise ImporterError(outdir, "output must be a directory")
-    return [write_series_bag(outdir / f"{s.name}.mcap", s, time_offset_s, source_path=path)
-            for s in series]
+    return write_series_bags(outdir, series, time_offset_s, source_path=path)

@@ -146,6 +146,17 @@ def _add_metadata(w: BagWriter, name: str, data: dict) -> None:
         w._w.add_metadata(name=name, data=data)
 
 
+def write_series_bags(outdir, series, time_offset_s: float = DEFAULT_TIME_OFFSET_S,
+                      source_path=None) -> list[Path]:
+    """One bag per series, ``outdir/<series.name>.mcap`` (see :func:`write_series_bag`);
+    returns the paths in the order of ``series``. ``outdir`` must be a directory."""
+    outdir = Path(outdir)
+    if outdir.exists() and not outdir.is_dir():
+        raise ImporterError(outdir, "output must be a directory")
+    return [write_series_bag(outdir / f"{s.name}.mcap", s, time_offset_s, source_path=source_path)
+            for s in series]
+
+
 def write_series_bag(path, series: ImuSeries, time_offset_s: float = DEFAULT_TIME_OFFSET_S,
                      source_path=None) -> Path:
     """Write ``series`` as a contract bag at ``path`` (atomic); returns the path.
