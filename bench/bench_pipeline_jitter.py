@@ -41,7 +41,7 @@ def run(jitter_ns: int, seconds: float, rate: float = 4000.0) -> tuple[float, fl
         states, _r = p.process(s.stamp_ns, s.frame_id, s.angular_velocity, s.linear_acceleration,
                                s.angular_velocity_covariance, s.linear_acceleration_covariance)
         for x in states:
-            cdr.encode_brain_state(x.stamp_ns, "head", *x[1:], p.model_name)
+            cdr.encode_brain_state(x.stamp_ns, "head", *x[1:9], p.model_name, *x[9:])
         worst = max(worst, time.perf_counter() - a)
     return (time.perf_counter() - t0) / len(raw) * 1e6, worst * 1e3
 

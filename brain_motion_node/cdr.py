@@ -190,23 +190,27 @@ def decode_vector3_stamped(data: bytes | memoryview) -> tuple[int, str, tuple]:
 
 
 _BRAIN_STATE_BODY = struct.Struct("<7dI")
+_BRAIN_STATE_PLANES = struct.Struct("<6d")
 
 
-def encode_brain_state(
-    stamp_ns: int,
-    frame_id: str,
-    theta: float,
-    theta_rate: float,
-    theta_variance: float,
-    skull_angular_velocity: float,
-    skull_angular_acceleration: float,
-    skull_specific_force_x: float,
-    skull_specific_force_z: float,
-    impact_id: int,
-    model: str,
-) -> bytes:
-    """Encode a ``brain_motion_msgs/msg/BrainState`` (field order of BrainState.msg)."""
-    buf = _header(stamp_ns, frame_id)
+def write_brain_state(buf: bytearray, stamp_ns: int, frame_id: str, theta: float,
+                      theta_rate: float, theta_variance: float, skull_angular_velocity: float,
+                      skull_angular_acceleration: float, skull_specific_force_x: float,
+                      skull_specific_force_z: float, impact_id: int, model: str,
+                      theta_coronal: float = 0.0, theta_axial: float = 0.0,
+                      theta_rate_coronal: float = 0.0, theta_rate_axial: float = 0.0,
+                      theta_variance_coronal: float = 0.0,
+                      theta_variance_axial: float = 0.0) -> None:
+    """Append one ``BrainState`` to a CDR stream ``buf`` (which starts with the 4-byte
+    encapsulation header; alignment is relative to its end), field order of
+    BrainState.msg. The single-message encoder and a message holding a sequence of
+    BrainState (a batch) both use it."""
+    _pad_to(buf, 4)
+    sec, nsec = divmod(int(stamp_ns), 1_000_000_000)
+    fid = frame_id.encode("utf-8") + b"\x00"
+    buf += _STAMP.pack(sec, nsec)
+    buf += _U32.pack(len(fid))
+    buf += fid
     _pad_to(buf, 8)
     buf += _BRAIN_STATE_BODY.pack(
         theta, theta_rate, theta_variance, skull_angular_velocity,
@@ -214,15 +218,31 @@ def encode_brain_state(
         impact_id,
     )
     _string(buf, model)
+    _pad_to(buf, 8)
+    buf += _BRAIN_STATE_PLANES.pack(theta_coronal, theta_axial, theta_rate_coronal,
+                                    theta_rate_axial, theta_variance_coronal,
+                                    theta_variance_axial)
+
+
+def encode_brain_state(stamp_ns: int, frame_id: str, *fields, **planes) -> bytes:
+    """Encode a ``brain_motion_msgs/msg/BrainState`` (field order of BrainState.msg):
+    ``encode_brain_state(stamp_ns, frame_id, theta, theta_rate, theta_variance,
+    skull_angular_velocity, skull_angular_acceleration, skull_specific_force_x,
+    skull_specific_force_z, impact_id, model, theta_coronal=0, theta_axial=0,
+    theta_rate_coronal=0, theta_rate_axial=0, theta_variance_coronal=0,
+    theta_variance_axial=0)`` (see :func:`write_brain_state`)."""
+    buf = bytearray(CDR_LE_HEADER)
+    write_brain_state(buf, stamp_ns, frame_id, *fields, **planes)
     return bytes(buf)
 
 
-def encode_brain_states(stamp_ns, values, impact_id, frame_id: str, model: str):
+def encode_brain_states(stamp_ns, values, impact_id, frame_id: str, model: str, planes=None):
     """Encode many ``BrainState`` at once (numpy): row i has exactly the bytes of
-    ``encode_brain_state(stamp_ns[i], frame_id, *values[i], impact_id[i], model)``.
+    ``encode_brain_state(stamp_ns[i], frame_id, *values[i], impact_id[i], model, *planes[i])``.
 
     stamp_ns: int64 array (N,); values: float64 array (N, 7) in the field order of
-    BrainState.msg (theta ... skull_specific_force_z); impact_id: integer array (N,).
+    BrainState.msg (theta ... skull_specific_force_z); impact_id: integer array (N,);
+    planes: float64 array (N, 6) (theta_coronal ... theta_variance_axial) or None (zeros).
     Returns a uint8 array (N, message length). Raises CdrError (as ``struct`` would make
     the single-message encoder fail) for a stamp or an impact id out of its field's range.
     """
@@ -236,13 +256,15 @@ def encode_brain_states(stamp_ns, values, impact_id, frame_id: str, model: str):
     length = len(template)
     fid = len(frame_id.encode("utf-8")) + 1
     off = 4 + _align(12 + fid, 8)
+    mlen = len(model.encode("utf-8")) + 1
+    poff = 4 + _align(_align(off + 60 - 4, 4) + 4 + mlen, 8)
     sec, nsec = np.divmod(stamp_ns, 1_000_000_000)  # floor division, as divmod()
     if k and (sec.min() < -2**31 or sec.max() >= 2**31 or impact_id.min() < 0
               or impact_id.max() >= 2**32):
         raise CdrError("BrainState stamp or impact_id out of range")
-    dt = np.dtype({"names": ["sec", "nsec", "v", "impact"],
-                   "formats": ["<i4", "<u4", ("<f8", (7,)), "<u4"],
-                   "offsets": [4, 8, off, off + 56], "itemsize": length})
+    dt = np.dtype({"names": ["sec", "nsec", "v", "impact", "planes"],
+                   "formats": ["<i4", "<u4", ("<f8", (7,)), "<u4", ("<f8", (6,))],
+                   "offsets": [4, 8, off, off + 56, poff], "itemsize": length})
     out = np.empty((k, length), np.uint8)
     out[:] = template
     rec = out.reshape(-1).view(dt)
@@ -250,6 +272,8 @@ def encode_brain_states(stamp_ns, values, impact_id, frame_id: str, model: str):
     rec["nsec"] = nsec
     rec["v"] = values
     rec["impact"] = impact_id
+    if planes is not None:
+        rec["planes"] = np.asarray(planes, dtype=np.float64)
     return out
 
 
@@ -258,35 +282,58 @@ BRAIN_STATE_FIELDS = (
     "skull_angular_acceleration", "skull_specific_force_x", "skull_specific_force_z",
     "impact_id",
 )
+BRAIN_STATE_PLANE_FIELDS = (
+    "theta_coronal", "theta_axial", "theta_rate_coronal", "theta_rate_axial",
+    "theta_variance_coronal", "theta_variance_axial",
+)
 
 
-def decode_brain_state(data: bytes | memoryview) -> dict:
-    """Decode a ``brain_motion_msgs/msg/BrainState`` into a dict of its fields."""
+def read_brain_state(data, off: int = 4) -> tuple[dict, int]:
+    """Decode one ``BrainState`` starting at byte ``off`` of a CDR stream (alignment
+    relative to byte 4, the end of the encapsulation header). Returns ``(fields, end)``,
+    ``end`` the offset after it (for a sequence of them). Raises CdrError."""
     try:
-        sec, nsec = _STAMP.unpack_from(data, 4)
-        (n,) = _U32.unpack_from(data, 12)
-        off = 4 + _align(12 + n, 8)
+        off = 4 + _align(off - 4, 4)
+        sec, nsec = _STAMP.unpack_from(data, off)
+        (n,) = _U32.unpack_from(data, off + 8)
+        if n < 1 or off + 12 + n > len(data):
+            raise CdrError("bad frame_id length %d" % n)
+        frame_id = bytes(data[off + 12: off + 12 + n - 1]).decode("utf-8", "replace")
+        off = 4 + _align(off + 12 + n - 4, 8)
         vals = _BRAIN_STATE_BODY.unpack_from(data, off)
         off += _BRAIN_STATE_BODY.size
         off = 4 + _align(off - 4, 4)
         (m,) = _U32.unpack_from(data, off)
-        model = bytes(data[off + 4 : off + 4 + m - 1]).decode("utf-8", "replace")
+        if m < 1 or off + 4 + m > len(data):
+            raise CdrError("bad model length %d" % m)
+        model = bytes(data[off + 4: off + 4 + m - 1]).decode("utf-8", "replace")
+        off = 4 + _align(off + 4 + m - 4, 8)
+        planes = _BRAIN_STATE_PLANES.unpack_from(data, off)
+        off += _BRAIN_STATE_PLANES.size
     except struct.error as exc:
         raise CdrError("truncated BrainState message (%s)" % exc) from None
     out = dict(zip(BRAIN_STATE_FIELDS, vals))
+    out.update(zip(BRAIN_STATE_PLANE_FIELDS, planes))
     out["stamp_ns"] = sec * 1_000_000_000 + nsec
-    out["frame_id"] = bytes(data[16 : 16 + n - 1]).decode("utf-8", "replace")
+    out["frame_id"] = frame_id
     out["model"] = model
-    return out
+    return out, off
+
+
+def decode_brain_state(data: bytes | memoryview) -> dict:
+    """Decode a ``brain_motion_msgs/msg/BrainState`` into a dict of its fields."""
+    return read_brain_state(data, 4)[0]
 
 
 _RISK_DOUBLES = struct.Struct("<8d")
 _RISK_TAIL = struct.Struct("<I??")
+_RISK_PLANES = struct.Struct("<3d")
 
 INJURY_RISK_FIELDS = (
     "at_risk", "risk", "peak_theta", "bric", "damage", "hic15", "peak_angular_velocity",
     "peak_angular_acceleration", "peak_linear_acceleration", "impact_id",
     "impact_complete", "impact_incomplete",
+    "peak_theta_coronal", "peak_theta_axial", "peak_theta_combined", "dominant_plane",
 )
 
 
@@ -305,6 +352,10 @@ def encode_injury_risk(
     impact_id: int,
     impact_complete: bool,
     impact_incomplete: bool,
+    peak_theta_coronal: float = 0.0,
+    peak_theta_axial: float = 0.0,
+    peak_theta_combined: float = 0.0,
+    dominant_plane: str = "",
 ) -> bytes:
     """Encode a ``brain_motion_msgs/msg/InjuryRisk`` (field order of InjuryRisk.msg)."""
     buf = _header(stamp_ns, frame_id)
@@ -315,6 +366,9 @@ def encode_injury_risk(
         peak_angular_acceleration, peak_linear_acceleration,
     )
     buf += _RISK_TAIL.pack(impact_id, bool(impact_complete), bool(impact_incomplete))
+    _pad_to(buf, 8)
+    buf += _RISK_PLANES.pack(peak_theta_coronal, peak_theta_axial, peak_theta_combined)
+    _string(buf, dominant_plane)
     return bytes(buf)
 
 
@@ -327,10 +381,18 @@ def decode_injury_risk(data: bytes | memoryview) -> dict:
         at_risk = bool(data[off])
         off = 4 + _align(off + 1 - 4, 8)
         d = _RISK_DOUBLES.unpack_from(data, off)
-        tail = _RISK_TAIL.unpack_from(data, off + _RISK_DOUBLES.size)
+        off += _RISK_DOUBLES.size
+        tail = _RISK_TAIL.unpack_from(data, off)
+        off = 4 + _align(off + _RISK_TAIL.size - 4, 8)
+        planes = _RISK_PLANES.unpack_from(data, off)
+        off += _RISK_PLANES.size
+        (m,) = _U32.unpack_from(data, off)
+        if m < 1 or off + 4 + m > len(data):
+            raise CdrError("bad dominant_plane length %d" % m)
+        plane = bytes(data[off + 4: off + 4 + m - 1]).decode("utf-8", "replace")
     except (struct.error, IndexError) as exc:
         raise CdrError("truncated InjuryRisk message (%s)" % exc) from None
-    out = dict(zip(INJURY_RISK_FIELDS, (at_risk, *d, *tail)))
+    out = dict(zip(INJURY_RISK_FIELDS, (at_risk, *d, *tail, *planes, plane)))
     out["stamp_ns"] = sec * 1_000_000_000 + nsec
     out["frame_id"] = bytes(data[16 : 16 + n - 1]).decode("utf-8", "replace")
     return out

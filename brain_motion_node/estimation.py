@@ -45,6 +45,7 @@ from typing import NamedTuple, Optional, Sequence
 import numpy as np
 from filterpy.common import Q_continuous_white_noise
 
+from .saturation import ClipTracker
 from .kernels import kalman_axis_step as _kalman_axis
 from .kernels import kalman_shared_update as _kalman_shared
 
@@ -60,7 +61,8 @@ __all__ = [
 
 #: Reasons counted by :class:`SkullKinematicsEstimator` (``counters`` keys).
 COUNTER_REASONS = (
-    "saturated_gyro",  # samples with >= 1 gyro channel at or beyond the saturation threshold
+    "saturated_gyro",  # samples with >= 1 gyro channel at its declared full scale (clipped)
+    "above_full_scale",  # samples with >= 1 gyro channel beyond the declared full scale (data)
     "saturated_accel",  # samples with >= 1 accelerometer channel at or beyond it
     "nonfinite_gyro",  # samples with >= 1 NaN/inf gyro channel (treated as missing)
     "nonfinite_accel",  # samples with >= 1 NaN/inf accel channel (last valid value held)
@@ -95,7 +97,18 @@ class EstimatorConfig:
     initial_alpha_std_rad_s2 : float
         Prior standard deviation of angular acceleration at (re)start, rad/s^2.
     gyro_full_scale_rad_s : float
-        Gyro full scale, rad/s (default 2000 deg/s).
+        Declared gyro full scale, rad/s; 0 (the default) = not declared: no gyro value is
+        treated as clipped. With a full scale, a channel with saturation_fraction * full
+        scale <= |value| <= (1 + gyro_full_scale_tolerance) * full scale is at full scale
+        (clipped: used as a measurement, and the clipped lobe is reconstructed from its
+        flanks for the impact's peaks, ``saturation.py``); a larger |value| cannot come
+        from a sensor of that range: counted as ``above_full_scale`` and used as data.
+        Why not declared by default: impact gyros of 2000, 4000 and more deg/s are all in
+        use, and any default below the real range would treat real readings as clipped
+        (docs/estimation.md, "Saturation").
+    gyro_full_scale_tolerance : float
+        Fraction above the declared full scale still read as "at full scale" (the largest
+        code of a sensor converts to its full scale within its sensitivity tolerance).
     accel_full_scale_m_s2 : float
         Accelerometer full scale, m/s^2 (default 200 g).
     saturation_fraction : float
@@ -124,7 +137,8 @@ class EstimatorConfig:
     jerk_psd_rad2_s5: float = 3.16e7
     smoother_jerk_psd_rad2_s5: float = 1.0e8
     initial_alpha_std_rad_s2: float = 1000.0
-    gyro_full_scale_rad_s: float = math.radians(2000.0)
+    gyro_full_scale_rad_s: float = 0.0
+    gyro_full_scale_tolerance: float = 0.01
     accel_full_scale_m_s2: float = 200.0 * 9.80665
     saturation_fraction: float = 0.98
     sensor_to_head_rotation: Sequence[Sequence[float]] = field(default_factory=_identity3)
@@ -143,7 +157,6 @@ class EstimatorConfig:
             "jerk_psd_rad2_s5",
             "smoother_jerk_psd_rad2_s5",
             "initial_alpha_std_rad_s2",
-            "gyro_full_scale_rad_s",
             "accel_full_scale_m_s2",
             "saturation_fraction",
             "baseline_duration_s",
@@ -158,6 +171,11 @@ class EstimatorConfig:
                 raise ValueError(f"EstimatorConfig.{name} must be positive and finite, got {value}")
         if self.saturation_fraction > 1.0:
             raise ValueError("EstimatorConfig.saturation_fraction must be <= 1")
+        for name in ("gyro_full_scale_rad_s", "gyro_full_scale_tolerance"):
+            value = float(getattr(self, name))
+            if not (value >= 0.0 and math.isfinite(value)):
+                raise ValueError(f"EstimatorConfig.{name} must be >= 0 and finite "
+                                 f"(0 = not declared), got {value}")
         if int(self.dt_cache_size) < 1:
             raise ValueError("EstimatorConfig.dt_cache_size must be >= 1")
         rot = np.asarray(self.sensor_to_head_rotation, dtype=float)
@@ -456,7 +474,12 @@ class SkullKinematicsEstimator:
         self._r_zero = all(v == 0.0 for v in self._r)
         # sensor axes = head axes: the rotations below are skipped (1 x + 0 y + 0 z = x)
         self._rot_identity = self._rot == _identity3()
-        self._gyro_sat = c.saturation_fraction * c.gyro_full_scale_rad_s
+        fs = float(c.gyro_full_scale_rad_s)
+        # 0 = not declared: no finite value is at full scale (NaN still fails the test)
+        self._gyro_sat = c.saturation_fraction * fs if fs > 0.0 else math.inf
+        self._gyro_above = (1.0 + c.gyro_full_scale_tolerance) * fs if fs > 0.0 else math.inf
+        self.clips = ClipTracker() if fs > 0.0 else None
+        """Clipped spans and their reconstruction (None without a declared full scale)."""
         self._accel_sat = c.saturation_fraction * c.accel_full_scale_m_s2
         self.counters = {k: 0 for k in COUNTER_REASONS}
         self.reset()
@@ -471,6 +494,10 @@ class SkullKinematicsEstimator:
         self._baseline = (0.0, 0.0, 0.0)
         self._gyro_bias = (0.0, 0.0, 0.0)
         self._restart_baseline()
+        self._t = 0.0  # time since the reset (s), for the clip tracker
+        if self.clips is not None:
+            self.clips.finish()   # a clip open at a reset ends here (bounds only)
+            self.clips.reset()
         if clear_counters:
             self.counters = {k: 0 for k in COUNTER_REASONS}
 
@@ -555,30 +582,49 @@ class SkullKinematicsEstimator:
         if type(g0) is not float or type(g1) is not float or type(g2) is not float:
             g0, g1, g2 = float(g0), float(g1), float(g2)
         missing = None
+        clipped = None
         if not (-gsat < g0 < gsat and -gsat < g1 < gsat and -gsat < g2 < gsat):
-            # a non-finite or saturated channel (NaN fails every comparison)
+            # a non-finite, clipped or beyond-full-scale channel (NaN fails every comparison)
             g = [g0, g1, g2]
             bad = [False, False, False]
+            clip = [False, False, False]
             nonfinite = False
             saturated = False
+            above = False
+            gab = self._gyro_above
             for i in range(3):
                 v = g[i]
                 if not math.isfinite(v):
                     nonfinite = True
                     bad[i] = True
                     g[i] = 0.0
-                elif v >= gsat or v <= -gsat:
+                elif -gsat < v < gsat:
+                    pass
+                elif -gab <= v <= gab:
+                    # at full scale: the reading is a measurement (the truth is at least
+                    # that), never extrapolated; the lobe is reconstructed by the tracker
                     saturated = True
-                    bad[i] = True
-                    g[i] = 0.0
+                    clip[i] = True
+                else:
+                    above = True  # cannot come from a sensor of that range: data
             if nonfinite:
                 counters["nonfinite_gyro"] += 1
+                deps = self._deps
+                missing = tuple(any(bad[i] for i in deps[j]) for j in range(3))
             if saturated:
                 counters["saturated_gyro"] += 1
-            deps = self._deps
-            missing = tuple(any(bad[i] for i in deps[j]) for j in range(3))
+                clipped = (clip[0], clip[1], clip[2])
+            if above:
+                counters["above_full_scale"] += 1
             g0, g1, g2 = g
         self._missing = missing
+        clips = self.clips
+        if clips is not None:
+            self._t += dt_s if dt_s > 0.0 else 0.0
+            if clipped is not None or clips.active:
+                clips.push(self._t, g0, g1, g2, clipped)
+            else:
+                clips._hist.append((self._t, g0, g1, g2))  # push()'s fast path, inlined
 
         gb = self._gyro_bias
         identity = self._rot_identity

@@ -81,13 +81,16 @@ def write_evaluation(path, frame_id: str, model: str, states, state_log_ns, risk
 
     # -- the message records, in output order ------------------------------------------
     if n_s:
-        # columns without a Python object per state (fields 1..7 are floats; the int
-        # fields are taken exactly, apart)
-        flat = np.fromiter(chain.from_iterable(states), dtype=np.float64, count=9 * n_s)
+        # columns without a Python object per state (fields 1..7 and 9..14 are floats; the
+        # int fields are taken exactly, apart)
+        nf = len(states[0])
+        flat = np.fromiter(chain.from_iterable(states), dtype=np.float64,
+                           count=nf * n_s).reshape(n_s, nf)
         body = cdr.encode_brain_states(
             np.fromiter(map(itemgetter(0), states), dtype=np.int64, count=n_s),
-            flat.reshape(n_s, 9)[:, 1:8],
-            np.fromiter(map(itemgetter(8), states), dtype=np.int64, count=n_s), frame_id, model)
+            flat[:, 1:8],
+            np.fromiter(map(itemgetter(8), states), dtype=np.int64, count=n_s), frame_id, model,
+            flat[:, 9:15] if nf > 9 else None)
         data_len = body.shape[1]
         size = _MSG_HEAD.size + data_len
         recs = np.empty((n_s, size), np.uint8)

@@ -245,7 +245,7 @@ class BrainMotionNode(Node):
                 if self._state_count >= self._state_every:
                     self._state_count = 0
                     self.pub_state.publish(cdr.encode_brain_state(
-                        st.stamp_ns, self.out_frame, *st[1:], self.model_name))
+                        st.stamp_ns, self.out_frame, *st[1:9], self.model_name, *st[9:]))
         for r in risks:
             self._publish_risk(r)
         if risks:

@@ -57,10 +57,18 @@ DOCS = {
                                            "(rad^2/s^5), used by fit / diagnose.",
     "estimator.initial_alpha_std_rad_s2": "Prior standard deviation of angular acceleration at "
                                           "start and after a filter restart (rad/s^2).",
-    "estimator.gyro_full_scale_rad_s": "Gyro full scale (rad/s); default 2000 deg/s.",
+    "estimator.gyro_full_scale_rad_s": "Declared gyro full scale (rad/s); 0 (default) = not "
+                                       "declared: no gyro value is treated as clipped. Set it "
+                                       "to the sensor's range (e.g. 34.907 for 2000 deg/s) to "
+                                       "have clipped lobes reconstructed (docs/estimation.md).",
+    "estimator.gyro_full_scale_tolerance": "Fraction above the declared gyro full scale still "
+                                           "read as at full scale; larger values are counted "
+                                           "as above_full_scale and used as data.",
     "estimator.accel_full_scale_m_s2": "Accelerometer full scale (m/s^2); default 200 g.",
     "estimator.saturation_fraction": "A channel at or beyond this fraction of full scale is "
-                                     "saturated: counted, and not used to update the filter.",
+                                     "saturated: counted; a gyro channel is used as a "
+                                     "measurement and its clipped lobe reconstructed, an "
+                                     "accelerometer channel is held at full scale.",
     "estimator.sensor_to_head_rotation": "Row-major 3x3 rotation R with v_head = R v_sensor "
                                          "(head frame: x anterior, y left, z up).",
     "estimator.lever_arm_m": "Position of the sensor relative to the head CG, head frame (m); "

@@ -10,8 +10,11 @@ Per sample::
     SkullKinematicsEstimator.step   -> skull omega, alpha (Kalman), specific force at CG
     ImpactSegmenter.update          -> impact id, start / end events
     brain model step                -> theta_b, theta_b_dot (constrained 1-DOF, Laksari 2015)
-    theta variance                  -> propagated through the linearized model
-    impact metrics                  -> peak theta, BrIC, DAMAGE, HIC15, peaks; RiskFlag
+                                       in the sagittal, coronal and axial planes
+                                       (model/planes.py; theta stays the sagittal value)
+    theta variance                  -> propagated through the linearized model, per plane
+    impact metrics                  -> peak theta per plane, BrIC, DAMAGE, HIC15, peaks;
+                                       RiskFlag on the combined rotation of the planes
 
 Accounting: every sample handed to :meth:`Pipeline.process` is counted in
 ``samples_in`` and ends up either in ``processed`` or in ``rejected[reason]``, except the
@@ -49,6 +52,7 @@ from typing import NamedTuple
 from .estimation import EstimatorConfig, SkullKinematicsEstimator
 from .impacts import ImpactEnded, ImpactSegmenter, ImpactStarted
 from .model import LinearBrainModel, NonlinearBrainModel, load_params
+from .model.planes import plane_params, plane_weights
 from .uncertainty import ThetaVariance
 from .risk import OnlineDamage, OnlineHic15, RiskFlag, THETA_THRESHOLD_RAD, bric, damage_risk, DAMAGE_BETA_1_M
 
@@ -158,7 +162,9 @@ _new_tuple = tuple.__new__
 
 
 class StateRecord(NamedTuple):
-    """One ``/brain/state`` sample (SI; sagittal = about head +y)."""
+    """One ``/brain/state`` sample (SI; sagittal = about head +y, coronal = about +x,
+    axial = about +z). The fields after ``impact_id`` are appended at the end of
+    BrainState.msg, after its ``model`` string."""
 
     stamp_ns: int
     theta: float
@@ -169,6 +175,12 @@ class StateRecord(NamedTuple):
     skull_specific_force_x: float
     skull_specific_force_z: float
     impact_id: int
+    theta_coronal: float = 0.0
+    theta_axial: float = 0.0
+    theta_rate_coronal: float = 0.0
+    theta_rate_axial: float = 0.0
+    theta_variance_coronal: float = 0.0
+    theta_variance_axial: float = 0.0
 
 
 class RiskRecord(NamedTuple):
@@ -187,6 +199,10 @@ class RiskRecord(NamedTuple):
     impact_id: int
     impact_complete: bool
     impact_incomplete: bool
+    peak_theta_coronal: float = 0.0
+    peak_theta_axial: float = 0.0
+    peak_theta_combined: float = 0.0
+    dominant_plane: str = ""
 
 
 @dataclass
@@ -201,6 +217,10 @@ class ImpactSummary:
     complete: bool = False
     samples: int = 0
     peak_theta_rad: float = 0.0
+    peak_theta_coronal_rad: float = 0.0
+    peak_theta_axial_rad: float = 0.0
+    peak_theta_combined_rad: float = 0.0
+    dominant_plane: str = ""
     at_risk: bool = False
     risk: float = 0.0
     bric: float = 0.0
@@ -210,6 +230,13 @@ class ImpactSummary:
     peak_angular_velocity_rad_s: float = 0.0
     peak_angular_acceleration_rad_s2: float = 0.0
     peak_linear_acceleration_m_s2: float = 0.0
+    # gyro at full scale (estimation.py, saturation.py): the clipped lobes reconstructed from
+    # their flanks; per head axis the reconstructed peak |omega| and its standard deviation
+    # (0 where nothing clipped). BrIC uses max(peak, reconstructed peak) per axis.
+    gyro_clipped_samples: int = 0
+    reconstructed_peak_omega_xyz_rad_s: list = field(default_factory=lambda: [0.0, 0.0, 0.0])
+    reconstructed_peak_sigma_xyz_rad_s: list = field(default_factory=lambda: [0.0, 0.0, 0.0])
+    clipped_spans: list = field(default_factory=list)
 
 
 class _Impact:
@@ -223,7 +250,7 @@ class _Impact:
         self.hic = OnlineHic15()
         self.last_risk_ns = -(1 << 62)
 
-    def add(self, t, theta_abs, ox, oy, oz, a_norm, lin_norm, d2):
+    def add(self, t, theta_abs, ox, oy, oz, a_norm, lin_norm, d2, theta_c=0.0, theta_a=0.0):
         if ox < 0.0: ox = -ox
         if oy < 0.0: oy = -oy
         if oz < 0.0: oz = -oz
@@ -267,13 +294,26 @@ class Pipeline:
             pre_trigger_s=s.pre_trigger_s, quiet_time_s=s.quiet_time_s, gap_s=s.gap_s,
             max_duration_s=s.max_duration_s)
         model_cls = NonlinearBrainModel if c.model == "nonlinear" else LinearBrainModel
+        # sagittal (the seed's model, unchanged), coronal and axial planes (model/planes.py)
+        self.plane_params = plane_params(self.params)
         self.model = model_cls(self.params)
-        self._theta_var = ThetaVariance(self.estimator.filter, LinearBrainModel(self.params))
+        self.model_coronal = model_cls(self.plane_params["coronal"])
+        self.model_axial = model_cls(self.plane_params["axial"])
+        flt = self.estimator.filter
+        self._clips = self.estimator.clips  # None without a declared gyro full scale
+        self._rot_abs = tuple(tuple(abs(v) for v in row) for row in c.estimator.sensor_to_head_rotation)
+        self._theta_var = ThetaVariance(flt, LinearBrainModel(self.params))
+        self._theta_var_c = ThetaVariance(flt, LinearBrainModel(self.plane_params["coronal"]))
+        self._theta_var_a = ThetaVariance(flt, LinearBrainModel(self.plane_params["axial"]))
         self._var_memo = None
         self._gyro_var_default = c.estimator.gyro_noise_rad_s ** 2
-        self._rot2_y = tuple(v * v for v in c.estimator.sensor_to_head_rotation[1])
+        rot = c.estimator.sensor_to_head_rotation
+        self._rot2 = tuple(tuple(v * v for v in row) for row in rot)
+        self._rot2_y = self._rot2[1]
         self.damage = OnlineDamage()
-        self.flag = RiskFlag(theta_threshold_rad=c.theta_threshold_rad)
+        self.plane_weights = plane_weights(self.params, c.model)
+        self.flag = RiskFlag(theta_threshold_rad=c.theta_threshold_rad,
+                             plane_weights=self.plane_weights)
         self._risk_period_ns = int(c.risk_period_s * 1e9)
         self._frame = c.sensor_frame_id
         self.samples_in = 0
@@ -291,10 +331,19 @@ class Pipeline:
 
     # -- state -----------------------------------------------------------------
     def _reset_dynamics(self) -> None:
+        clips = getattr(self, "_clips", None)
+        if clips is not None and self._last_ns is not None:
+            clips.finish()  # a clip open at a restart of the filters ends here
+            if clips.done:
+                self._take_clips(self._last_ns * 1e-9)
         self.estimator.reset()
         self.model.reset()
+        self.model_coronal.reset()
+        self.model_axial.reset()
         self.damage.reset()
         self._p00 = 0.0
+        self._p00_c = 0.0
+        self._p00_a = 0.0
         self._have_prev = False
         self.events["segments"] += 1
 
@@ -406,6 +455,9 @@ class Pipeline:
             dt = 0.0
         (ox, oy, oz, ax, ay, az, alpha_var_y, sfx, sfy, sfz, lx, ly, lz,
          baseline_ready) = self.estimator.step_values(dt, gyro, accel, gcov)
+        clips = self._clips
+        if clips is not None and clips.done:
+            self._take_clips(t)
         sqrt = math.sqrt
         if baseline_ready:
             lin_norm = sqrt(lx * lx + ly * ly + lz * lz)
@@ -419,29 +471,46 @@ class Pipeline:
         a_norm = sqrt(ax * ax + ay * ay + az * az)
 
         # brain model and DAMAGE: the first sample of a segment only primes the inputs
+        # each plane's model in its own axes (model/planes.py): coronal (x_m, z_m) = (z, y),
+        # axial (x_m, z_m) = (y, x)
         model = self.model
+        mc = self.model_coronal
+        ma = self.model_axial
         if have_prev:
             theta, theta_rate = model.step(dt, oy, ay, sfx, sfz)
+            theta_c, rate_c = mc.step(dt, ox, ax, sfz, sfy)
+            theta_a, rate_a = ma.step(dt, oz, az, sfy, sfx)
             self.damage.step(dt, ax, ay, az)
             self._propagate_variance(dt, alpha_var_y, gcov)
         else:
             model.prime(oy, ay, sfx, sfz)
+            mc.prime(ox, ax, sfz, sfy)
+            ma.prime(oz, az, sfy, sfx)
             self.damage.step(1.0, ax, ay, az)  # first call only stores the input
             theta, theta_rate = model.theta_b, model.theta_b_dot
+            theta_c, rate_c = mc.theta_b, mc.theta_b_dot
+            theta_a, rate_a = ma.theta_b, ma.theta_b_dot
             self._have_prev = True
         isfinite = math.isfinite
-        if not isfinite(theta + theta_rate + self._p00) and not (
-                isfinite(theta) and isfinite(theta_rate) and isfinite(self._p00)):
-            # never publish a non-finite state: restart the model from rest, counted
+        if not isfinite(theta + theta_rate + self._p00 + theta_c + rate_c + theta_a + rate_a
+                        + self._p00_c + self._p00_a) and not (
+                isfinite(theta) and isfinite(theta_rate) and isfinite(self._p00)
+                and isfinite(theta_c) and isfinite(rate_c) and isfinite(theta_a)
+                and isfinite(rate_a) and isfinite(self._p00_c) and isfinite(self._p00_a)):
+            # never publish a non-finite state: restart the models from rest, counted
             self.events["model_reset"] += 1
             model.reset()
-            self._p00 = 0.0
+            mc.reset()
+            ma.reset()
+            self._p00 = self._p00_c = self._p00_a = 0.0
             self._have_prev = False
-            theta = theta_rate = 0.0
+            theta = theta_rate = theta_c = rate_c = theta_a = rate_a = 0.0
         d2 = self.damage.displacement_norm2  # |delta|^2 (DAMAGE is beta max |delta|)
         theta_abs = theta if theta >= 0.0 else -theta
+        abs_c = theta_c if theta_c >= 0.0 else -theta_c
+        abs_a = theta_a if theta_a >= 0.0 else -theta_a
 
-        payload = (t, theta_abs, ox, oy, oz, a_norm, lin_norm, d2)
+        payload = (t, theta_abs, ox, oy, oz, a_norm, lin_norm, d2, abs_c, abs_a)
         seg = self.segmenter
         events = seg.update(t, lin_norm, a_norm, payload)
         imp = self._impact
@@ -455,36 +524,71 @@ class Pipeline:
             imp = self._impact
             if imp is not None and seg.impact_id == imp.summary.impact_id:
                 imp.add(*payload)
-                self.flag.update(theta)
+                self.flag.update(theta, theta_c, theta_a)
                 risks = risks + (self._risk(stamp_ns, imp, False, False),)
                 imp.last_risk_ns = stamp_ns
         elif imp is not None:
             imp.add(*payload)
-            raised = self.flag.update(theta)
+            raised = self.flag.update(theta, theta_c, theta_a)
             if raised or stamp_ns - imp.last_risk_ns >= self._risk_period_ns:
                 risks = risks + (self._risk(stamp_ns, imp, False, False),)
                 imp.last_risk_ns = stamp_ns
 
         # StateRecord(...) without the NamedTuple constructor's argument handling
         state = _new_tuple(StateRecord, (stamp_ns, theta, theta_rate, self._p00, oy, ay, sfx, sfz,
-                                         seg.impact_id))
+                                         seg.impact_id, theta_c, theta_a, rate_c, rate_a,
+                                         self._p00_c, self._p00_a))
         return state, risks
 
     def _propagate_variance(self, dt, alpha_var_y, gyro_cov_diag):
-        """theta variance from the filter's alpha variance (see uncertainty.py)."""
-        r = self._gyro_var_default
+        """theta variance per plane from the filter's alpha variance of the plane's axis
+        (see uncertainty.py)."""
+        p = self.estimator.filter._p   # (p00 x3, p01 x3, p11 x3): alpha variances p[6:9]
+        r0 = r1 = r2 = self._gyro_var_default
         if gyro_cov_diag is not None:
             c0, c1, c2 = gyro_cov_diag
             if c0 > 0.0 and c1 > 0.0 and c2 > 0.0 and math.isfinite(c0 + c1 + c2):
-                w = self._rot2_y
-                r = w[0] * c0 + w[1] * c1 + w[2] * c2
+                wx, wy, wz = self._rot2
+                r0 = wx[0] * c0 + wx[1] * c1 + wx[2] * c2
+                r1 = wy[0] * c0 + wy[1] * c1 + wy[2] * c2
+                r2 = wz[0] * c0 + wz[1] * c1 + wz[2] * c2
         memo = self._var_memo
-        if memo is not None and memo[0] == dt and memo[1] == r:
-            ratio = memo[2]  # the last call's (dt, r): what the cache would return
+        if memo is not None and memo[0] == dt and memo[1] == r0 and memo[2] == r1 and memo[3] == r2:
+            ratio, ratio_c, ratio_a = memo[4]  # the last call's (dt, r): what the caches give
         else:
-            ratio = self._theta_var.ratio(dt, r)
-            self._var_memo = (dt, r, ratio)
+            ratio = self._theta_var.ratio(dt, r1)
+            ratio_c = self._theta_var_c.ratio(dt, r0)
+            ratio_a = self._theta_var_a.ratio(dt, r2)
+            self._var_memo = (dt, r0, r1, r2, (ratio, ratio_c, ratio_a))
         self._p00 = ratio * alpha_var_y
+        self._p00_c = ratio_c * p[6]
+        self._p00_a = ratio_a * p[8]
+
+    def _take_clips(self, t):
+        """Reconstructed clipped lobes (saturation.py) into the open impact's peaks."""
+        est = self.estimator
+        offset = t - est._t  # the tracker's clock runs from the estimator's last reset
+        done, est.clips.done = est.clips.done, []
+        imp = self._impact
+        if imp is None:
+            self.events["clip_outside_impact"] = self.events.get("clip_outside_impact", 0) + len(done)
+            return
+        s = imp.summary
+        for rc in done:
+            s.gyro_clipped_samples += rc.samples
+            s.clipped_spans.append({
+                "channel": "xyz"[rc.channel], "t_start_s": rc.t_start_s + offset,
+                "t_end_s": rc.t_end_s + offset, "samples": rc.samples,
+                "level_rad_s": rc.level_rad_s, "reconstructed_peak_rad_s": rc.peak_rad_s,
+                "sigma_rad_s": rc.sigma_rad_s, "lower_rad_s": rc.lower_rad_s,
+                "upper_rad_s": rc.upper_rad_s, "method": rc.method})
+            for j in range(3):
+                w = self._rot_abs[j][rc.channel]
+                if w > 1e-12 and w * rc.peak_rad_s > s.reconstructed_peak_omega_xyz_rad_s[j]:
+                    # the clipped channel's component on head axis j (exact for mounts
+                    # aligned with the head axes)
+                    s.reconstructed_peak_omega_xyz_rad_s[j] = w * rc.peak_rad_s
+                    s.reconstructed_peak_sigma_xyz_rad_s[j] = w * rc.sigma_rad_s
 
     # -- impacts ---------------------------------------------------------------
     def _start_impact(self, ev: ImpactStarted) -> _Impact:
@@ -494,22 +598,29 @@ class Pipeline:
         self.flag.begin_impact(ev.impact_id)
         for _t, payload in ev.pre_trigger:
             imp.add(*payload)
-            self.flag.update(payload[1])
+            self.flag.update(payload[1], payload[8], payload[9])
         self.impacts.append(s)
         self._impact = imp
         return imp
 
     def _fill_summary(self, imp: _Impact) -> None:
         s = imp.summary
-        s.bric = bric((imp.wx, imp.wy, imp.wz))
+        rx, ry, rz = s.reconstructed_peak_omega_xyz_rad_s
+        s.bric = bric((imp.wx if imp.wx > rx else rx, imp.wy if imp.wy > ry else ry,
+                       imp.wz if imp.wz > rz else rz))
         s.damage = DAMAGE_BETA_1_M * math.sqrt(imp.d2)
         s.damage_risk_ais2 = damage_risk(s.damage)
         s.hic15 = imp.hic.value
         s.peak_angular_velocity_rad_s = imp.w
         s.peak_angular_acceleration_rad_s2 = imp.a
         s.peak_linear_acceleration_m_s2 = imp.lin
-        s.at_risk = s.at_risk or self.flag.at_risk
-        s.risk = self.flag.risk(s.peak_theta_rad)
+        fl = self.flag
+        s.peak_theta_coronal_rad = fl.peak_theta_coronal_rad
+        s.peak_theta_axial_rad = fl.peak_theta_axial_rad
+        s.peak_theta_combined_rad = fl.peak_theta_combined_rad
+        s.dominant_plane = fl.dominant_plane
+        s.at_risk = s.at_risk or fl.at_risk
+        s.risk = fl.risk(s.peak_theta_combined_rad)
 
     def _risk(self, stamp_ns, imp: _Impact, complete: bool, incomplete: bool) -> RiskRecord:
         self._fill_summary(imp)
@@ -517,7 +628,8 @@ class Pipeline:
         return RiskRecord(stamp_ns, s.at_risk, s.risk, s.peak_theta_rad, s.bric, s.damage,
                           s.hic15, s.peak_angular_velocity_rad_s,
                           s.peak_angular_acceleration_rad_s2, s.peak_linear_acceleration_m_s2,
-                          s.impact_id, complete, incomplete)
+                          s.impact_id, complete, incomplete, s.peak_theta_coronal_rad,
+                          s.peak_theta_axial_rad, s.peak_theta_combined_rad, s.dominant_plane)
 
     def _end_impact(self, stamp_ns, reason, end_t=None, this_sample=None):
         imp = self._impact
@@ -525,7 +637,7 @@ class Pipeline:
             return ()
         if this_sample is not None:
             imp.add(*this_sample)
-            self.flag.update(this_sample[1])
+            self.flag.update(this_sample[1], this_sample[8], this_sample[9])
         s = imp.summary
         s.end_time_s = stamp_ns * 1e-9 if end_t is None else end_t
         s.end_reason = reason
@@ -561,7 +673,9 @@ class Pipeline:
         stamp = int(o.get("last_stamp_ns") or 0)
         return (RiskRecord(stamp, s.at_risk, s.risk, s.peak_theta_rad, s.bric, s.damage, s.hic15,
                            s.peak_angular_velocity_rad_s, s.peak_angular_acceleration_rad_s2,
-                           s.peak_linear_acceleration_m_s2, s.impact_id, True, True),)
+                           s.peak_linear_acceleration_m_s2, s.impact_id, True, True,
+                           s.peak_theta_coronal_rad, s.peak_theta_axial_rad,
+                           s.peak_theta_combined_rad, s.dominant_plane),)
 
     def finish(self, reason: str = "end_of_stream"):
         """End of stream: release a held sample (nothing contradicts it), close an open
@@ -577,6 +691,11 @@ class Pipeline:
                 self._last_ns = None
             s, r = self._process_valid(*pend)
             states, risks = (s,), risks + r
+        clips = self._clips
+        if clips is not None and self._last_ns is not None:
+            clips.finish()  # the stream ends: clips still waiting for their falling flank
+            if clips.done:
+                self._take_clips(self._last_ns * 1e-9)
         if self._impact is None or self._last_ns is None:
             return states, risks
         for _ev in self.segmenter.finish():

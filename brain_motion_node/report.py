@@ -2,9 +2,9 @@
 
 Used by ``brain-motion live`` (one bag recorded from the live node) and by
 ``brain-motion evaluate`` (many bags). Per impact: skull angular velocity and
-acceleration (sagittal), theta_b with its 2-sigma band and the flag threshold, and the
-risk value with the flag; across impacts: distributions of peak theta, BrIC, DAMAGE and
-the flag rate.
+acceleration (sagittal), theta_b of the three planes (sagittal, coronal, axial) with their
+2-sigma bands and the flag threshold, and the risk value with the flag; across impacts:
+distributions of the flag's combined rotation, BrIC, DAMAGE and the flag rate.
 """
 
 from __future__ import annotations
@@ -49,7 +49,7 @@ def load_outputs(path) -> dict:
             risks.append(cdr.decode_injury_risk(m.data))
     states.sort(key=lambda d: d["stamp_ns"])
     out = {"report": report, "risks": risks, "model": states[0]["model"] if states else ""}
-    keys = ("stamp_ns",) + cdr.BRAIN_STATE_FIELDS
+    keys = ("stamp_ns",) + cdr.BRAIN_STATE_FIELDS + cdr.BRAIN_STATE_PLANE_FIELDS
     for k in keys:
         out[k] = np.array([d[k] for d in states], dtype=np.int64 if k in ("stamp_ns", "impact_id") else float)
     out["t"] = out["stamp_ns"] * 1e-9 if len(states) else np.zeros(0)
@@ -91,15 +91,20 @@ def plot_impact(out: dict, impact_id: int, png: Path, theta_threshold: float, t_
     ax[0].set_ylabel("skull omega_y [rad/s]", color="C0")
     ax0b.set_ylabel("skull alpha_y [krad/s^2]", color="C1")
     ax[0].set_title(title or f"impact {impact_id}")
-    th = out["theta"][sel]
-    sd = np.sqrt(np.maximum(out["theta_variance"][sel], 0.0))
-    ax[1].plot(tt, th * 1e3, color="C2", label="theta_b")
-    ax[1].fill_between(tt, (th - 2 * sd) * 1e3, (th + 2 * sd) * 1e3, color="C2", alpha=0.25,
-                       label="±2 sigma")
+    for key, var, name, col in (("theta", "theta_variance", "sagittal (about y)", "C2"),
+                                ("theta_coronal", "theta_variance_coronal", "coronal (about x)", "C4"),
+                                ("theta_axial", "theta_variance_axial", "axial (about z)", "C5")):
+        if key not in out:
+            continue
+        th = out[key][sel]
+        sd = np.sqrt(np.maximum(out[var][sel], 0.0))
+        ax[1].plot(tt, th * 1e3, color=col, lw=1.2, label=f"theta_b {name}")
+        ax[1].fill_between(tt, (th - 2 * sd) * 1e3, (th + 2 * sd) * 1e3, color=col, alpha=0.2,
+                           label="±2 sigma" if key == "theta" else None)
     if math.isfinite(theta_threshold):
         for s in (1, -1):
             ax[1].axhline(s * theta_threshold * 1e3, color="r", ls="--", lw=0.8,
-                          label="flag threshold" if s == 1 else None)
+                          label="flag threshold (combined rotation)" if s == 1 else None)
     ax[1].set_ylabel("theta_b [mrad]")
     ax[1].legend(loc="upper right", fontsize=8)
     rs = [r for r in out["risks"] if (not impact_id or r["impact_id"] == impact_id)
@@ -121,12 +126,12 @@ def plot_impact(out: dict, impact_id: int, png: Path, theta_threshold: float, t_
 def plot_distributions(impacts: list[dict], png: Path, theta_threshold: float) -> None:
     plt = _plt()
     fig, ax = plt.subplots(1, 4, figsize=(13, 3.2))
-    pt = np.array([i["peak_theta_rad"] for i in impacts]) * 1e3
+    pt = np.array([i.get("peak_theta_combined_rad", i["peak_theta_rad"]) for i in impacts]) * 1e3
     ax[0].hist(pt, bins=20, color="C2")
     if math.isfinite(theta_threshold):
         ax[0].axvline(theta_threshold * 1e3, color="r", ls="--", label="threshold")
         ax[0].legend(fontsize=8)
-    ax[0].set_xlabel("peak |theta_b| [mrad]")
+    ax[0].set_xlabel("combined rotation of the 3 planes [mrad]")
     ax[0].set_ylabel("impacts")
     ax[1].hist([i["bric"] for i in impacts], bins=20, color="C0")
     ax[1].set_xlabel("BrIC")
@@ -143,12 +148,15 @@ def plot_distributions(impacts: list[dict], png: Path, theta_threshold: float) -
 
 def _impact_table(impacts: list[dict], with_bag: bool) -> list[str]:
     head = ("| bag " if with_bag else "|") + \
-        "| impact | start [s] | complete | peak theta [mrad] | at_risk | risk | BrIC | DAMAGE | HIC15 | peak omega [rad/s] | peak alpha [rad/s^2] | peak a [g] |"
+        "| impact | start [s] | complete | peak theta sag / cor / ax [mrad] | combined [mrad] (plane) | at_risk | risk | BrIC | DAMAGE | HIC15 | peak omega [rad/s] | peak alpha [rad/s^2] | peak a [g] |"
     lines = [head, "|" + "---|" * (head.count("|") - 1)]
     for i in impacts:
         row = (f"| {i['bag']} " if with_bag else "|") + (
             f"| {i['impact_id']} | {i['start_time_s']:.3f} | {'yes' if i['complete'] else 'no'} | "
-            f"{i['peak_theta_rad'] * 1e3:.2f} | {'**yes**' if i['at_risk'] else 'no'} | "
+            f"{i['peak_theta_rad'] * 1e3:.2f} / {i.get('peak_theta_coronal_rad', 0.0) * 1e3:.2f} / "
+            f"{i.get('peak_theta_axial_rad', 0.0) * 1e3:.2f} | "
+            f"{i.get('peak_theta_combined_rad', 0.0) * 1e3:.2f} ({i.get('dominant_plane', '')}) | "
+            f"{'**yes**' if i['at_risk'] else 'no'} | "
             f"{i['risk']:.2f} | {i['bric']:.3f} | {i['damage']:.3f} | {i['hic15']:.1f} | "
             f"{i['peak_angular_velocity_rad_s']:.1f} | {i['peak_angular_acceleration_rad_s2']:.0f} | "
             f"{i['peak_linear_acceleration_m_s2'] / 9.80665:.1f} |")
@@ -164,8 +172,9 @@ def write_evaluation_report(summary: dict, outdir: Path) -> Path:
     impacts = summary["impacts"]
     lines = ["# brain_motion evaluation report", "",
              f"Parameters hash `{summary['config_hash']}`; model "
-             f"`{next((b['model'] for b in summary['bags'] if 'model' in b), '?')}`; flag at peak "
-             f"|theta_b| > {thr * 1e3:.2f} mrad (docs/risk.md).", ""]
+             f"`{next((b['model'] for b in summary['bags'] if 'model' in b), '?')}` in the sagittal, "
+             f"coronal and axial planes; flag at combined rotation "
+             f"sqrt(sum (w_i peak |theta_i|)^2) > {thr * 1e3:.2f} mrad (docs/risk.md).", ""]
     n_bags = len(summary["bags"])
     errors = [b for b in summary["bags"] if "error" in b]
     n_in = sum(b.get("samples_in", 0) for b in summary["bags"])
@@ -219,7 +228,8 @@ def write_live_report(out_bag: Path, outdir: Path, theta_threshold: float, accou
     plot_impact(out, 0, overview, theta_threshold, title=f"{name}: whole recording")
     lines = [f"# brain_motion live run: {source}", "",
              f"Recorded from the live node over DDS into `{Path(out_bag).name}`; model "
-             f"`{out['model']}`; flag at peak |theta_b| > {theta_threshold * 1e3:.2f} mrad.", ""]
+             f"`{out['model']}` in the sagittal, coronal and axial planes; flag at combined "
+             f"rotation > {theta_threshold * 1e3:.2f} mrad.", ""]
     n_states = len(out["t"])
     summary = [f"source bag      : {source}",
                f"output bag      : {out_bag}",
@@ -233,7 +243,9 @@ def write_live_report(out_bag: Path, outdir: Path, theta_threshold: float, accou
     summary.append(f"impacts         : {len(impacts)}, at risk: {sum(1 for r in impacts if r['at_risk'])}")
     for r in impacts:
         summary.append(
-            f"  impact {r['impact_id']}: peak theta {r['peak_theta'] * 1e3:6.2f} mrad  "
+            f"  impact {r['impact_id']}: peak theta sag/cor/ax {r['peak_theta'] * 1e3:6.2f}/"
+            f"{r.get('peak_theta_coronal', 0.0) * 1e3:.2f}/{r.get('peak_theta_axial', 0.0) * 1e3:.2f} mrad"
+            f"  combined {r.get('peak_theta_combined', 0.0) * 1e3:6.2f} ({r.get('dominant_plane', '')})  "
             f"at_risk={'YES' if r['at_risk'] else 'no '}  risk {r['risk']:.2f}  "
             f"BrIC {r['bric']:.3f}  DAMAGE {r['damage']:.3f}  HIC15 {r['hic15']:.1f}"
             + ("" if r["impact_complete"] and not r["impact_incomplete"] else "  (incomplete)"))

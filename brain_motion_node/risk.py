@@ -123,17 +123,27 @@ DAMAGE_RISK_50 = {"AIS1+": 0.36, "AIS2+": 0.42, "AIS4+": 0.62}
 
 
 def damage_stiffness_matrix(frame: str = "REP103") -> np.ndarray:
-    """DAMAGE stiffness matrix K (3x3, N/m).
+    """DAMAGE stiffness matrix K (3x3, N/m), in the convention of the authors' code.
 
-    In the paper's (SAE J211) axes::
+    As printed in the paper (its SAE J211 head axes)::
 
         K = [[kxx+kxy+kxz, -kxy,        -kxz       ],
              [-kxy,        kxy+kyy+kyz, -kyz       ],
              [-kxz,        -kyz,        kxz+kyz+kzz]]
 
-    REP-103 axes are SAE axes with y and z reversed, T = diag(1, -1, -1), so
-    K_REP = T K_SAE T: the x-z coupling term changes sign (+kxz), the x-y and
-    y-z terms would too (they are zero).
+    The authors' own implementation (UVA-CAB/DAMAGE ``damage.py``, version 2.0, April
+    2025, git commit 85654aa) takes SAE J211 angular accelerations, **negates the z
+    column** (``F = column_stack((X[:, 0:2], -X[:, 2]))``) and then applies this K.  So
+    for SAE input the matrix that reproduces their numbers is
+    ``diag(1, 1, -1) K diag(1, 1, -1)`` (x-z term ``+kxz``), and in REP-103 axes
+    (SAE with y and z reversed, T = diag(1, -1, -1)) it is
+    ``T diag(1, 1, -1) K diag(1, 1, -1) T`` = K as printed (x-z term ``-kxz``; the y
+    sign does not matter, kxy = kyz = 0).  Single-axis impacts do not depend on the
+    sign; an impact combining x and z rotation does (about 10 % on the test pulse of
+    ``tests/test_risk.py``), and the project follows the authors' code
+    (docs/risk.md, section 2).
+
+    frame: "REP103" (the pipeline's axes) or "SAE" (for SAE J211 input).
     """
     k = DAMAGE_K_SAE_N_M
     K = np.array([
@@ -141,11 +151,13 @@ def damage_stiffness_matrix(frame: str = "REP103") -> np.ndarray:
         [-k["kxy"], k["kxy"] + k["kyy"] + k["kyz"], -k["kyz"]],
         [-k["kxz"], -k["kyz"], k["kxz"] + k["kyz"] + k["kzz"]],
     ])
+    Z = np.diag([1.0, 1.0, -1.0])  # the authors' code: z column negated before K
+    K_sae = Z @ K @ Z
     if frame == "SAE":
-        return K
+        return K_sae
     if frame == "REP103":
         T = np.diag([1.0, -1.0, -1.0])
-        return T @ K @ T
+        return T @ K_sae @ T
     raise ValueError(f"frame must be 'REP103' or 'SAE', got {frame!r}")
 
 
@@ -510,31 +522,41 @@ the fit BrIC = c theta^p (p = 0.514) of the same calibration run."""
 
 
 class RiskFlag:
-    """At-risk flag on the brain model output, one event per impact.
+    """At-risk flag on the brain model output in the three planes, one event per impact.
+
+    Combined rotation: each plane's running peak |theta| (sagittal about y, coronal about
+    x, axial about z) times its weight ``w_i`` (``plane_weights``: the sagittal
+    equivalent of that plane's rotation, :func:`brain_motion_node.model.planes.plane_weights`),
+    combined as BrIC combines per-axis peak velocities::
+
+        theta_combined = sqrt( sum_i (w_i max_t |theta_i(t)|)^2 )      [rad, sagittal equivalent]
+
+    With only a sagittal input (or weights (1, 0, 0)) this is the peak |theta_b| of the
+    seed's sagittal model, the criterion before the three planes.
 
     Criterion: ``at_risk`` becomes True at the first sample of an impact where
-    |theta_b| > ``theta_threshold_rad`` (i.e. when the running peak of
-    |theta_b| over the impact crosses the threshold), raises exactly one
-    event, and stays True (latched) until :meth:`end_impact`.  Outside an
-    impact (no segmenter, ``begin_impact`` never called) the flag uses
-    hysteresis instead: it rises above the threshold and releases only when
-    |theta_b| falls below ``release_ratio * theta_threshold_rad``.
+    theta_combined > ``theta_threshold_rad`` (it only grows during an impact), raises
+    exactly one event, and stays True (latched) until :meth:`end_impact`.  Outside an
+    impact (no segmenter, ``begin_impact`` never called) the flag uses hysteresis on the
+    instantaneous combined rotation instead: it rises above the threshold and releases
+    only when it falls below ``release_ratio * theta_threshold_rad``.
 
-    Risk value: P(theta) = 1 - exp( -ln2 * (theta_peak / theta_threshold)^kappa ),
-    a Weibull in peak |theta_b| that equals 0.5 at the threshold (the
-    threshold is calibrated to the 50% AIS2+ BrIC risk) with shape kappa
-    (default 1.461 = 2.84 p, p the exponent of the fit BrIC = c theta^p, so
-    that P(theta) follows the BrIC risk curve along that fit).
+    Risk value: P = 1 - exp( -ln2 * (theta_combined / theta_threshold)^kappa ), a Weibull
+    that equals 0.5 at the threshold (the threshold is calibrated to the 50% AIS2+ BrIC
+    risk, docs/risk.md) with shape kappa = 2.84 p, p the exponent of the fit
+    BrIC = c theta_combined^p, so that P follows the BrIC risk curve along that fit.
 
     Parameters
     ----------
     theta_threshold_rad : float, > 0
     release_ratio : float in (0, 1], hysteresis outside impacts
     risk_shape : float, kappa
+    plane_weights : 3 floats >= 0 (sagittal, coronal, axial)
     """
 
     def __init__(self, theta_threshold_rad: float = THETA_THRESHOLD_RAD,
-                 release_ratio: float = 0.8, risk_shape: float = THETA_RISK_SHAPE):
+                 release_ratio: float = 0.8, risk_shape: float = THETA_RISK_SHAPE,
+                 plane_weights=(1.0, 1.0, 1.0)):
         if not theta_threshold_rad > 0.0:
             raise ValueError(f"theta_threshold_rad must be > 0 (got {theta_threshold_rad!r}); "
                              "see docs/risk.md")
@@ -542,37 +564,83 @@ class RiskFlag:
             raise ValueError("release_ratio must be in (0, 1]")
         if not risk_shape > 0.0:
             raise ValueError("risk_shape must be > 0")
+        w = tuple(float(x) for x in plane_weights)
+        if len(w) != 3 or not all(x >= 0.0 and math.isfinite(x) for x in w):
+            raise ValueError("plane_weights must be 3 finite numbers >= 0")
         self.theta_threshold_rad = float(theta_threshold_rad)
         self.release_ratio = float(release_ratio)
         self.risk_shape = float(risk_shape)
+        self.plane_weights = w
         self._release = self.release_ratio * self.theta_threshold_rad
         self.impact_id = 0
         self.at_risk = False
-        self.peak_theta_rad = 0.0
         self.events = 0
         """Number of at-risk events raised so far."""
+        self._clear_peaks()
+
+    def _clear_peaks(self):
+        self.peak_theta_rad = 0.0
+        """Running peak |theta| of the sagittal plane (rad)."""
+        self.peak_theta_coronal_rad = 0.0
+        self.peak_theta_axial_rad = 0.0
+        self.peak_theta_combined_rad = 0.0
+        """Running combined rotation (rad, sagittal equivalent)."""
+        self.dominant_plane = ""
+        """Plane with the largest weighted peak ("sagittal", "coronal", "axial"; "" none)."""
 
     def begin_impact(self, impact_id: int) -> None:
-        """Start a new impact: clear the latch and the running peak."""
+        """Start a new impact: clear the latch and the running peaks."""
         self.impact_id = int(impact_id)
         self.at_risk = False
-        self.peak_theta_rad = 0.0
+        self._clear_peaks()
 
     def end_impact(self) -> None:
-        """End the impact: release the latch (the peak stays readable)."""
+        """End the impact: release the latch (the peaks stay readable)."""
         self.impact_id = 0
         self.at_risk = False
 
-    def update(self, theta_b_rad: float) -> bool:
-        """Feed one model sample theta_b (rad); True when an event is raised now."""
+    def update(self, theta_b_rad: float, theta_coronal_rad: float = 0.0,
+               theta_axial_rad: float = 0.0) -> bool:
+        """Feed one model sample per plane (rad); True when an event is raised now."""
         a = theta_b_rad if theta_b_rad >= 0.0 else -theta_b_rad
+        b = theta_coronal_rad if theta_coronal_rad >= 0.0 else -theta_coronal_rad
+        c = theta_axial_rad if theta_axial_rad >= 0.0 else -theta_axial_rad
+        grew = False
         if a > self.peak_theta_rad:
             self.peak_theta_rad = a
-        if self.at_risk:
-            if self.impact_id == 0 and a < self._release:
-                self.at_risk = False
+            grew = True
+        if b > self.peak_theta_coronal_rad:
+            self.peak_theta_coronal_rad = b
+            grew = True
+        if c > self.peak_theta_axial_rad:
+            self.peak_theta_axial_rad = c
+            grew = True
+        w0, w1, w2 = self.plane_weights
+        if grew:
+            x = w0 * self.peak_theta_rad
+            y = w1 * self.peak_theta_coronal_rad
+            z = w2 * self.peak_theta_axial_rad
+            self.peak_theta_combined_rad = math.sqrt(x * x + y * y + z * z)
+            self.dominant_plane = ("sagittal" if x >= y and x >= z else
+                                   "coronal" if y >= z else "axial")
+        if self.impact_id == 0:
+            # no impact open: hysteresis on the instantaneous combined rotation
+            a *= w0
+            b *= w1
+            c *= w2
+            now = math.sqrt(a * a + b * b + c * c)
+            if self.at_risk:
+                if now < self._release:
+                    self.at_risk = False
+                return False
+            if now > self.theta_threshold_rad:
+                self.at_risk = True
+                self.events += 1
+                return True
             return False
-        if a > self.theta_threshold_rad:
+        if self.at_risk:
+            return False
+        if self.peak_theta_combined_rad > self.theta_threshold_rad:
             self.at_risk = True
             self.events += 1
             return True
@@ -580,8 +648,8 @@ class RiskFlag:
 
     @property
     def risk_value(self) -> float:
-        """:meth:`risk` of the running peak |theta_b|."""
-        return self.risk(self.peak_theta_rad)
+        """:meth:`risk` of the running combined rotation."""
+        return self.risk(self.peak_theta_combined_rad)
 
     def risk(self, peak_theta_rad: float) -> float:
         """P = 1 - exp(-ln2 (|theta| / theta_threshold)^kappa), in [0, 1]."""

@@ -70,12 +70,18 @@ brain_motion:
       # Prior standard deviation of angular acceleration at start and after a filter
       # restart (rad/s^2).
       initial_alpha_std_rad_s2: 1000.0
-      # Gyro full scale (rad/s); default 2000 deg/s.
-      gyro_full_scale_rad_s: 34.90658503988659
+      # Declared gyro full scale (rad/s); 0 (default) = not declared: no gyro value is
+      # treated as clipped. Set it to the sensor's range (e.g. 34.907 for 2000 deg/s) to
+      # have clipped lobes reconstructed (docs/estimation.md).
+      gyro_full_scale_rad_s: 0.0
+      # Fraction above the declared gyro full scale still read as at full scale; larger
+      # values are counted as above_full_scale and used as data.
+      gyro_full_scale_tolerance: 0.01
       # Accelerometer full scale (m/s^2); default 200 g.
       accel_full_scale_m_s2: 1961.33
-      # A channel at or beyond this fraction of full scale is saturated: counted, and
-      # not used to update the filter.
+      # A channel at or beyond this fraction of full scale is saturated: counted; a gyro
+      # channel is used as a measurement and its clipped lobe reconstructed, an
+      # accelerometer channel is held at full scale.
       saturation_fraction: 0.98
       # Row-major 3x3 rotation R with v_head = R v_sensor (head frame: x anterior, y
       # left, z up).

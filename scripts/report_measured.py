@@ -303,7 +303,7 @@ def plot_examples(summaries: dict, eval_root: Path, bag_root: Path, thr: float, 
 def count_over_default_full_scale(bag_paths) -> tuple[int, int, int]:
     """(samples, samples with a gyro or accel component >= the default saturation level)."""
     d = PipelineConfig().estimator
-    gsat = d.saturation_fraction * d.gyro_full_scale_rad_s
+    gsat = d.saturation_fraction * d.gyro_full_scale_rad_s if d.gyro_full_scale_rad_s > 0 else np.inf
     asat = d.saturation_fraction * d.accel_full_scale_m_s2
     n = ng = na = 0
     for b in bag_paths:

@@ -56,6 +56,25 @@ def test_project_messages_both_ways(frame):
     d = cdr.decode_brain_state(serialize_message(bs))
     assert d["theta"] == 0.1 and d["impact_id"] == 42 and d["model"] == "m/" + frame
     assert d["stamp_ns"] == 5_000_000_007 and d["frame_id"] == frame
+    # the per-plane fields (issue 13), appended after the model string
+    planes = dict(theta_coronal=0.03, theta_axial=-0.2, theta_rate_coronal=1.5,
+                  theta_rate_axial=-7.0, theta_variance_coronal=2e-6, theta_variance_axial=3e-7)
+    for k, v in planes.items():
+        setattr(bs, k, v)
+    mine = cdr.encode_brain_state(5_000_000_007, frame, 0.1, -2.0, 1e-6, 3.0, -4000.0, 1.0, 9.81,
+                                  42, "m/" + frame, *planes.values())
+    assert deserialize_message(mine, BrainState) == bs
+    assert mine == serialize_message(bs)
+    d = cdr.decode_brain_state(serialize_message(bs))
+    assert {k: d[k] for k in planes} == planes and d["model"] == "m/" + frame
+    # the reusable writer/reader: two states back to back in one stream (a batch's body)
+    buf = bytearray(cdr.CDR_LE_HEADER)
+    cdr.write_brain_state(buf, 1, frame, 0.1, 0, 0, 0, 0, 0, 0, 7, "x", *planes.values())
+    cdr.write_brain_state(buf, 2, frame + "b", 0.2, 0, 0, 0, 0, 0, 0, 8, "yy")
+    a, end = cdr.read_brain_state(bytes(buf), 4)
+    b, end2 = cdr.read_brain_state(bytes(buf), end)
+    assert (a["impact_id"], a["theta_axial"], b["impact_id"], b["model"]) == (7, -0.2, 8, "yy")
+    assert end2 == len(buf)
 
     r = InjuryRisk()
     r.header.frame_id = frame
@@ -68,6 +87,14 @@ def test_project_messages_both_ways(frame):
     d = cdr.decode_injury_risk(serialize_message(r))
     assert d["at_risk"] is True and d["impact_complete"] is True and d["impact_incomplete"] is False
     assert (d["risk"], d["hic15"], d["impact_id"]) == (0.7, 250.0, 3)
+    r.peak_theta_coronal, r.peak_theta_axial, r.peak_theta_combined = 0.01, 0.3, 0.33
+    r.dominant_plane = "axial"
+    mine = cdr.encode_injury_risk(0, frame, True, 0.7, 0.05, 0.6, 0.4, 250.0, 30.0, 6e3, 800.0,
+                                  3, True, False, 0.01, 0.3, 0.33, "axial")
+    assert deserialize_message(mine, InjuryRisk) == r
+    assert mine == serialize_message(r)
+    d = cdr.decode_injury_risk(serialize_message(r))
+    assert (d["peak_theta_axial"], d["peak_theta_combined"], d["dominant_plane"]) == (0.3, 0.33, "axial")
 
 
 def test_vector3_stamped():

@@ -177,7 +177,9 @@ def test_larger_measurement_variance_gives_smoother_alpha():
     assert stds[1] < 0.5 * stds[0]
 
 
-def test_saturated_gyro_channel_predicts_only():
+def test_clipped_gyro_channel_is_a_bounded_measurement():
+    # at full scale the reading is a measurement (the truth is at least that), never the
+    # old constant-alpha extrapolation; counted as saturated_gyro (issue 13)
     cfg = EstimatorConfig(gyro_full_scale_rad_s=10.0, saturation_fraction=0.98)
     est = SkullKinematicsEstimator(cfg)
     dt = 1e-3
@@ -185,27 +187,41 @@ def test_saturated_gyro_channel_predicts_only():
         est.step(dt, (0.1 * k, 0.1 * k, 0.0), (0.0, 0.0, 0.0))
     f = est.filter
     prior_x = f.omega[0] + dt * f.alpha[0]
-    alpha_x = f.alpha[0]
-    prior_y = f.omega[1] + dt * f.alpha[1]
     s = est.step(dt, (9.9, 6.0, 0.0), (0.0, 0.0, 0.0))  # x at 99 % of full scale
-    assert est.counters["saturated_gyro"] == 1
-    assert s.gyro_used == (False, True, True)
-    assert s.omega_rad_s[0] == pytest.approx(prior_x, rel=1e-12)  # no update on x
-    assert s.alpha_rad_s2[0] == pytest.approx(alpha_x, rel=1e-12)
-    assert s.omega_rad_s[1] > prior_y + 0.1  # y updated towards its measurement 6.0
-    assert f.innovation[0] == 0.0 and f.innovation[1] != 0.0
+    assert est.counters["saturated_gyro"] == 1 and est.counters["above_full_scale"] == 0
+    assert s.gyro_used == (True, True, True)
+    assert f.innovation[0] == pytest.approx(9.9 - prior_x)
+    for _ in range(20):  # held at full scale: the estimate stays at the reading
+        s = est.step(dt, (10.0, 6.0, 0.0), (0.0, 0.0, 0.0))
+    assert s.omega_rad_s[0] == pytest.approx(10.0, abs=0.05)
+    assert est.counters["saturated_gyro"] == 21
     # negative full scale saturates too
     est.step(dt, (-10.0, 5.0, 0.0), (0.0, 0.0, 0.0))
-    assert est.counters["saturated_gyro"] == 2
+    assert est.counters["saturated_gyro"] == 22
 
 
-def test_saturation_follows_the_rotation():
-    # a 45 degree mount about z mixes sensor x and y into head x and y
-    cfg = EstimatorConfig(gyro_full_scale_rad_s=10.0, sensor_to_head_rotation=_rotation([0, 0, 1], math.pi / 4))
+def test_beyond_full_scale_is_data_and_counted():
+    cfg = EstimatorConfig(gyro_full_scale_rad_s=10.0)
     est = SkullKinematicsEstimator(cfg)
-    est.step(1e-3, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0))
-    s = est.step(1e-3, (9.95, 0.0, 1.0), (0.0, 0.0, 0.0))
-    assert s.gyro_used == (False, False, True)
+    ref = SkullKinematicsEstimator(EstimatorConfig())  # full scale not declared
+    for k in range(30):
+        g = (0.0, 0.6 * k, 0.0)   # reaches 17.4 rad/s: cannot come from a 10 rad/s sensor
+        s = est.step(1e-3, g, (0.0, 0.0, 0.0))
+        r = ref.step(1e-3, g, (0.0, 0.0, 0.0))
+    assert est.counters["above_full_scale"] == sum(1 for k in range(30) if 0.6 * k > 10.1)
+    assert s.omega_rad_s == r.omega_rad_s  # used as data, exactly as without a full scale
+    assert ref.counters["above_full_scale"] == 0 and ref.counters["saturated_gyro"] == 0
+
+
+def test_full_scale_not_declared_by_default():
+    cfg = EstimatorConfig()
+    assert cfg.gyro_full_scale_rad_s == 0.0
+    est = SkullKinematicsEstimator(cfg)
+    assert est.clips is None
+    s = est.step(1e-3, (1e6, -1e6, 40.0), (0.0, 0.0, 0.0))
+    assert s.gyro_used == (True, True, True) and est.counters["saturated_gyro"] == 0
+    with pytest.raises(ValueError):
+        EstimatorConfig(gyro_full_scale_rad_s=-1.0)
 
 
 def test_nonfinite_inputs_are_missing_and_counted():

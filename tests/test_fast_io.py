@@ -86,6 +86,12 @@ def test_encode_brain_states_equals_encode_brain_state():
         for i in range(n):
             assert rows[i].tobytes() == cdr.encode_brain_state(
                 int(stamps[i]), frame, *v[i].tolist(), int(ids[i]), model)
+        # the per-plane fields appended after the model string (issue 13)
+        planes = rng.normal(size=(n, 6))
+        rows = cdr.encode_brain_states(stamps, v, ids, frame, model, planes)
+        for i in range(n):
+            assert rows[i].tobytes() == cdr.encode_brain_state(
+                int(stamps[i]), frame, *v[i].tolist(), int(ids[i]), model, *planes[i].tolist())
     with pytest.raises(cdr.CdrError):
         cdr.encode_brain_states(np.array([2**31 * 10**9]), v[:1], ids[:1], "head", "m")
 
@@ -190,7 +196,7 @@ def _callbacks_output(bag, config):
     ev.run_pipeline(
         msgs, config,
         lambda t, s: out.append((bags.STATE_TOPIC, t, cdr.encode_brain_state(
-            s.stamp_ns, frame, *s[1:], model))),
+            s.stamp_ns, frame, *s[1:9], model, *s[9:]))),
         lambda t, r: out.append((bags.RISK_TOPIC, t, cdr.encode_injury_risk(
             r.stamp_ns, frame, *r[1:]))))
     return out, p
@@ -237,7 +243,7 @@ def test_fastwrite_compressions_and_empty_risks(tmp_path, compression):
     got = list(bags.read_messages(p))
     assert [m.log_time_ns for m in got] == lt.tolist()
     assert got[4321].data == cdr.encode_brain_state(states[4321].stamp_ns, "head",
-                                                    *states[4321][1:], "m")
+                                                    *states[4321][1:9], "m", *states[4321][9:])
     with open(p, "rb") as fh:
         assert make_reader(fh, validate_crcs=True).get_summary().statistics.chunk_count >= 1
     assert not (tmp_path / "s.mcap.partial").exists()

@@ -54,9 +54,35 @@ def test_damage_stiffness_frame_conversion():
     K_rep = damage_stiffness_matrix("REP103")
     assert K_sae[0, 0] == pytest.approx(32142 + 1636.3)
     assert K_sae[2, 2] == pytest.approx(16935 + 1636.3)
-    assert K_sae[0, 2] == pytest.approx(-1636.3)
-    assert K_rep[0, 2] == pytest.approx(+1636.3)
+    # the authors' code (UVA-CAB/DAMAGE damage.py v2.0) negates the SAE z column before
+    # the printed K: +kxz for SAE input, -kxz (K as printed) in REP-103
+    assert K_sae[0, 2] == pytest.approx(+1636.3)
+    assert K_rep[0, 2] == pytest.approx(-1636.3)
     np.testing.assert_allclose(np.diag(K_rep), np.diag(K_sae))
+
+
+# Values printed by the DAMAGE authors' own code, UVA-CAB/DAMAGE damage.py version 2.0
+# (April 2025, git commit 85654aa; Newmark-beta average acceleration), run on these
+# inputs: 10 kHz, 0.1 s, SAE J211 axes, alpha_x = haversine 4000 rad/s^2 over 10 ms,
+# alpha_z = haversine +-3000 rad/s^2 over 12 ms (docs/risk.md, section 2).
+UVA_DAMAGE_V2 = {"x": 0.161967, "z": 0.227954, "x+z": 0.254228, "x-z": 0.283335}
+
+
+@pytest.mark.parametrize("case", sorted(UVA_DAMAGE_V2))
+def test_damage_matches_the_authors_code(case):
+    fs = 10000.0
+    t = np.arange(0.0, 0.1, 1.0 / fs)
+    ax = _haversine(t, 4000.0, 0.010) if "x" in case else 0.0 * t
+    sz = {"x": 0.0, "z": 1.0, "x+z": 1.0, "x-z": -1.0}[case]
+    az = sz * _haversine(t, 3000.0, 0.012)
+    a_sae = np.stack([ax, 0.0 * t, az], axis=1)
+    a_rep = a_sae * np.array([1.0, -1.0, -1.0])
+    d = _run_online(t, a_rep).value
+    # exact FOH against their Newmark step at 10 kHz: 2e-5 on single-axis pulses
+    assert d == pytest.approx(UVA_DAMAGE_V2[case], rel=2e-4)
+    # and with the SAE-frame matrix on SAE input
+    d_sae = _run_online(t, a_sae, OnlineDamage(K=damage_stiffness_matrix("SAE"))).value
+    assert d_sae == pytest.approx(UVA_DAMAGE_V2[case], rel=2e-4)
 
 
 def _haversine(t, amp, dur):
