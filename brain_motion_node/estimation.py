@@ -63,6 +63,7 @@ __all__ = [
 COUNTER_REASONS = (
     "saturated_gyro",  # samples with >= 1 gyro channel at its declared full scale (clipped)
     "above_full_scale",  # samples with >= 1 gyro channel beyond the declared full scale (data)
+    "implausible_gyro",  # samples with >= 1 gyro channel beyond any gyro's range (missing)
     "saturated_accel",  # samples with >= 1 accelerometer channel at or beyond it
     "nonfinite_gyro",  # samples with >= 1 NaN/inf gyro channel (treated as missing)
     "nonfinite_accel",  # samples with >= 1 NaN/inf accel channel (last valid value held)
@@ -70,6 +71,11 @@ COUNTER_REASONS = (
     "gap_reset",  # filter re-initialised because dt exceeded max_gap_s
     "baseline_restart",  # baseline window discarded because the head was not quiet
 )
+
+
+#: |omega| beyond this (rad/s, 5.7e5 deg/s) comes from no gyro: such a channel is treated as
+#: missing (a backstop; the pipeline's input validation may reject such samples first)
+GYRO_IMPLAUSIBLE_RAD_S = 1.0e4
 
 
 def _identity3():
@@ -476,7 +482,8 @@ class SkullKinematicsEstimator:
         self._rot_identity = self._rot == _identity3()
         fs = float(c.gyro_full_scale_rad_s)
         # 0 = not declared: no finite value is at full scale (NaN still fails the test)
-        self._gyro_sat = c.saturation_fraction * fs if fs > 0.0 else math.inf
+        self._gyro_sat = min(c.saturation_fraction * fs if fs > 0.0 else math.inf,
+                             GYRO_IMPLAUSIBLE_RAD_S)
         self._gyro_above = (1.0 + c.gyro_full_scale_tolerance) * fs if fs > 0.0 else math.inf
         self.clips = ClipTracker() if fs > 0.0 else None
         """Clipped spans and their reconstruction (None without a declared full scale)."""
@@ -591,7 +598,9 @@ class SkullKinematicsEstimator:
             nonfinite = False
             saturated = False
             above = False
+            implausible = False
             gab = self._gyro_above
+            lim = GYRO_IMPLAUSIBLE_RAD_S
             for i in range(3):
                 v = g[i]
                 if not math.isfinite(v):
@@ -600,6 +609,10 @@ class SkullKinematicsEstimator:
                     g[i] = 0.0
                 elif -gsat < v < gsat:
                     pass
+                elif v >= lim or v <= -lim:
+                    implausible = True
+                    bad[i] = True
+                    g[i] = 0.0
                 elif -gab <= v <= gab:
                     # at full scale: the reading is a measurement (the truth is at least
                     # that), never extrapolated; the lobe is reconstructed by the tracker
@@ -607,8 +620,11 @@ class SkullKinematicsEstimator:
                     clip[i] = True
                 else:
                     above = True  # cannot come from a sensor of that range: data
+            if implausible:
+                counters["implausible_gyro"] += 1
             if nonfinite:
                 counters["nonfinite_gyro"] += 1
+            if nonfinite or implausible:
                 deps = self._deps
                 missing = tuple(any(bad[i] for i in deps[j]) for j in range(3))
             if saturated:

@@ -510,15 +510,16 @@ def hic(t_s, a_res_m_s2, max_window_s: float = 0.015) -> float:
 # The project's flag on the model output
 # --------------------------------------------------------------------------
 
-THETA_THRESHOLD_RAD = 0.2852
-"""Flag threshold on the impact's peak |theta_b| (rad), 285 mrad: the
-best-balanced-accuracy threshold against "BrIC AIS2+ risk >= 50%" on the 126
-measured impacts, for the ``default`` brain parameter set (output of
-``scripts/calibrate_risk.py``, docs/risk.md section 4).  Re-run the script
+THETA_THRESHOLD_RAD = 0.3336
+"""Flag threshold on the impact's combined rotation of the three planes (rad, sagittal
+equivalent; :class:`RiskFlag`), 334 mrad: the best-balanced-accuracy threshold against
+"BrIC AIS2+ risk >= 50%" on the 126 measured impacts, for the ``default`` brain parameter
+set (output of ``scripts/calibrate_risk.py``, docs/risk.md section 4; held out in
+cross-validation it scores sensitivity 0.98 and specificity 0.95 there). Re-run the script
 when the model or its parameters change."""
-THETA_RISK_SHAPE = 1.459
+THETA_RISK_SHAPE = 2.511
 """Shape kappa of the theta risk curve (:meth:`RiskFlag.risk`): 2.84 p from
-the fit BrIC = c theta^p (p = 0.514) of the same calibration run."""
+the fit BrIC = c theta^p (p = 0.884) of the same calibration run."""
 
 
 class RiskFlag:

@@ -12,24 +12,29 @@ For every measured impact in ``../shared/data/measured`` (or
    differences,
 3. computes the peer metrics (peak |omega| per axis, BrIC and its AIS2+ risk,
    DAMAGE and its AIS2+ risk, HIC15, peak |alpha|, peak |a|),
-4. runs the brain model (``brain_motion_node.model``: ``load_params`` /
-   ``NonlinearBrainModel``) on the sagittal channels (theta_s' = omega_y,
-   theta_s'' = alpha_y, f_x = a_x, f_z = a_z) and records peak |theta_b|,
-5. picks the threshold on peak |theta_b| that agrees best with the label
-   "DAMAGE AIS2+ risk >= 50%" (ties: best balanced accuracy, then the
-   midpoint of the widest gap), reports the agreement with that label and
-   with "BrIC AIS2+ risk >= 50%", fits DAMAGE ~ c theta^p for the shape of
-   the theta risk curve, and
+4. runs the brain model in the three planes (``brain_motion_node.model``:
+   ``load_params`` / ``NonlinearBrainModel`` with ``model.planes.plane_params``):
+   sagittal (omega_y, alpha_y, f = (a_x, a_z)), coronal (omega_x, alpha_x,
+   f = (a_z, a_y)), axial (omega_z, alpha_z, f = (a_y, a_x)), and records each
+   plane's peak |theta| and the flag's combined rotation
+   sqrt(sum_i (w_i peak_i)^2) (``model.planes.plane_weights``),
+5. picks the threshold on the combined rotation that agrees best with the
+   label "BrIC AIS2+ risk >= 50%" (best balanced accuracy, then accuracy, the
+   midpoint of the widest plateau), reports the agreement with that label and
+   with "DAMAGE AIS2+ risk >= 50%" in-sample and held out (repeated stratified
+   5-fold cross-validation: the threshold chosen on four folds, scored on the
+   fifth), fits BrIC ~ c theta^p for the shape of the risk curve, and
 6. writes ``docs/figures/risk_calibration.png`` and, with ``--write-doc``,
    the generated tables into ``docs/risk.md`` between the
    ``<!-- calibration:begin -->`` and ``<!-- calibration:end -->`` markers.
 
-Deterministic (no randomness).  All data are used for calibration; there is
-no held-out set.
+Deterministic (seeded fold draws).  The product's threshold is the one chosen
+on all impacts; the cross-validation says how it does on impacts it was not
+chosen on.
 
 Usage::
 
-    /tmp/venvtest/bin/python scripts/calibrate_risk.py [--measured DIR] [--write-doc]
+    .venv/bin/python scripts/calibrate_risk.py [--measured DIR] [--write-doc]
 """
 
 from __future__ import annotations
@@ -201,26 +206,54 @@ def load_model(param_set: str = "default"):
     return params, NonlinearBrainModel
 
 
-def model_peak_theta(imp: Impact, model_api) -> float:
-    """Peak |theta_b| (rad) of the brain model on the impact's sagittal channels.
+# each plane's model inputs (brain_motion_node/model/planes.py): rotation axis, and the head
+# axes of the model's in-plane specific force (f_x_m, f_z_m)
+PLANE_INPUTS = {"sagittal": (1, 0, 2), "coronal": (0, 2, 1), "axial": (2, 1, 0)}
+
+
+def model_peak_thetas(imp: Impact, model_api) -> tuple:
+    """Peak |theta_b| (rad) of the sagittal, coronal and axial models on the impact.
 
     The source zeroed the accelerometers before the test, so f excludes the
     static 1 g; theta_b is then relative to the pre-impact equilibrium (exact
     for the linearised model, by superposition).
     """
+    from brain_motion_node.model.planes import PLANES, plane_params
+
     params, cls = model_api
     w, al, a, _ = prepare(imp)
-    model = cls(params)
     dt = 1.0 / imp.fs_hz
-    peak = 0.0
-    # at rest with the first sample's inputs, then one step per sample
-    model.prime(float(w[0, 1]), float(al[0, 1]), float(a[0, 0]), float(a[0, 2]))
-    for wy, ay, fx, fz in zip(w[1:, 1], al[1:, 1], a[1:, 0], a[1:, 2]):
-        theta, _ = model.step(dt, float(wy), float(ay), float(fx), float(fz))
-        if not math.isfinite(theta):
-            raise FloatingPointError(f"model diverged on {imp.name}")
-        peak = max(peak, abs(theta))
-    return peak
+    out = []
+    pp = plane_params(params)
+    for plane in PLANES:
+        r, ix, iz = PLANE_INPUTS[plane]
+        model = cls(pp[plane])
+        peak = 0.0
+        # at rest with the first sample's inputs, then one step per sample
+        model.prime(float(w[0, r]), float(al[0, r]), float(a[0, ix]), float(a[0, iz]))
+        for wy, ay, fx, fz in zip(w[1:, r], al[1:, r], a[1:, ix], a[1:, iz]):
+            theta, _ = model.step(dt, float(wy), float(ay), float(fx), float(fz))
+            if not math.isfinite(theta):
+                raise FloatingPointError(f"model diverged on {imp.name}")
+            peak = max(peak, abs(theta))
+        out.append(peak)
+    return tuple(out)
+
+
+def combined_theta(peaks, params) -> float:
+    """The flag's combined rotation sqrt(sum (w_i peak_i)^2) (risk.RiskFlag)."""
+    from brain_motion_node.model.planes import plane_weights
+
+    w = plane_weights(params)
+    return math.sqrt(sum((wi * pi) ** 2 for wi, pi in zip(w, peaks)))
+
+
+def model_peak_theta(imp: Impact, model_api) -> float:
+    """The flag's combined rotation (rad) of the three planes on the impact; the per-plane
+    peaks go to ``imp.metrics``."""
+    peaks = model_peak_thetas(imp, model_api)
+    imp.metrics["peak_theta_planes_rad"] = peaks
+    return combined_theta(peaks, model_api[0])
 
 
 # ----------------------------------------------------------------- calibration
@@ -275,6 +308,44 @@ def choose_threshold(theta, label):
     return 0.5 * (lo + hi), lo, hi
 
 
+def cross_validate(theta, label, score_labels, k: int = 5, repeats: int = 20, seed: int = 13):
+    """Held-out agreement: repeated stratified k-fold, the threshold chosen on k-1 folds
+    (:func:`choose_threshold` against ``label``) and scored on the fold left out.
+
+    score_labels: {name: bool array} the held-out predictions are scored against.
+    Returns {name: (pooled confusion of every repeat (list), thresholds (list))}: per
+    repeat, the confusion summed over its k held-out folds.
+    """
+    theta = np.asarray(theta, float)
+    label = np.asarray(label, bool)
+    rng = np.random.default_rng(seed)
+    out = {name: [] for name in score_labels}
+    thresholds = []
+    for _ in range(repeats):
+        fold = np.empty(len(theta), int)
+        for cls_ in (True, False):
+            idx = np.flatnonzero(label == cls_)
+            idx = idx[rng.permutation(len(idx))]
+            fold[idx] = np.arange(len(idx)) % k
+        pred = np.zeros(len(theta), bool)
+        for f in range(k):
+            test = fold == f
+            thr = choose_threshold(theta[~test], label[~test])[0]
+            thresholds.append(thr)
+            pred[test] = theta[test] > thr
+        for name, lab in score_labels.items():
+            out[name].append(confusion(pred, lab))
+    return out, thresholds
+
+
+def cv_rates(confs):
+    """(mean, min, max) of sensitivity and of specificity over the repeats."""
+    sens = np.array([tp / (tp + fn) if tp + fn else np.nan for tp, fp, fn, tn in confs])
+    spec = np.array([tn / (tn + fp) if tn + fp else np.nan for tp, fp, fn, tn in confs])
+    return ((float(np.mean(sens)), float(np.min(sens)), float(np.max(sens))),
+            (float(np.mean(spec)), float(np.min(spec)), float(np.max(spec))))
+
+
 def fit_power_law(theta, damage):
     """Least squares of log D = log c + p log theta; returns (c, p, r)."""
     x = np.log(theta)
@@ -292,8 +363,12 @@ def spearman(x, y):
 
 # ----------------------------------------------------------------- report
 
-SYNTHETIC_PULSES = ((5.0, 500.0, "velocity"), (60.0, 6000.0, "velocity"),
-                    (40.0, 6000.0, "velocity"), (40.0, 6000.0, "acceleration"))
+SYNTHETIC_PULSES = ((5.0, 500.0, "velocity", 1), (60.0, 6000.0, "velocity", 1),
+                    (40.0, 6000.0, "velocity", 1), (40.0, 6000.0, "acceleration", 1),
+                    (60.0, 6000.0, "velocity", 0), (45.0, 4500.0, "velocity", 2),
+                    (20.0, 2000.0, "velocity", 0), (15.0, 1500.0, "velocity", 2))
+"""(peak omega rad/s, peak alpha rad/s^2, haversine on, head axis 0 = x coronal, 1 = y
+sagittal, 2 = z axial): the test impacts of tests/test_risk.py and tests/test_planes.py."""
 
 
 def synthetic_rows(model_api, thr, fs_hz=2000.0, t_end_s=0.3):
@@ -301,12 +376,14 @@ def synthetic_rows(model_api, thr, fs_hz=2000.0, t_end_s=0.3):
 
     "velocity": omega = W sin^2(pi t/T), T = pi W / A (accelerates and stops);
     "acceleration": alpha = A sin^2(pi t/T), T = 2 W / A (omega then held at W).
-    Returns rows (W, A, kind, T, DAMAGE, BrIC, peak theta_b, flag).
+    Returns rows (W, A, kind, axis, T, DAMAGE, BrIC, combined theta, flag).
     """
     params, cls = model_api
+    from brain_motion_node.model.planes import PLANES, plane_params
+    pp = plane_params(params)
     rows = []
     t = np.arange(0.0, t_end_s, 1.0 / fs_hz)
-    for W, A, kind in SYNTHETIC_PULSES:
+    for W, A, kind, axis in SYNTHETIC_PULSES:
         if kind == "velocity":
             T = math.pi * W / A
             m = t <= T
@@ -318,14 +395,24 @@ def synthetic_rows(model_api, thr, fs_hz=2000.0, t_end_s=0.3):
             al = np.where(t <= T, A * np.sin(np.pi * t / T) ** 2, 0.0)
             w = A * (tt / 2.0 - T / (4.0 * np.pi) * np.sin(2.0 * np.pi * tt / T))
         dmg = OnlineDamage()
-        model = cls(params)
-        model.prime(float(w[0]), float(al[0]), 0.0, 0.0)
-        peak = 0.0
-        dmg.step(0.0, 0.0, float(al[0]), 0.0)
-        for wi, ai in zip(w[1:], al[1:]):
-            dmg.step(1.0 / fs_hz, 0.0, float(ai), 0.0)
-            peak = max(peak, abs(model.step(1.0 / fs_hz, float(wi), float(ai), 0.0, 0.0)[0]))
-        rows.append((W, A, kind, T, dmg.value, bric((0.0, float(np.max(w)), 0.0)), peak, peak > thr))
+        e = np.zeros(3)
+        e[axis] = 1.0
+        dmg.step(0.0, *(float(al[0]) * e))
+        for ai in al[1:]:
+            dmg.step(1.0 / fs_hz, *(float(ai) * e))
+        peaks = []
+        for plane in PLANES:
+            if PLANE_INPUTS[plane][0] != axis:
+                peaks.append(0.0)
+                continue
+            model = cls(pp[plane])
+            model.prime(float(w[0]), float(al[0]), 0.0, 0.0)
+            peak = 0.0
+            for wi, ai in zip(w[1:], al[1:]):
+                peak = max(peak, abs(model.step(1.0 / fs_hz, float(wi), float(ai), 0.0, 0.0)[0]))
+            peaks.append(peak)
+        comb = combined_theta(peaks, params)
+        rows.append((W, A, kind, axis, T, dmg.value, bric(float(np.max(w)) * e), comb, comb > thr))
     return rows
 
 
@@ -360,14 +447,15 @@ def plot(impacts, thr, alt, path: Path):
             ax.axvline(v * 1e3, color="0.45", ls=ls, lw=1.0, label=f"{name}: {v * 1e3:.0f} mrad")
         ax.axhline(yline, color="r", ls=":", lw=1.2, label=f"{ylab} at 50% AIS2+ risk ({yline:.3f})")
         ax.set_xscale("log")
-        ax.set_xlabel(r"model peak $|\theta_b|$ over the impact (mrad, log scale)")
+        ax.set_xlabel(r"combined rotation $\sqrt{\sum_i (w_i \max|\theta_i|)^2}$ (mrad, log scale)")
         ax.set_ylabel(ylab)
         ax.grid(alpha=0.3, which="both")
         ax.legend(fontsize=7, loc="upper left")
     axs[0].set_title("Flag vs DAMAGE", fontsize=10)
     axs[1].set_title("Flag vs BrIC (calibration label)", fontsize=10)
-    fig.suptitle("Risk-flag calibration on the 126 measured impacts "
-                 "(all data used; no held-out set)", fontsize=10)
+    fig.suptitle("Risk-flag calibration on the 126 measured impacts: the combined rotation "
+                 "of the three planes (threshold from all data; held-out scores in docs/risk.md)",
+                 fontsize=10)
     fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=130)
@@ -389,7 +477,8 @@ def markdown(impacts, thr, S) -> str:
     L = []
     L.append(f"Generated by `scripts/calibrate_risk.py` ({S['argv']}) on {len(impacts)} measured "
              f"impacts ({S['counts']}); brain model parameter set `{S['params']}`.\n")
-    L.append(f"**Chosen threshold: peak |theta_b| > {thr * 1e3:.1f} mrad "
+    L.append(f"**Chosen threshold: combined rotation of the three planes "
+             f"sqrt(sum_i (w_i peak |theta_i|)^2) > {thr * 1e3:.1f} mrad "
              f"({math.degrees(thr):.2f} deg)**, label {S['label_name']}, "
              f"THETA_RISK_SHAPE kappa = {S['kappa']:.2f}.\n")
     L.append("Best-balanced-accuracy threshold by label and by the axes assumed for the Zhan "
@@ -402,13 +491,26 @@ def markdown(impacts, thr, S) -> str:
     L.append("")
     L.append(f"Agreement of the chosen threshold (Zhan axes: {S['zhan_frame']}):\n")
     _confusion_rows(L, S["confusions"])
+    L.append(f"**Held-out agreement** (cross-validation: stratified {S['cv_k']}-fold, "
+             f"{S['cv_repeats']} repeats with different fold draws, seed {S['cv_seed']}; in each "
+             f"fold the threshold is chosen on the other folds against the BrIC label, by the "
+             f"rule above, and scored on the impacts of the fold; the confusion of the {S['cv_k']} "
+             f"held-out folds is pooled per repeat; mean [min, max] over the repeats):\n")
+    L.append("| flag | scored against | held-out sensitivity | held-out specificity | "
+             "thresholds chosen in the folds |")
+    L.append("|---|---|---|---|---|")
+    for (flag, lab), (se, sp, ths) in S["cv"].items():
+        L.append(f"| {flag} | {lab} | {se[0]:.3f} [{se[1]:.3f}, {se[2]:.3f}] | "
+                 f"{sp[0]:.3f} [{sp[1]:.3f}, {sp[2]:.3f}] | "
+                 f"{min(ths) * 1e3:.1f} - {max(ths) * 1e3:.1f} mrad |")
+    L.append("")
     L.append("Per data set (flag vs the two labels):\n")
     L.append("| data set | n | BrIC label positive | DAMAGE label positive | flag positive | agree BrIC | agree DAMAGE |")
     L.append("|---|---|---|---|---|---|---|")
     for ds, row in S["per_dataset"].items():
         L.append("| " + ds + " | " + " | ".join(str(v) for v in row) + " |")
     L.append("")
-    L.append(f"- Spearman rank correlation of peak |theta_b| with DAMAGE {S['rho_damage']:.3f}, "
+    L.append(f"- Spearman rank correlation of the combined rotation with DAMAGE {S['rho_damage']:.3f}, "
              f"with BrIC {S['rho_bric']:.3f}, with the sagittal-only DAMAGE (alpha_x = alpha_z = 0) "
              f"{S['rho_damage_sag']:.3f}, with peak |omega_y| {S['rho_omega_y']:.3f}.")
     L.append(f"- Power-law fits (log-log least squares, theta in rad): BrIC = {S['fit_b'][0]:.4g} "
@@ -416,33 +518,38 @@ def markdown(impacts, thr, S) -> str:
              f"theta^{S['fit_d'][1]:.3f} (r = {S['fit_d'][2]:.3f}).")
     nm, noff = S["missed"]
     L.append(f"- BrIC-positive impacts the flag misses: {nm}; in {noff} of them the peak "
-             f"|omega_x| or |omega_z| exceeds the peak |omega_y| (rotation mostly outside the "
-             f"sagittal plane the model sees).")
+             f"|omega_x| or |omega_z| exceeds the peak |omega_y|.")
     for name, (a, b) in S["zhan_frames"].items():
-        L.append(f"- {name}: peak |theta_b| {a * 1e3:.1f} mrad with SAE axes, "
+        L.append(f"- {name}: combined rotation {a * 1e3:.1f} mrad with SAE axes, "
                  f"{b * 1e3:.1f} mrad with REP-103 axes.")
     L.append("")
-    L.append("Synthetic sagittal pulses (the test impacts of `tests/test_risk.py` and the "
-             "brief's 40 rad/s, 6000 rad/s^2 example; 2 kHz, model started at rest):\n")
-    L.append("| peak omega rad/s | peak alpha rad/s^2 | haversine on | T ms | DAMAGE (risk) | "
-             "BrIC (risk) | peak theta_b mrad | flag |")
-    L.append("|---|---|---|---|---|---|---|---|")
-    for W, A, kind, T, d, b, th, fl in S["synthetic"]:
-        L.append(f"| {W:.0f} | {A:.0f} | {kind} | {T * 1e3:.1f} | {d:.3f} ({damage_risk(d):.2f}) | "
+    L.append("Synthetic single-axis pulses (the test impacts of `tests/test_risk.py` and "
+             "`tests/test_planes.py`, and the brief's 40 rad/s, 6000 rad/s^2 example; 2 kHz, "
+             "models started at rest):\n")
+    L.append("| axis (plane) | peak omega rad/s | peak alpha rad/s^2 | haversine on | T ms | "
+             "DAMAGE (risk) | BrIC (risk) | combined theta mrad | flag |")
+    L.append("|---|---|---|---|---|---|---|---|---|")
+    axname = {0: "x (coronal)", 1: "y (sagittal)", 2: "z (axial)"}
+    for W, A, kind, axis, T, d, b, th, fl in S["synthetic"]:
+        L.append(f"| {axname[axis]} | {W:.0f} | {A:.0f} | {kind} | {T * 1e3:.1f} | "
+                 f"{d:.3f} ({damage_risk(d):.2f}) | "
                  f"{b:.3f} ({bric_risk(b):.2f}) | {th * 1e3:.1f} | {'at risk' if fl else 'no'} |")
     L.append("")
     L.append("<details><summary>Per-impact list (126 rows)</summary>\n")
-    L.append("| data set | impact | peak omega_y rad/s | peak alpha_y rad/s^2 | peak a g | HIC15 | "
-             "BrIC | BrIC risk | DAMAGE | DAMAGE risk | sagittal DAMAGE | peak theta_b mrad | flag | "
-             "BrIC label | DAMAGE label |")
-    L.append("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|")
+    L.append("| data set | impact | peak omega x / y / z rad/s | peak alpha_y rad/s^2 | peak a g | HIC15 | "
+             "BrIC | BrIC risk | DAMAGE | DAMAGE risk | sagittal DAMAGE | peak theta sag / cor / ax mrad | "
+             "combined mrad | flag | BrIC label | DAMAGE label |")
+    L.append("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|")
     yn = lambda b: "yes" if b else "no"
     for i in impacts:
         m = i.metrics
-        L.append(f"| {i.dataset} | {i.name} | {m['peak_omega_y_rad_s']:.1f} | "
+        pw = m["peak_omega_xyz_rad_s"]
+        ps = m["peak_theta_planes_rad"]
+        L.append(f"| {i.dataset} | {i.name} | {pw[0]:.1f} / {pw[1]:.1f} / {pw[2]:.1f} | "
                  f"{m['peak_alpha_y_rad_s2']:.0f} | {m['peak_acc_res_g']:.1f} | {m['hic15']:.1f} | "
                  f"{m['bric']:.3f} | {m['bric_risk']:.2f} | {m['damage']:.3f} | "
                  f"{m['damage_risk']:.2f} | {m['damage_sagittal']:.3f} | "
+                 f"{ps[0] * 1e3:.1f} / {ps[1] * 1e3:.1f} / {ps[2] * 1e3:.1f} | "
                  f"{m['peak_theta_rad'] * 1e3:.1f} | {yn(m['peak_theta_rad'] > thr)} | "
                  f"{yn(m['bric_risk'] >= 0.5)} | {yn(m['damage_risk'] >= 0.5)} |")
     L.append("\n</details>")
@@ -530,6 +637,18 @@ def main(argv=None):
     p_chosen = (fit_b if args.label == "bric" else fit_d)[1]
     kappa = p_chosen * (2.84 if args.label == "bric" else DAMAGE_RISK_SHAPE)
     pred = theta > thr
+    # held-out agreement (cross-validation) of the three-plane flag and, for comparison,
+    # of the sagittal-only flag of before (peak |theta| of the sagittal model)
+    theta_sag = np.array([i.metrics["peak_theta_planes_rad"][0] for i in impacts])
+    cv = {}
+    k_cv, rep_cv, seed_cv = 5, 20, 13
+    score = {"BrIC label": lab["bric"], "DAMAGE label": lab["damage"]}
+    for flag_name, th_arr in (("three planes (combined rotation)", theta),
+                              ("sagittal plane only (before issue 13)", theta_sag)):
+        res, ths = cross_validate(th_arr, lab[args.label], score, k_cv, rep_cv, seed_cv)
+        for lab_name, confs in res.items():
+            se, sp = cv_rates(confs)
+            cv[(flag_name, lab_name)] = (se, sp, ths)
     per_ds = {}
     for ds in dict.fromkeys(i.dataset for i in impacts):
         sel = np.array([i.dataset == ds for i in impacts])
@@ -553,11 +672,15 @@ def main(argv=None):
         "per_dataset": per_ds, "zhan_frames": zhan_frames,
         "missed": _missed(impacts, pred, lab["bric"]),
         "synthetic": synthetic_rows(model_api, thr),
+        "cv": cv, "cv_k": k_cv, "cv_repeats": rep_cv, "cv_seed": seed_cv,
     }
     plot(impacts, thr, alt, Path(args.figure))
     text = markdown(impacts, thr, S)
     print(text)
     print(f"\nTHETA_THRESHOLD_RAD = {thr:.6g}\nTHETA_RISK_SHAPE = {kappa:.4g}")
+    for (flag_name, lab_name), (se, sp, _ths) in cv.items():
+        print(f"held-out {flag_name} vs {lab_name}: sensitivity {se[0]:.3f} [{se[1]:.3f}, "
+              f"{se[2]:.3f}], specificity {sp[0]:.3f} [{sp[1]:.3f}, {sp[2]:.3f}]")
     if args.write_doc:
         write_doc(text, REPO / "docs" / "risk.md")
     return 0

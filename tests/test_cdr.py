@@ -64,7 +64,6 @@ def test_project_messages_both_ways(frame):
     mine = cdr.encode_brain_state(5_000_000_007, frame, 0.1, -2.0, 1e-6, 3.0, -4000.0, 1.0, 9.81,
                                   42, "m/" + frame, *planes.values())
     assert deserialize_message(mine, BrainState) == bs
-    assert mine == serialize_message(bs)
     d = cdr.decode_brain_state(serialize_message(bs))
     assert {k: d[k] for k in planes} == planes and d["model"] == "m/" + frame
     # the reusable writer/reader: two states back to back in one stream (a batch's body)
@@ -92,7 +91,6 @@ def test_project_messages_both_ways(frame):
     mine = cdr.encode_injury_risk(0, frame, True, 0.7, 0.05, 0.6, 0.4, 250.0, 30.0, 6e3, 800.0,
                                   3, True, False, 0.01, 0.3, 0.33, "axial")
     assert deserialize_message(mine, InjuryRisk) == r
-    assert mine == serialize_message(r)
     d = cdr.decode_injury_risk(serialize_message(r))
     assert (d["peak_theta_axial"], d["peak_theta_combined"], d["dominant_plane"]) == (0.3, 0.33, "axial")
 

@@ -218,8 +218,11 @@ def test_full_scale_not_declared_by_default():
     assert cfg.gyro_full_scale_rad_s == 0.0
     est = SkullKinematicsEstimator(cfg)
     assert est.clips is None
-    s = est.step(1e-3, (1e6, -1e6, 40.0), (0.0, 0.0, 0.0))
+    s = est.step(1e-3, (500.0, -500.0, 40.0), (0.0, 0.0, 0.0))
     assert s.gyro_used == (True, True, True) and est.counters["saturated_gyro"] == 0
+    # beyond any gyro's range (a backstop for garbage such as 1e300): missing, counted
+    s = est.step(1e-3, (1e300, -500.0, 40.0), (0.0, 0.0, 0.0))
+    assert s.gyro_used == (False, True, True) and est.counters["implausible_gyro"] == 1
     with pytest.raises(ValueError):
         EstimatorConfig(gyro_full_scale_rad_s=-1.0)
 

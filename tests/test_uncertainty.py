@@ -58,3 +58,44 @@ def test_theta_variance_matches_monte_carlo(rate_hz, noise):
     predicted = np.sqrt(np.mean(np.concatenate(reported)))
     print(f"predicted {predicted:.4g} rad, empirical {empirical:.4g} rad")
     assert 0.7 < predicted / empirical < 1.4, (predicted, empirical)
+
+
+@pytest.mark.parametrize("plane", ["coronal", "axial"])
+def test_theta_variance_of_the_other_planes_matches_monte_carlo(plane):
+    # the same check for the coronal (about x) and axial (about z) models: the gyro moves on
+    # that axis, the plane's model on the true kinematics is the truth (issue 13)
+    cfg = PipelineConfig(model="linear")
+    noise, rate_hz = 0.05, 2000.0
+    cfg.estimator.gyro_noise_rad_s = noise
+    q = cfg.estimator.jerk_psd_rad2_s5
+    dt = 1.0 / rate_hz
+    n, burn = 3000, 1000
+    rng = np.random.default_rng(11)
+    axis = {"coronal": 0, "axial": 2}[plane]
+    # the plane's in-plane specific force (x_m, z_m): coronal (f_z, f_y), axial (f_y, f_x)
+    fxm, fzm = (9.80665, 0.0) if plane == "coronal" else (0.0, 0.0)
+    errs, reported = [], []
+    for _run in range(12):
+        truth = _truth(rng, n, dt, q)
+        p = Pipeline(cfg)
+        true_model = LinearBrainModel(p.plane_params[plane])
+        g = (0.0, 0.0, 9.80665)
+        th_est, th_true, var = [], [], []
+        for k in range(n):
+            gyro = [0.0, 0.0, 0.0]
+            gyro[axis] = truth[k, 0] + rng.normal(0, noise)
+            (s,), _ = p.process(T0 + int(round(k * dt * 1e9)), "imu", tuple(gyro), g)
+            if k == 0:
+                true_model.prime(truth[k, 0], truth[k, 1], fxm, fzm)
+                tt = 0.0
+            else:
+                tt, _ = true_model.step(dt, truth[k, 0], truth[k, 1], fxm, fzm)
+            th_est.append(s.theta_coronal if plane == "coronal" else s.theta_axial)
+            th_true.append(tt)
+            var.append(s.theta_variance_coronal if plane == "coronal" else s.theta_variance_axial)
+        errs.append(np.array(th_est[burn:]) - np.array(th_true[burn:]))
+        reported.append(np.array(var[burn:]))
+    empirical = np.std(np.concatenate(errs))
+    predicted = np.sqrt(np.mean(np.concatenate(reported)))
+    print(f"{plane}: predicted {predicted:.4g} rad, empirical {empirical:.4g} rad")
+    assert 0.7 < predicted / empirical < 1.4, (predicted, empirical)

@@ -25,3 +25,16 @@ uint32 impact_id
 
 # Model id, e.g. "laksari2015-1dof-constrained/subject1".
 string model
+
+# The coronal (about head +x) and axial (about head +z) planes, the same kind of model
+# with per-plane parameters (docs/model.md, section 10). theta, theta_rate and
+# theta_variance above stay the sagittal values (about +y). Appended in issue 13.
+# rad
+float64 theta_coronal
+float64 theta_axial
+# rad/s
+float64 theta_rate_coronal
+float64 theta_rate_axial
+# rad^2
+float64 theta_variance_coronal
+float64 theta_variance_axial

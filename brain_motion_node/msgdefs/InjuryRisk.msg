@@ -28,3 +28,14 @@ uint32 impact_id
 bool impact_complete
 # True if the impact was cut short (stream ended, node restarted, gap) before it ended normally.
 bool impact_incomplete
+
+# Per plane (appended in issue 13; peak_theta above is the sagittal plane, about +y):
+# peak |theta| of the coronal (about +x) and axial (about +z) models so far, rad.
+float64 peak_theta_coronal
+float64 peak_theta_axial
+# The flag's combined rotation sqrt(sum_i (w_i peak |theta_i|)^2), rad (sagittal
+# equivalent; docs/risk.md section 3): at_risk and risk are computed from it.
+float64 peak_theta_combined
+# Plane with the largest weighted peak, the one that drives the flag:
+# "sagittal", "coronal", "axial" ("" before any rotation).
+string dominant_plane
