@@ -496,6 +496,7 @@ class SkullKinematicsEstimator:
         self.filter.reset()
         self._last_accel = (0.0, 0.0, 0.0)
         self._missing = None
+        self.gyro_head = (0.0, 0.0, 0.0)
         self._accel_flag = False
         self._baseline_ready = False
         self._baseline = (0.0, 0.0, 0.0)
@@ -654,6 +655,7 @@ class SkullKinematicsEstimator:
             w1 = r1[0] * g0 + r1[1] * g1 + r1[2] * g2 - gb[1]
             w2 = r2[0] * g0 + r2[1] * g1 + r2[2] * g2 - gb[2]
 
+        self.gyro_head = (w0, w1, w2)  # the measurement in head axes (offline metrics)
         flt = self.filter
         v0 = v1 = v2 = flt.r_default
         if gyro_cov_diag is not None:

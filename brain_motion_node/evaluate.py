@@ -28,12 +28,18 @@ import numpy as np
 
 from . import cdr, fastread, fastwrite, kernels
 from .bags import (IMU_TOPIC, BagError, ReadReport, bag_name, discover_bags)
+from .offline_metrics import FILTER_CLASSES
 from .pipeline import Pipeline, PipelineConfig
 
 SUMMARY_FIELDS = ("bag", "impact_index", "impact_id", "start_time_s", "end_time_s", "complete",
-                  "peak_theta_rad", "at_risk", "risk", "bric", "damage", "damage_risk_ais2",
+                  "peak_theta_rad", "peak_theta_coronal_rad", "peak_theta_axial_rad",
+                  "peak_theta_combined_rad", "dominant_plane",
+                  "at_risk", "risk", "bric", "damage", "damage_risk_ais2",
                   "hic15", "peak_angular_velocity_rad_s", "peak_angular_acceleration_rad_s2",
-                  "peak_linear_acceleration_m_s2", "samples_in", "samples_rejected")
+                  "peak_linear_acceleration_m_s2", "offline_bric", "offline_damage",
+                  "offline_hic15", "offline_filter_classes", "gyro_clipped_samples",
+                  "reconstructed_peak_omega_xyz_rad_s", "reconstructed_peak_sigma_xyz_rad_s",
+                  "samples_in", "samples_rejected")
 
 
 class EvaluationError(Exception):
@@ -63,15 +69,17 @@ def run_pipeline(messages, config: PipelineConfig, on_state=None, on_risk=None) 
     return p
 
 
-def run_columns(cols, config: PipelineConfig):
+def run_columns(cols, config: PipelineConfig, record_series: bool = True):
     """The same as :func:`run_pipeline`, over decoded columns (``fastread.ImuColumns``).
 
     Returns ``(pipeline, states, state_log_ns, risks)``: every StateRecord in output
     order, their log times (the input sample's; int64 array), and ``(after, log_ns,
     RiskRecord)`` with ``after`` the number of states written before the record (the
     order ``run_pipeline``'s callbacks see: a sample's states, then its risks).
+    ``record_series``: the impacts also get the offline metrics on the filter classes of
+    their definitions (offline_metrics.py; the states and risks do not change).
     """
-    p = Pipeline(config)
+    p = Pipeline(config, record_series=record_series)
     process = p.process
     reject = p.reject
     out = []  # per input sample: its states
@@ -341,6 +349,12 @@ def evaluate(path: str, outdir: str, config: PipelineConfig | None = None, jobs:
             for i, s in enumerate(r["impacts"])
         ],
         "skipped_already_evaluated": skipped,
+        # which values are which (issue 13): bric / damage / hic15 are the node's causal
+        # online values; offline_* are on the filter classes of the metrics' definitions
+        "metric_filter_classes": {
+            "online": "causal Kalman filter of the gyro (docs/estimation.md), as the node",
+            "offline": dict(FILTER_CLASSES),
+        },
         # the numbers do not depend on it (the builds agree bit for bit); the speed does
         "kernels": kernels.describe(),
     }
@@ -362,6 +376,16 @@ def imp_entry(r: dict, index: int, s: dict) -> dict:
         "peak_angular_velocity_rad_s": s["peak_angular_velocity_rad_s"],
         "peak_angular_acceleration_rad_s2": s["peak_angular_acceleration_rad_s2"],
         "peak_linear_acceleration_m_s2": s["peak_linear_acceleration_m_s2"],
+        "peak_theta_coronal_rad": s.get("peak_theta_coronal_rad", 0.0),
+        "peak_theta_axial_rad": s.get("peak_theta_axial_rad", 0.0),
+        "peak_theta_combined_rad": s.get("peak_theta_combined_rad", 0.0),
+        "dominant_plane": s.get("dominant_plane", ""),
+        "offline_bric": s.get("offline_bric"), "offline_damage": s.get("offline_damage"),
+        "offline_hic15": s.get("offline_hic15"),
+        "offline_filter_classes": s.get("offline_filter_classes", {}),
+        "gyro_clipped_samples": s.get("gyro_clipped_samples", 0),
+        "reconstructed_peak_omega_xyz_rad_s": s.get("reconstructed_peak_omega_xyz_rad_s"),
+        "reconstructed_peak_sigma_xyz_rad_s": s.get("reconstructed_peak_sigma_xyz_rad_s"),
         "samples_in": r["samples_in"], "samples_rejected": r["samples_rejected"],
     }
 
@@ -378,7 +402,7 @@ def _write_csv(path: Path, rows: list[dict]) -> None:
         w = csv.DictWriter(fh, fieldnames=SUMMARY_FIELDS)
         w.writeheader()
         for r in rows:
-            w.writerow({k: (json.dumps(v) if isinstance(v, dict) else v) for k, v in r.items()})
+            w.writerow({k: (json.dumps(v) if isinstance(v, (dict, list)) else v) for k, v in r.items()})
     os.replace(tmp, path)
 
 

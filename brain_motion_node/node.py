@@ -102,6 +102,7 @@ class BrainMotionNode(Node):
         self._last_rx = None
         self._start = time.monotonic()
         self._warned_no_data = False
+        self._warned_above_full_scale = False
         self._diag_prev = (time.monotonic(), 0)
         self.create_timer(float(self.get_parameter("diagnostics_period_s").value),
                           self._publish_diagnostics)
@@ -274,13 +275,25 @@ class BrainMotionNode(Node):
             self._warned_no_data = True
             self.get_logger().warn(f"still waiting for data on {self.sub.topic_name}")
         rejected = sum(c["rejected"].values())
+        above = c["estimator"].get("above_full_scale", 0)
+        if above and not self._warned_above_full_scale:
+            # said once: the values are used as data (docs/estimation.md, "Saturation")
+            self._warned_above_full_scale = True
+            self.get_logger().warn(
+                f"gyro values beyond the declared full scale "
+                f"(estimator.gyro_full_scale_rad_s = {self.config.estimator.gyro_full_scale_rad_s:g} "
+                f"rad/s): a sensor of that range cannot read them, so they are used as data "
+                f"and counted (estimator.above_full_scale on /diagnostics); declare the "
+                f"sensor's real range")
         st = DiagnosticStatus()
         st.name = "brain_motion: input"
         st.hardware_id = self.config.sensor_frame_id or "imu"
         if self._last_rx is None:
             st.level, st.message = DiagnosticStatus.WARN, "no data"
-        elif rejected or any(c["estimator"].get(k, 0) for k in ("saturated_gyro", "saturated_accel")):
-            st.level, st.message = DiagnosticStatus.WARN, f"{rejected} sample(s) rejected"
+        elif rejected or any(c["estimator"].get(k, 0) for k in ("saturated_gyro", "saturated_accel",
+                                                                "above_full_scale")):
+            st.level, st.message = DiagnosticStatus.WARN, f"{rejected} sample(s) rejected" + (
+                f", {above} above the gyro full scale" if above else "")
         else:
             st.level, st.message = DiagnosticStatus.OK, "ok"
         kv = [("rate_hz", f"{rate:.1f}"), ("samples_in", c["samples_in"]),

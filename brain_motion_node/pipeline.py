@@ -46,8 +46,11 @@ jumps, filter resets.
 from __future__ import annotations
 
 import math
+from collections import deque
 from dataclasses import asdict, dataclass, field, fields
 from typing import NamedTuple
+
+import numpy as np
 
 from .estimation import EstimatorConfig, SkullKinematicsEstimator
 from .impacts import ImpactEnded, ImpactSegmenter, ImpactStarted
@@ -237,6 +240,12 @@ class ImpactSummary:
     reconstructed_peak_omega_xyz_rad_s: list = field(default_factory=lambda: [0.0, 0.0, 0.0])
     reconstructed_peak_sigma_xyz_rad_s: list = field(default_factory=lambda: [0.0, 0.0, 0.0])
     clipped_spans: list = field(default_factory=list)
+    # offline metrics on the filter classes of their definitions (offline_metrics.py),
+    # computed by evaluate at the impact's end (None in the live node)
+    offline_bric: float | None = None
+    offline_damage: float | None = None
+    offline_hic15: float | None = None
+    offline_filter_classes: dict = field(default_factory=dict)
 
 
 class _Impact:
@@ -281,7 +290,9 @@ class Pipeline:
         p.counters(), p.impacts       # accounting, per-impact summaries
     """
 
-    def __init__(self, config: PipelineConfig | None = None):
+    def __init__(self, config: PipelineConfig | None = None, record_series: bool = False):
+        """record_series: keep each impact's samples and compute the offline metrics on the
+        filter classes of their definitions at its end (``evaluate``; the node does not)."""
         self.config = config or PipelineConfig()
         self.config.validate()
         c = self.config
@@ -326,6 +337,10 @@ class Pipeline:
         self._clock_reset_ns = int(round(c.clock_reset_s * 1e9))
         self.impacts: list[ImpactSummary] = []
         self._impact: _Impact | None = None
+        # (t, omega head x, y, z, linear acceleration x, y, z) of the open impact and the
+        # pre-trigger window before it (offline metrics)
+        self._series = deque() if record_series else None
+        self._series_keep_s = c.segmenter.pre_trigger_s + 0.01
         self._last_ns = None
         self._reset_dynamics()
 
@@ -458,6 +473,20 @@ class Pipeline:
         clips = self._clips
         if clips is not None and clips.done:
             self._take_clips(t)
+        series = self._series
+        if series is not None:
+            gh = self.estimator.gyro_head
+            if baseline_ready:
+                series.append((t, gh[0], gh[1], gh[2], lx, ly, lz))
+            else:
+                # no gravity estimate yet: the online |f| - g0 along f (as lin_norm below)
+                fn = math.sqrt(sfx * sfx + sfy * sfy + sfz * sfz)
+                k = max(fn - G0, 0.0) / fn if fn > 0.0 else 0.0
+                series.append((t, gh[0], gh[1], gh[2], k * sfx, k * sfy, k * sfz))
+            if self._impact is None:
+                keep = t - self._series_keep_s
+                while series[0][0] < keep:
+                    series.popleft()
         sqrt = math.sqrt
         if baseline_ready:
             lin_norm = sqrt(lx * lx + ly * ly + lz * lz)
@@ -642,10 +671,24 @@ class Pipeline:
         s.end_time_s = stamp_ns * 1e-9 if end_t is None else end_t
         s.end_reason = reason
         s.complete = reason == "quiet"
+        if self._series is not None:
+            self._offline_metrics(s)
         rec = self._risk(stamp_ns, imp, True, not s.complete)
         self.flag.end_impact()
         self._impact = None
         return (rec,)
+
+    def _offline_metrics(self, s: ImpactSummary) -> None:
+        from .offline_metrics import offline_impact_metrics
+
+        rows = [r for r in self._series if s.start_time_s - 1e-9 <= r[0] <= s.end_time_s + 1e-9]
+        if rows:
+            arr = np.asarray(rows, float)
+            m = offline_impact_metrics(arr[:, 0], arr[:, 1:4], arr[:, 4:7])
+            s.offline_bric = m["offline_bric"]
+            s.offline_damage = m["offline_damage"]
+            s.offline_hic15 = m["offline_hic15"]
+            s.offline_filter_classes = m["offline_filter_classes"]
 
     # -- restart -----------------------------------------------------------------
     def snapshot(self) -> dict:

@@ -6,7 +6,9 @@ before the clip (rising flank) and just after it (falling flank) fix it: a least
 quadratic ``v(tau) = c0 + c1 tau + c2 tau^2`` through the flank samples (tau from the middle
 of the clip, the lobe's sign folded out) gives the reconstructed peak, its vertex value
 ``c0 - c1^2 / (4 c2)``, and, from the least-squares covariance (delta method), its standard
-deviation. The estimate is never extrapolated without limit: it is kept inside
+deviation, to which a shape term of half the reconstructed excess over L is added (the
+lobe is a parabola only near its peak). The estimate is never extrapolated without limit:
+it is kept inside
 
     lower = L                       (the sensor read L, the truth was at least that)
     upper = L + s0 s1 D / (s0 + s1) (the triangle of the flank slopes s0, s1 at the clip
@@ -95,6 +97,10 @@ def reconstruct_clip(t_pre, v_pre, t_post, v_post, t0, t1, level, channel=0, sam
                 # gradient of the vertex value c0 - c1^2 / (4 c2)
                 g = np.array([1.0, -c1 / (2.0 * c2), c1 * c1 / (4.0 * c2 * c2)])
                 sfit = math.sqrt(max(float(g @ cov @ g), 0.0))
+                # the lobe is a parabola only near its peak: a shape term of half the
+                # reconstructed excess (on haversine lobes at 1-8 kHz the error was 25-50 %
+                # of the excess, tests/test_saturation.py)
+                sfit = math.sqrt(sfit * sfit + (0.5 * max(est - lower, 0.0)) ** 2)
                 if lower <= est <= upper:
                     peak, sigma, method = est, sfit, "flank_fit"
                 else:
