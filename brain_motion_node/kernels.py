@@ -21,7 +21,9 @@ saturated ones) and the pipeline resets a model whose state went non-finite.
 Functions (units of the callers: rad, rad/s, rad/s^2, m/s^2, s):
 
 - :func:`brain_rk4_foh`: ``n`` RK4 substeps of the constrained 1-DOF brain model
-  (:class:`~brain_motion_node.model.nonlinear.NonlinearBrainModel`).
+  (:class:`~brain_motion_node.model.nonlinear.NonlinearBrainModel`);
+  :func:`brain_rk4_foh3` the same for the three planes' models in one call
+  (:class:`~brain_motion_node.model.planes.PlaneModels`).
 - :func:`kalman_shared_update`, :func:`kalman_axis_step`: predict + Joseph update of
   the three per-axis [omega, alpha] filters, sharing one covariance or axis by axis
   (:class:`~brain_motion_node.estimation.SkullKinematicsFilter`).
@@ -58,7 +60,7 @@ except ImportError:  # no Cython here: the Python build needs nothing from it
 from math import cos, exp, sin, sqrt
 # END python-imports
 
-__all__ = ["brain_rk4_foh", "kalman_shared_update", "kalman_axis_step", "sdof_foh_coefficients",
+__all__ = ["brain_rk4_foh", "brain_rk4_foh3", "kalman_shared_update", "kalman_axis_step", "sdof_foh_coefficients",
            "damage_foh_coefficients", "damage_modal_input", "damage_modal_step",
            "hic_best_start"]
 
@@ -89,18 +91,13 @@ def _brain_accel(t: cython.double, v: cython.double, w: cython.double, a: cython
             - ww * (ab2 * t - A + t * B) + (al - Q) * fx + (be + P) * fz)) / (den0 + m2 * B)
 
 
-def brain_rk4_foh(th: cython.double, om: cython.double, n: cython.Py_ssize_t, h: cython.double,
-                  w0: cython.double, a0: cython.double, fx0: cython.double, fz0: cython.double,
-                  dw: cython.double, da: cython.double, dfx: cython.double, dfz: cython.double,
-                  const: tuple) -> tuple:
-    """``n`` RK4 substeps of length ``h`` [s] from ``(th [rad], om [rad/s])``.
-
-    Inputs held first-order: skull rate ``w``, skull acceleration ``a``, specific force
-    ``fx``, ``fz`` start at ``w0, a0, fx0, fz0`` and grow by ``dw, da, dfx, dfz`` per
-    substep. ``const = (m, I, dx, dz, k, c, al, be, d2, ab2, den0, m2)`` with
-    ``d2 = dx^2 + dz^2``, ``ab2 = al^2 + be^2``, ``den0 = I + m (ab2 + d2)``, ``m2 = 2 m``.
-    Returns ``(theta_b, theta_b_dot)`` at the end.
-    """
+@cython.cfunc
+@cython.inline
+def _rk4_plane(th: cython.double, om: cython.double, n: cython.Py_ssize_t, h: cython.double,
+               w0: cython.double, a0: cython.double, fx0: cython.double, fz0: cython.double,
+               dw: cython.double, da: cython.double, dfx: cython.double, dfz: cython.double,
+               const: tuple) -> tuple[cython.double, cython.double]:
+    """The substep loop of :func:`brain_rk4_foh` (shared with :func:`brain_rk4_foh3`)."""
     m: cython.double
     I: cython.double
     dx: cython.double
@@ -165,6 +162,45 @@ def brain_rk4_foh(th: cython.double, om: cython.double, n: cython.Py_ssize_t, h:
                           m, I, dx, dz, k, c, al, be, d2, ab2, den0, m2)
         th, om = th + h6 * (om + 2.0 * v2 + 2.0 * v3 + v4), om + h6 * (q1 + 2.0 * q2 + 2.0 * q3 + q4)
     return th, om
+
+
+def brain_rk4_foh(th: cython.double, om: cython.double, n: cython.Py_ssize_t, h: cython.double,
+                  w0: cython.double, a0: cython.double, fx0: cython.double, fz0: cython.double,
+                  dw: cython.double, da: cython.double, dfx: cython.double, dfz: cython.double,
+                  const: tuple) -> tuple:
+    """``n`` RK4 substeps of length ``h`` [s] from ``(th [rad], om [rad/s])``.
+
+    Inputs held first-order: skull rate ``w``, skull acceleration ``a``, specific force
+    ``fx``, ``fz`` start at ``w0, a0, fx0, fz0`` and grow by ``dw, da, dfx, dfz`` per
+    substep. ``const = (m, I, dx, dz, k, c, al, be, d2, ab2, den0, m2)`` with
+    ``d2 = dx^2 + dz^2``, ``ab2 = al^2 + be^2``, ``den0 = I + m (ab2 + d2)``, ``m2 = 2 m``.
+    Returns ``(theta_b, theta_b_dot)`` at the end.
+    """
+    return _rk4_plane(th, om, n, h, w0, a0, fx0, fz0, dw, da, dfx, dfz, const)
+
+
+def brain_rk4_foh3(s: tuple, n: cython.Py_ssize_t, h: cython.double, u0: tuple, du: tuple,
+                   c0: tuple, c1: tuple, c2: tuple) -> tuple:
+    """:func:`brain_rk4_foh` for the three planes' models in one call (model/planes.py).
+
+    ``s = (theta, theta_dot)`` of plane 0, 1, 2 (6 floats); ``u0``, ``du``: per plane the
+    start inputs ``(w0, a0, fx0, fz0)`` and their increments per substep (12 floats each);
+    ``c0, c1, c2``: each plane's ``const``. Returns the 6 floats of the new states, each
+    plane exactly (bit for bit) what :func:`brain_rk4_foh` gives it.
+    """
+    t0: cython.double
+    o0: cython.double
+    t1: cython.double
+    o1: cython.double
+    t2: cython.double
+    o2: cython.double
+    t0, o0 = _rk4_plane(s[0], s[1], n, h, u0[0], u0[1], u0[2], u0[3],
+                        du[0], du[1], du[2], du[3], c0)
+    t1, o1 = _rk4_plane(s[2], s[3], n, h, u0[4], u0[5], u0[6], u0[7],
+                        du[4], du[5], du[6], du[7], c1)
+    t2, o2 = _rk4_plane(s[4], s[5], n, h, u0[8], u0[9], u0[10], u0[11],
+                        du[8], du[9], du[10], du[11], c2)
+    return t0, o0, t1, o1, t2, o2
 
 
 @cython.cfunc

@@ -54,9 +54,9 @@ import numpy as np
 
 from .estimation import EstimatorConfig, SkullKinematicsEstimator
 from .impacts import ImpactEnded, ImpactSegmenter, ImpactStarted
-from .model import LinearBrainModel, NonlinearBrainModel, load_params
-from .model.planes import plane_params, plane_weights
-from .uncertainty import ThetaVariance
+from .model import LinearBrainModel, load_params
+from .model.planes import PlaneModels, plane_params, plane_weights
+from .uncertainty import PlanesThetaVariance
 from .risk import OnlineDamage, OnlineHic15, RiskFlag, THETA_THRESHOLD_RAD, bric, damage_risk, DAMAGE_BETA_1_M
 
 REJECT_REASONS = ("non_finite", "duplicate_stamp", "out_of_order", "stamp_jump", "wrong_frame",
@@ -304,18 +304,15 @@ class Pipeline:
             lin_threshold_m_s2=s.lin_threshold_m_s2, ang_threshold_rad_s2=s.ang_threshold_rad_s2,
             pre_trigger_s=s.pre_trigger_s, quiet_time_s=s.quiet_time_s, gap_s=s.gap_s,
             max_duration_s=s.max_duration_s)
-        model_cls = NonlinearBrainModel if c.model == "nonlinear" else LinearBrainModel
-        # sagittal (the seed's model, unchanged), coronal and axial planes (model/planes.py)
+        # sagittal (the seed's model, unchanged), coronal and axial planes (model/planes.py),
+        # stepped together (one kernel call for the nonlinear models)
         self.plane_params = plane_params(self.params)
-        self.model = model_cls(self.params)
-        self.model_coronal = model_cls(self.plane_params["coronal"])
-        self.model_axial = model_cls(self.plane_params["axial"])
+        self.planes = PlaneModels(self.params, c.model)
         flt = self.estimator.filter
         self._clips = self.estimator.clips  # None without a declared gyro full scale
         self._rot_abs = tuple(tuple(abs(v) for v in row) for row in c.estimator.sensor_to_head_rotation)
-        self._theta_var = ThetaVariance(flt, LinearBrainModel(self.params))
-        self._theta_var_c = ThetaVariance(flt, LinearBrainModel(self.plane_params["coronal"]))
-        self._theta_var_a = ThetaVariance(flt, LinearBrainModel(self.plane_params["axial"]))
+        self._theta_var = PlanesThetaVariance(
+            flt, [LinearBrainModel(self.plane_params[pl]) for pl in ("sagittal", "coronal", "axial")])
         self._var_memo = None
         self._gyro_var_default = c.estimator.gyro_noise_rad_s ** 2
         rot = c.estimator.sensor_to_head_rotation
@@ -352,9 +349,7 @@ class Pipeline:
             if clips.done:
                 self._take_clips(self._last_ns * 1e-9)
         self.estimator.reset()
-        self.model.reset()
-        self.model_coronal.reset()
-        self.model_axial.reset()
+        self.planes.reset()
         self.damage.reset()
         self._p00 = 0.0
         self._p00_c = 0.0
@@ -502,23 +497,16 @@ class Pipeline:
         # brain model and DAMAGE: the first sample of a segment only primes the inputs
         # each plane's model in its own axes (model/planes.py): coronal (x_m, z_m) = (z, y),
         # axial (x_m, z_m) = (y, x)
-        model = self.model
-        mc = self.model_coronal
-        ma = self.model_axial
+        planes = self.planes
         if have_prev:
-            theta, theta_rate = model.step(dt, oy, ay, sfx, sfz)
-            theta_c, rate_c = mc.step(dt, ox, ax, sfz, sfy)
-            theta_a, rate_a = ma.step(dt, oz, az, sfy, sfx)
+            theta, theta_rate, theta_c, rate_c, theta_a, rate_a = planes.step(
+                dt, ox, oy, oz, ax, ay, az, sfx, sfy, sfz)
             self.damage.step(dt, ax, ay, az)
             self._propagate_variance(dt, alpha_var_y, gcov)
         else:
-            model.prime(oy, ay, sfx, sfz)
-            mc.prime(ox, ax, sfz, sfy)
-            ma.prime(oz, az, sfy, sfx)
+            planes.prime(ox, oy, oz, ax, ay, az, sfx, sfy, sfz)
             self.damage.step(1.0, ax, ay, az)  # first call only stores the input
-            theta, theta_rate = model.theta_b, model.theta_b_dot
-            theta_c, rate_c = mc.theta_b, mc.theta_b_dot
-            theta_a, rate_a = ma.theta_b, ma.theta_b_dot
+            theta, theta_rate, theta_c, rate_c, theta_a, rate_a = planes.state
             self._have_prev = True
         isfinite = math.isfinite
         if not isfinite(theta + theta_rate + self._p00 + theta_c + rate_c + theta_a + rate_a
@@ -528,9 +516,7 @@ class Pipeline:
                 and isfinite(rate_a) and isfinite(self._p00_c) and isfinite(self._p00_a)):
             # never publish a non-finite state: restart the models from rest, counted
             self.events["model_reset"] += 1
-            model.reset()
-            mc.reset()
-            ma.reset()
+            planes.reset()
             self._p00 = self._p00_c = self._p00_a = 0.0
             self._have_prev = False
             theta = theta_rate = theta_c = rate_c = theta_a = rate_a = 0.0
@@ -585,10 +571,9 @@ class Pipeline:
         if memo is not None and memo[0] == dt and memo[1] == r0 and memo[2] == r1 and memo[3] == r2:
             ratio, ratio_c, ratio_a = memo[4]  # the last call's (dt, r): what the caches give
         else:
-            ratio = self._theta_var.ratio(dt, r1)
-            ratio_c = self._theta_var_c.ratio(dt, r0)
-            ratio_a = self._theta_var_a.ratio(dt, r2)
-            self._var_memo = (dt, r0, r1, r2, (ratio, ratio_c, ratio_a))
+            rr = self._theta_var.ratios(dt, r0, r1, r2)
+            ratio, ratio_c, ratio_a = rr
+            self._var_memo = (dt, r0, r1, r2, rr)
         self._p00 = ratio * alpha_var_y
         self._p00_c = ratio_c * p[6]
         self._p00_a = ratio_a * p[8]

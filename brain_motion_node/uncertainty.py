@@ -121,3 +121,36 @@ class ThetaVariance:
         G = np.vstack([np.eye(2), B1])
         S = solve_discrete_lyapunov(A, G @ N @ G.T)
         return float(S[2, 2] / S[1, 1])
+
+
+class PlanesThetaVariance:
+    """:class:`ThetaVariance` of the sagittal, coronal and axial models at once.
+
+    ``ratios(dt, r_x, r_y, r_z)`` -> the three stationary ratios (sagittal from the gyro
+    variance about y, coronal about x, axial about z), each exactly what its own
+    ``ThetaVariance.ratio`` gives; when the three variances are equal (the usual case) the
+    bin of (dt, r) is computed once and the three ratios are cached together.
+    """
+
+    def __init__(self, filter_, linear_models, cache_size: int = 256):
+        self.planes = tuple(ThetaVariance(filter_, m, cache_size) for m in linear_models)
+        self._cache: dict = {}
+        self._cache_size = cache_size
+
+    @property
+    def failures(self) -> int:
+        return sum(tv.failures for tv in self.planes)
+
+    def ratios(self, dt_s: float, r_x: float, r_y: float, r_z: float) -> tuple:
+        s, c, a = self.planes
+        if not (r_x == r_y == r_z) or not dt_s > 0.0:
+            return s.ratio(dt_s, r_y), c.ratio(dt_s, r_x), a.ratio(dt_s, r_z)
+        r = min(max(r_y, 1e-12), 1e6)   # the same bins as ThetaVariance.ratio
+        key = (round(math.log(dt_s) * _INV_LOG_BIN), round(math.log(r) * _INV_LOG_BIN))
+        out = self._cache.get(key)
+        if out is None:
+            out = (s.ratio(dt_s, r_y), c.ratio(dt_s, r_x), a.ratio(dt_s, r_z))
+            if len(self._cache) >= self._cache_size:
+                self._cache.pop(next(iter(self._cache)))
+            self._cache[key] = out
+        return out

@@ -135,3 +135,85 @@ def plane_weights(sagittal: BrainParams, model: str = "nonlinear") -> tuple:
     sqrt(sum_i (w_i peak |theta_i|)^2) (docs/risk.md, section 3)."""
     c = critical_theta_rad(sagittal, model)
     return tuple(c[0] / ci for ci in c)
+
+
+class PlaneModels:
+    """The three planes' models stepped together (the pipeline's hot path).
+
+    ``model``: "nonlinear" (the constrained 1-DOF model of each plane, RK4 substeps as
+    :class:`NonlinearBrainModel`, the three planes in one kernel call,
+    ``kernels.brain_rk4_foh3``: each plane bit for bit what its own NonlinearBrainModel
+    gives) or "linear" (three :class:`LinearBrainModel`).
+
+    :meth:`step` takes the head-frame skull rate (omega x, y, z), acceleration (alpha x, y,
+    z) and specific force at the CG (f x, y, z), each plane's inputs taken as in the module
+    docstring, and returns ``(theta, theta_dot)`` of the sagittal, coronal and axial planes.
+    """
+
+    def __init__(self, sagittal: BrainParams, model: str = "nonlinear"):
+        from .. import kernels
+        from .linear import LinearBrainModel
+        from .nonlinear import NonlinearBrainModel
+
+        pp = plane_params(sagittal)
+        cls = NonlinearBrainModel if model == "nonlinear" else LinearBrainModel
+        self.models = tuple(cls(pp[p]) for p in PLANES)
+        self._nonlinear = model == "nonlinear"
+        if self._nonlinear:
+            self._c = tuple(m._step_const for m in self.models)
+            self._hmax = self.models[0].max_substep_s
+            self._rk4 = kernels.brain_rk4_foh3
+        self.reset()
+
+    def reset(self) -> None:
+        for m in self.models:
+            m.reset()
+        self._s = (0.0,) * 6
+        self._prev = None
+
+    @property
+    def state(self) -> tuple:
+        """(theta, theta_dot) of the three planes, 6 floats [rad, rad/s]."""
+        if self._nonlinear:
+            return self._s
+        a, b, c = self.models
+        return (a.theta_b, a.theta_b_dot, b.theta_b, b.theta_b_dot, c.theta_b, c.theta_b_dot)
+
+    def prime(self, ox, oy, oz, ax, ay, az, fx, fy, fz) -> None:
+        """The inputs at the current time (no step)."""
+        u = (oy, ay, fx, fz, ox, ax, fz, fy, oz, az, fy, fx)
+        if self._nonlinear:
+            self._prev = u
+        else:
+            for i, m in enumerate(self.models):
+                m.prime(*u[4 * i:4 * i + 4])
+
+    def step(self, dt, ox, oy, oz, ax, ay, az, fx, fy, fz) -> tuple:
+        """Advance by dt [s] to these inputs (values at the end of the interval)."""
+        if not self._nonlinear:
+            a, b, c = self.models
+            ta, ra = a.step(dt, oy, ay, fx, fz)
+            tb, rb = b.step(dt, ox, ax, fz, fy)
+            tc, rc = c.step(dt, oz, az, fy, fx)
+            return ta, ra, tb, rb, tc, rc
+        if not 0.0 < dt < math.inf:
+            raise ValueError(f"dt must be finite and > 0 s, got {dt!r}")
+        u = (oy, ay, fx, fz, ox, ax, fz, fy, oz, az, fy, fx)
+        p = self._prev
+        if p is None:
+            p = u
+        self._prev = u
+        # the same operations as NonlinearBrainModel.step, plane by plane
+        if dt <= self._hmax:
+            n = 1
+            h = dt
+            du = (u[0] - p[0], u[1] - p[1], u[2] - p[2], u[3] - p[3],
+                  u[4] - p[4], u[5] - p[5], u[6] - p[6], u[7] - p[7],
+                  u[8] - p[8], u[9] - p[9], u[10] - p[10], u[11] - p[11])
+        else:
+            n = int(math.ceil(dt / self._hmax))
+            h = dt / n
+            du = tuple((u[i] - p[i]) / n for i in range(12))
+        c0, c1, c2 = self._c
+        s = self._s = self._rk4(self._s, n, h, p, du, c0, c1, c2)
+        return s
