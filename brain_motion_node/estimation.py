@@ -73,9 +73,10 @@ COUNTER_REASONS = (
 )
 
 
-#: |omega| beyond this (rad/s, 5.7e5 deg/s) comes from no gyro: such a channel is treated as
-#: missing (a backstop; the pipeline's input validation may reject such samples first)
-GYRO_IMPLAUSIBLE_RAD_S = 1.0e4
+#: |omega| beyond this (rad/s, 5.7e7 deg/s) comes from no gyro: such a channel is treated as
+#: missing, so that garbage such as 1e300 cannot overflow the filter and the metrics (a
+#: backstop; the pipeline's input validation may reject such samples first)
+GYRO_IMPLAUSIBLE_RAD_S = 1.0e6
 
 
 def _identity3():

@@ -63,6 +63,24 @@ def test_brain_rk4_is_bit_identical(th, om, n, h, w0, a0, fx0, fz0, dw, da, dfx,
     assert bits(kernels.brain_rk4_foh(*args)) == bits(kernels.PURE["brain_rk4_foh"](*args))
 
 
+@settings(max_examples=200, deadline=None)
+@given(s=st.tuples(*[st.floats(-1.0, 1.0), st.floats(-200.0, 200.0)] * 3), n=st.integers(1, 4),
+       h=st.floats(1e-5, 5e-4), u0=st.tuples(*[st.floats(-2e3, 2e3)] * 12),
+       du=st.tuples(*[finite] * 12))
+def test_three_plane_rk4_is_each_plane_bit_for_bit(s, n, h, u0, du):
+    # brain_rk4_foh3 (model/planes.py) = brain_rk4_foh per plane, in both builds
+    from brain_motion_node.model.planes import plane_params
+    from brain_motion_node.model import load_params
+    pp = plane_params(load_params("default"))
+    c = [NonlinearBrainModel(pp[p])._step_const for p in ("sagittal", "coronal", "axial")]
+    want = ()
+    for i in range(3):
+        want += kernels.PURE["brain_rk4_foh"](s[2 * i], s[2 * i + 1], n, h, *u0[4 * i:4 * i + 4],
+                                              *du[4 * i:4 * i + 4], c[i])
+    for f in (kernels.brain_rk4_foh3, kernels.PURE["brain_rk4_foh3"]):
+        assert bits(f(s, n, h, u0, du, c[0], c[1], c[2])) == bits(want)
+
+
 @needs_compiled
 @settings(max_examples=300, deadline=None)
 @given(dt=st.floats(1e-5, 0.1), p=st.tuples(st.floats(1e-12, 1e6), st.floats(-1e3, 1e3),
