@@ -102,6 +102,32 @@ def main() -> int:
             step(dt + (i % 1000) * 1e-9, *u)
 
     print(f"{'LinearBrainModel.step, new dt every call':44s} {_time(run_li_jitter, 1000):9.2f}")
+
+    # the three planes (model/planes.py): one fused kernel call against three separate
+    # NonlinearBrainModel.step calls, measured in the same run
+    from brain_motion_node.model.planes import PlaneModels, plane_params
+    pm = PlaneModels(p)
+    pp = plane_params(p)
+    three = [NonlinearBrainModel(pp[k]) for k in ("sagittal", "coronal", "axial")]
+    v = (0.3, 0.2, 0.1, 150.0, 100.0, 50.0, 2.0, 1.0, 9.8)
+
+    def run_planes(k):
+        step = pm.step
+        for _ in range(k):
+            step(dt, *v)
+
+    def run_three(k):
+        a, b, c = (m.step for m in three)
+        for _ in range(k):
+            a(dt, v[1], v[4], v[6], v[8])
+            b(dt, v[0], v[3], v[8], v[7])
+            c(dt, v[2], v[5], v[7], v[6])
+
+    t_pl = _time(run_planes, n)
+    t_3 = _time(run_three, n)
+    print(f"{'PlaneModels.step (3 planes, one kernel call)':44s} {t_pl:9.2f} "
+          f"{'':>10s} {t_nl / t_pl:8.2f}x of one plane")
+    print(f"{'3 x NonlinearBrainModel.step':44s} {t_3:9.2f} {'':>10s} {t_3 / t_pl:8.2f}x the fused")
     return 0
 
 
