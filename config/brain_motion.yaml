@@ -53,7 +53,7 @@ brain_motion:
     risk_period_s: 0.01
     # The flag: at_risk when peak |theta_b| of an impact exceeds this (rad). Calibrated
     # in docs/risk.md.
-    theta_threshold_rad: 0.2852
+    theta_threshold_rad: 0.3336
     # A stamp at least this far (s) behind the last one, confirmed by the next sample,
     # is taken as a sensor clock reset: the impact ends and a new timeline starts.
     # Shorter steps back are rejected as out_of_order.
