@@ -43,8 +43,9 @@ DOCS = {
     "output_frame_id": "header.frame_id of the published states (the head frame, REP-103).",
     "risk_period_s": "Period of /brain/injury_risk during an impact (s); one is also sent at "
                      "impact start, when the flag rises, and at impact end (impact_complete).",
-    "theta_threshold_rad": "The flag: at_risk when peak |theta_b| of an impact exceeds this (rad). "
-                           "Calibrated in docs/risk.md.",
+    "theta_threshold_rad": "The flag: at_risk when the combined rotation of the three planes, "
+                           "sqrt(sum_i (w_i peak |theta_i|)^2), of an impact exceeds this "
+                           "(rad, sagittal equivalent). Calibrated in docs/risk.md.",
     "clock_reset_s": "A stamp at least this far (s) behind the last one, confirmed by the next "
                      "sample, is taken as a sensor clock reset: the impact ends and a new "
                      "timeline starts. Shorter steps back are rejected as out_of_order.",

@@ -87,7 +87,8 @@ class PipelineConfig:
     output_frame_id: frame_id of the published states (the head frame).
     risk_period_s: an InjuryRisk record is emitted at this period during an impact (and at
         impact start, when the flag rises and at impact end).
-    theta_threshold_rad: the flag threshold on peak |theta_b| (docs/risk.md).
+    theta_threshold_rad: the flag threshold on the combined rotation of the three planes
+        (sagittal equivalent, risk.RiskFlag; docs/risk.md).
     clock_reset_s: a stamp at least this far behind the last one, confirmed by the next
         sample, is a sensor clock reset (new timeline) rather than an out-of-order sample.
     """

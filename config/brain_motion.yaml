@@ -51,8 +51,9 @@ brain_motion:
     # Period of /brain/injury_risk during an impact (s); one is also sent at impact
     # start, when the flag rises, and at impact end (impact_complete).
     risk_period_s: 0.01
-    # The flag: at_risk when peak |theta_b| of an impact exceeds this (rad). Calibrated
-    # in docs/risk.md.
+    # The flag: at_risk when the combined rotation of the three planes, sqrt(sum_i (w_i
+    # peak |theta_i|)^2), of an impact exceeds this (rad, sagittal equivalent).
+    # Calibrated in docs/risk.md.
     theta_threshold_rad: 0.3336
     # A stamp at least this far (s) behind the last one, confirmed by the next sample,
     # is taken as a sensor clock reset: the impact ends and a new timeline starts.
