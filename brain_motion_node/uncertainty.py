@@ -65,7 +65,10 @@ class ThetaVariance:
         except (AttributeError, TypeError):
             self._shared_key = None
 
-    def ratio(self, dt_s: float, gyro_var: float) -> float:
+    def ratio(self, dt_s: float, gyro_var: float, filter_parts: dict | None = None) -> float:
+        """The stationary ratio for this (dt, R) bin. ``filter_parts``: a dict shared by
+        callers that solve the same filter for several models (PlanesThetaVariance): the
+        filter's error model of a bin is solved once and reused (the same numbers)."""
         # garbage covariances (subnormal, 1e300) must not break the numerics
         gyro_var = min(max(gyro_var, 1e-12), 1e6)
         # stamps jitter: bin dt (and R) on a 0.5 % log grid, so a jittered stream hits the
@@ -81,8 +84,15 @@ class ThetaVariance:
             shared = None if self._shared_key is None else self._shared_key + key
             r = _SHARED.get(shared) if shared is not None else None
             if r is None:
+                dt_c, r_c = math.exp(kd * _LOG_BIN), math.exp(kr * _LOG_BIN)
                 try:
-                    r = self._stationary_ratio(math.exp(kd * _LOG_BIN), math.exp(kr * _LOG_BIN))
+                    if filter_parts is None:
+                        r = self._stationary_ratio(dt_c, r_c)
+                    else:
+                        fp = filter_parts.get(key)
+                        if fp is None:
+                            fp = filter_parts[key] = self._filter_error_model(dt_c, r_c)
+                        r = self._ratio_from(dt_c, *fp)
                 except (np.linalg.LinAlgError, ValueError, FloatingPointError):
                     r = float("nan")
                 if shared is not None:
@@ -98,6 +108,10 @@ class ThetaVariance:
         return r
 
     def _stationary_ratio(self, dt: float, r: float) -> float:
+        return self._ratio_from(dt, *self._filter_error_model(dt, r))
+
+    def _filter_error_model(self, dt: float, r: float):
+        """(M, N) of the steady-state filter's error recursion e_k = M e_{k-1} + n_k."""
         q00, q01, q11 = self._filter.process_noise(dt)
         F = np.array([[1.0, dt], [0.0, 1.0]])
         Q = np.array([[q00, q01], [q01, q11]])
@@ -114,6 +128,10 @@ class ThetaVariance:
         IKH = np.eye(2) - K @ H
         M = IKH @ F
         N = IKH @ Q @ IKH.T + K @ R @ K.T
+        return M, N
+
+    def _ratio_from(self, dt: float, M, N) -> float:
+        """var(theta_b) / var(alpha) of the joint stationary covariance."""
         Ad, B0, B1 = (np.asarray(x, float) for x in self._linear.discrete_matrices(dt))
         B0 = B0[:, 0:2]  # inputs theta_s_dot, theta_s_ddot: the filter's omega and alpha
         B1 = B1[:, 0:2]
@@ -145,11 +163,14 @@ class PlanesThetaVariance:
         s, c, a = self.planes
         if not (r_x == r_y == r_z) or not dt_s > 0.0:
             return s.ratio(dt_s, r_y), c.ratio(dt_s, r_x), a.ratio(dt_s, r_z)
+        # a new bin: the filter's Riccati equation (the costly part) is solved once for the
+        # three planes, only the joint Lyapunov equation per plane
         r = min(max(r_y, 1e-12), 1e6)   # the same bins as ThetaVariance.ratio
         key = (round(math.log(dt_s) * _INV_LOG_BIN), round(math.log(r) * _INV_LOG_BIN))
         out = self._cache.get(key)
         if out is None:
-            out = (s.ratio(dt_s, r_y), c.ratio(dt_s, r_x), a.ratio(dt_s, r_z))
+            parts: dict = {}
+            out = (s.ratio(dt_s, r_y, parts), c.ratio(dt_s, r_x, parts), a.ratio(dt_s, r_z, parts))
             if len(self._cache) >= self._cache_size:
                 self._cache.pop(next(iter(self._cache)))
             self._cache[key] = out
