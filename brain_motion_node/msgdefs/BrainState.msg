@@ -1,4 +1,5 @@
-# Estimated relative rotation of the brain inside the skull, sagittal plane.
+# Estimated relative rotation of the brain inside the skull: theta* = sagittal plane
+# (about +y), then the coronal and axial planes (fields at the end, issue 13).
 # Frame: header.frame_id is the head frame (origin head CG, x anterior, y left, z superior).
 # header.stamp is the time of the IMU sample that produced this state.
 

@@ -3,13 +3,13 @@
 
 std_msgs/Header header
 
-# The product's flag: peak |theta| of the impact over the threshold (docs/risk.md).
-# Latches for the impact; one event per impact.
+# The product's flag: the combined rotation of the three planes (peak_theta_combined)
+# over the threshold (docs/risk.md). Latches for the impact; one event per impact.
 bool at_risk
-# Risk value in [0, 1] from peak |theta| (docs/risk.md).
+# Risk value in [0, 1] from peak_theta_combined (docs/risk.md).
 float64 risk
 
-# Peak |theta| of the impact so far, rad.
+# Peak |theta| of the sagittal plane (about +y) of the impact so far, rad.
 float64 peak_theta
 # Peer metrics of the impact so far (docs/risk.md): BrIC (dimensionless),
 # DAMAGE (dimensionless), HIC15 (dimensionless, acceleration in g, time in s).
