@@ -59,7 +59,7 @@ setup(
         ("share/ament_index/resource_index/packages", ["resource/" + package_name]),
         ("share/" + package_name, ["package.xml"]),
         ("share/" + package_name + "/launch", glob("launch/*.launch.py")),
-        ("share/" + package_name + "/config", glob("config/*.yaml")),
+        ("share/" + package_name + "/config", glob("config/*.yaml") + glob("config/*.json")),
     ],
     install_requires=["setuptools"],
     zip_safe=False,
@@ -70,6 +70,7 @@ setup(
     entry_points={
         "console_scripts": [
             "brain_motion_node = brain_motion_node.node:main",
+            "brain_motion_lifecycle_node = brain_motion_node.lifecycle_node:main",
             "brain-motion = brain_motion_node.cli:main",
         ],
     },

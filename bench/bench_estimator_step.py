@@ -8,7 +8,7 @@ Baselines measured in the same run:
                    ``filterpy.kalman.KalmanFilter`` objects (predict + update
                    per axis per sample), which the lean filter replaces.
 
-Usage: /tmp/venvtest/bin/python bench/bench_estimator_step.py [--n 20000]
+Usage: .venv/bin/python bench/bench_estimator_step.py [--n 20000]
 """
 
 import argparse

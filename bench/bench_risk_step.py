@@ -7,7 +7,7 @@ Baselines measured in the same run:
   * ``numpy``  - one 6x6 numpy mat-vec + 6x3 mat-vec per sample (what a
                  naive numpy DAMAGE step costs).
 
-Usage: /tmp/venvtest/bin/python bench/bench_risk_step.py [--n 20000]
+Usage: .venv/bin/python bench/bench_risk_step.py [--n 20000]
 """
 
 import argparse

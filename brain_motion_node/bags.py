@@ -1,5 +1,13 @@
 """Bag I/O to the bag contract (docs/bag_contract.md): MCAP, profile ros2, CDR messages.
 
+A bag is a storage file or a rosbag2 directory (``discover_bags`` is the one rule every
+command uses). Storage files are read as rosbag2 stores them: MCAP, sqlite3 (``.db3``,
+rosbag2's default through Humble; read with the standard library's sqlite3, checked
+against rosbags' reader in tests/test_rosbag2_storage.py), file-compressed with zstd
+(``.mcap.zstd``, ``.db3.zstd``: decompressed to a temporary copy) or, per
+``metadata.yaml``, with each message compressed (``compression_mode: message``). A
+rosbag2 directory's files are the ``relative_file_paths`` of its ``metadata.yaml``.
+
 Reading is a single forward pass over the records (the summary section is not needed), so
 a bag without a summary section, a truncated bag (even inside a compressed chunk: the
 intact part of the chunk is decoded), a bag with a corrupted chunk (skipped, reading goes
@@ -18,6 +26,7 @@ from __future__ import annotations
 import os
 import struct
 import zlib
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from io import BytesIO
 from pathlib import Path
@@ -96,37 +105,119 @@ class ReadReport:
         return out
 
 
+SQLITE_MAGIC = b"SQLite format 3\x00"
+ZSTD_MAGIC = b"\x28\xb5\x2f\xfd"
+#: file names that are bags (storage files of rosbag2: MCAP or sqlite3, maybe file-compressed)
+BAG_SUFFIXES = (".mcap", ".db3", ".mcap.zstd", ".db3.zstd")
+
+
+def is_bag_file(p: Path) -> bool:
+    return p.name.endswith(BAG_SUFFIXES) and not p.name.startswith(".")
+
+
+@dataclass
+class Rosbag2Info:
+    """What ``metadata.yaml`` of a rosbag2 directory says about its storage files."""
+
+    files: list
+    storage: str = ""
+    compression_mode: str = ""     # "", "file" or "message"
+    compression_format: str = ""   # e.g. "zstd"
+
+
+def read_rosbag2_metadata(d: Path) -> Rosbag2Info:
+    """The storage files of the rosbag2 directory ``d`` in recording order, from its
+    ``metadata.yaml`` (``relative_file_paths``; a file compressed or decompressed since,
+    with or without ``.zstd``, is found too). Raises BagError naming what is wrong."""
+    import yaml
+    meta = d / "metadata.yaml"
+    try:
+        data = yaml.safe_load(meta.read_text(encoding="utf-8"))
+        info = data["rosbag2_bagfile_information"]
+        if not isinstance(info, dict):
+            raise TypeError("not a mapping")
+    except OSError as exc:
+        raise BagError(f"{meta}: cannot read ({exc.strerror})") from None
+    except (yaml.YAMLError, KeyError, TypeError, UnicodeDecodeError) as exc:
+        raise BagError(f"{meta}: not a rosbag2 metadata file ({type(exc).__name__})") from None
+    rel = info.get("relative_file_paths") or []
+    if not isinstance(rel, list):
+        raise BagError(f"{meta}: relative_file_paths is not a list")
+    files = []
+    for r in rel:
+        f = d / str(r)
+        if not f.is_file():
+            alt = (f.with_name(f.name[:-5]) if f.name.endswith(".zstd")
+                   else f.with_name(f.name + ".zstd"))
+            if not alt.is_file():
+                raise BagError(f"{d}: metadata.yaml names {r}, which does not exist")
+            f = alt
+        files.append(f)
+    if not files:  # an old or hand-made metadata file: the storage files beside it
+        files = sorted(f for f in d.iterdir() if f.is_file() and is_bag_file(f))
+    mode = str(info.get("compression_mode") or "").lower()
+    return Rosbag2Info(files, str(info.get("storage_identifier") or ""),
+                       "" if mode in ("", "none") else mode,
+                       str(info.get("compression_format") or "").lower())
+
+
 def resolve_bag_files(path: str | os.PathLike) -> list[Path]:
-    """The MCAP file(s) of one bag: a ``.mcap`` file, or a rosbag2 directory holding them."""
+    """The storage file(s) of one bag: a file (``.mcap``, ``.db3``, either ``.zstd``), or a
+    rosbag2 directory (its ``metadata.yaml`` lists them), or a directory holding exactly
+    one bag file. Several bag files without ``metadata.yaml`` are several bags, not one."""
     p = Path(path)
     if not p.exists():
         raise BagError(f"{p}: no such file or directory")
     if p.is_file():
         return [p]
-    files = sorted(p.glob("*.mcap"))
+    if (p / "metadata.yaml").exists():
+        files = read_rosbag2_metadata(p).files
+        if not files:
+            raise BagError(f"{p}: rosbag2 directory holds no storage file")
+        return files
+    files = sorted(f for f in p.iterdir() if f.is_file() and is_bag_file(f))
     if not files:
-        raise BagError(f"{p}: directory holds no .mcap file")
+        raise BagError(f"{p}: directory holds no bag file ({', '.join(BAG_SUFFIXES)})")
+    if len(files) > 1:
+        raise BagError(f"{p}: directory holds {len(files)} bag files and no metadata.yaml, so "
+                       "they are separate bags: name one file (or, for a rosbag2 recording "
+                       "that lost its metadata, run `ros2 bag reindex` on it)")
     return files
 
 
+def message_compression(path: str | os.PathLike) -> str:
+    """The per-message compression format of a rosbag2 directory ("" if none)."""
+    p = Path(path)
+    if p.is_dir() and (p / "metadata.yaml").exists():
+        info = read_rosbag2_metadata(p)
+        if info.compression_mode == "message":
+            return info.compression_format or "zstd"
+    return ""
+
+
 def discover_bags(path: str | os.PathLike) -> list[Path]:
-    """Bags under ``path``: a file, a rosbag2 directory, or a directory of those."""
+    """The bags under ``path``, the one rule every command uses.
+
+    A file is a bag; a rosbag2 directory (one with ``metadata.yaml``) is one bag, however
+    many files it splits into. In any other directory each bag file (``.mcap``, ``.db3``,
+    ``.mcap.zstd``, ``.db3.zstd``) is a bag of its own, and so is each rosbag2 directory
+    in it; a subdirectory without ``metadata.yaml`` contributes its bag files, one bag each.
+    """
     p = Path(path)
     if not p.exists():
         raise BagError(f"{p}: no such file or directory")
-    if p.is_file() or (p / "metadata.yaml").exists() or _is_rosbag2_split_dir(p):
+    if p.is_file() or (p / "metadata.yaml").exists():
         return [p]
-    bags = sorted(f for f in p.glob("*.mcap") if f.is_file())
-    bags += sorted(d for d in p.iterdir() if d.is_dir() and any(d.glob("*.mcap")))
+    bags = sorted(f for f in p.iterdir() if f.is_file() and is_bag_file(f))
+    for d in sorted(d for d in p.iterdir() if d.is_dir() and not d.name.startswith(".")):
+        if (d / "metadata.yaml").exists():
+            bags.append(d)
+        else:
+            bags += sorted(f for f in d.iterdir() if f.is_file() and is_bag_file(f))
     if not bags:
-        raise BagError(f"{p}: no bags found (no .mcap file or rosbag2 directory)")
+        raise BagError(f"{p}: no bags found (no {', '.join(BAG_SUFFIXES)} file or rosbag2 "
+                       "directory)")
     return bags
-
-
-def _is_rosbag2_split_dir(p: Path) -> bool:
-    # rosbag2 names its files <dir>_0.mcap, <dir>_1.mcap ...; a plain folder of bags is not so.
-    files = list(p.glob("*.mcap"))
-    return bool(files) and all(f.stem.rsplit("_", 1)[0] == p.name for f in files)
 
 
 def holds_input_topics(path: str | os.PathLike) -> bool:
@@ -140,7 +231,14 @@ def holds_input_topics(path: str | os.PathLike) -> bool:
 
 
 def bag_name(path: Path) -> str:
-    return path.stem if path.is_file() else path.name
+    """A bag's name: the file name without storage suffixes, or the directory name."""
+    if not path.is_file():
+        return path.name
+    name = path.name
+    for suf in (".zstd", ".mcap", ".db3"):
+        if name.endswith(suf) and len(name) > len(suf):
+            name = name[:-len(suf)]
+    return name
 
 
 def read_messages(
@@ -158,21 +256,138 @@ def read_messages(
     """
     if report is None:
         report = ReadReport(str(path))
+    comp = message_compression(path)
+    if comp and comp != "zstd":
+        raise BagError(f"{path}: messages compressed with {comp}; only zstd is supported")
     for f in resolve_bag_files(path):
-        yield from _read_file(f, topics, report)
+        if comp:
+            import zstandard
+            dec = zstandard.ZstdDecompressor()
+            for m in _read_file(f, topics, report):
+                try:
+                    m.data = dec.decompress(m.data)
+                except zstandard.ZstdError:
+                    report.complete = False
+                    report.problems.append(f"{f.name}: a message on {m.topic} does not "
+                                           "decompress (zstd): skipped")
+                    continue
+                yield m
+        else:
+            yield from _read_file(f, topics, report)
 
 
-def _read_file(f: Path, topics, report: ReadReport) -> Iterator[RawMessage]:
+def sniff(f: Path) -> str:
+    """A storage file's format from its first bytes: "mcap", "sqlite3" or "zstd";
+    raises BagError for anything else."""
     try:
         size = f.stat().st_size
         with open(f, "rb") as fh:
-            head = fh.read(8)
+            head = fh.read(16)
     except OSError as exc:
         raise BagError(f"{f}: cannot read ({exc.strerror})") from None
     if size == 0:
         raise BagError(f"{f}: empty file (0 bytes), not an MCAP bag")
-    if head != MCAP_MAGIC:
-        raise BagError(f"{f}: not an MCAP file (bad magic bytes)")
+    if head[:8] == MCAP_MAGIC:
+        return "mcap"
+    if head == SQLITE_MAGIC:
+        return "sqlite3"
+    if head[:4] == ZSTD_MAGIC:
+        return "zstd"
+    raise BagError(f"{f}: not an MCAP file (bad magic bytes; nor rosbag2 sqlite3 or zstd)")
+
+
+@contextmanager
+def storage_file(f: Path):
+    """A plain (uncompressed) path for the storage file ``f``: ``f`` itself, or for a
+    file-compressed split (zstd, ``.mcap.zstd`` / ``.db3.zstd``) a decompressed copy in a
+    temporary directory, removed afterwards. A cut compressed stream gives what it holds
+    (the reader then reports the truncation)."""
+    if sniff(f) != "zstd":
+        yield f
+        return
+    import tempfile
+    import zstandard
+    name = f.name[:-5] if f.name.endswith(".zstd") else f.name + ".raw"
+    with tempfile.TemporaryDirectory(prefix="brain_motion_") as d:
+        out = Path(d) / name
+        with open(f, "rb") as src, open(out, "wb") as dst:
+            reader = zstandard.ZstdDecompressor().stream_reader(src, read_across_frames=True)
+            try:
+                while True:
+                    block = reader.read(1 << 20)
+                    if not block:
+                        break
+                    dst.write(block)
+            except zstandard.ZstdError as exc:
+                if dst.tell() == 0:
+                    raise BagError(f"{f}: does not decompress (zstd: {_one_line(exc)})") from None
+        if sniff(out) == "zstd":
+            raise BagError(f"{f}: compressed twice (zstd inside zstd)")
+        yield out
+
+
+def _read_file(f: Path, topics, report: ReadReport) -> Iterator[RawMessage]:
+    with storage_file(f) as g:
+        if sniff(g) == "sqlite3":
+            yield from _read_sqlite(g, f.name, topics, report)
+        else:
+            yield from _read_mcap(g, topics, report)
+
+
+def _read_sqlite(f: Path, name: str, topics, report: ReadReport) -> Iterator[RawMessage]:
+    """The messages of a rosbag2 sqlite3 storage file (tables ``topics`` and ``messages``,
+    as rosbag2_storage_default_plugins writes them), in timestamp order. Damage met while
+    reading ends the pass with a note; the messages before it are kept."""
+    import sqlite3
+    try:
+        con = sqlite3.connect(f"{f.resolve().as_uri()}?mode=ro&immutable=1", uri=True)
+    except sqlite3.Error as exc:
+        raise BagError(f"{name}: cannot open as sqlite3 ({_one_line(exc)})") from None
+    try:
+        try:
+            rows = con.execute("SELECT id, name, type, serialization_format FROM topics").fetchall()
+        except sqlite3.Error as exc:
+            raise BagError(f"{name}: not a rosbag2 sqlite3 file ({_one_line(exc)})") from None
+        keep = {}
+        for tid, topic, type_name, fmt in rows:
+            if fmt != "cdr":
+                report.problems.append(f"{name}: topic {topic} is serialized as {fmt!r}, not "
+                                       "cdr: skipped")
+                continue
+            if _classify(topic, type_name, topics, report):
+                keep[tid] = (topic, type_name)
+        try:
+            for tid, n in con.execute("SELECT topic_id, COUNT(*) FROM messages GROUP BY topic_id"):
+                if tid in keep:
+                    continue
+                topic, type_name = next(((t, ty) for i, t, ty, _f in rows if i == tid),
+                                        ("<no topic record>", ""))
+                if topics is not None and topic in topics:
+                    s0, n0 = report.foreign_schema.get(topic, (type_name, 0))
+                    report.foreign_schema[topic] = (s0, n0 + n)
+                else:
+                    report.ignored_topics[topic] = report.ignored_topics.get(topic, 0) + n
+            if not keep:
+                return
+            ids = ",".join(str(int(t)) for t in keep)
+            cur = con.execute(f"SELECT topic_id, timestamp, data FROM messages "
+                              f"WHERE topic_id IN ({ids}) ORDER BY timestamp, id")
+            seq = dict.fromkeys(keep, 0)
+            for tid, stamp, data in cur:
+                topic, type_name = keep[tid]
+                report.messages_by_topic[topic] = report.messages_by_topic.get(topic, 0) + 1
+                yield RawMessage(topic, type_name, int(stamp), int(stamp), seq[tid], bytes(data))
+                seq[tid] += 1
+        except sqlite3.Error as exc:
+            report.complete = False
+            report.problems.append(f"{name}: stopped reading ({type(exc).__name__}: "
+                                   f"{_one_line(exc)}); messages before it were kept")
+    finally:
+        con.close()
+
+
+def _read_mcap(f: Path, topics, report: ReadReport) -> Iterator[RawMessage]:
+    size = f.stat().st_size
     schemas: dict[int, str] = {}
     channels: dict[int, tuple[str, str]] = {}
     wanted: dict[int, bool] = {}

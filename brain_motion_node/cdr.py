@@ -3,8 +3,8 @@
 The node and the offline evaluation decode ``/head/imu`` and encode ``/brain/state`` and
 ``/brain/injury_risk`` with these functions, so both see the same bytes and the same
 numbers. They are a few struct calls per message, several times faster than building
-rclpy message objects (rclpy deserialize costs about 39 us per Imu here, see
-docs/ros2_wheels notes). Their output is checked byte for byte against rclpy's
+rclpy message objects (rclpy deserialize costs about 39 us per Imu here,
+docs/ros2_wheels.md). Their output is checked byte for byte against rclpy's
 ``serialize_message`` in tests/test_cdr.py.
 
 Layout rules used (OMG XCDR1 as produced by Fast DDS / rosidl): 4-byte encapsulation

@@ -38,9 +38,10 @@ def _note(cmd: str, msg: str) -> None:
     print(f"brain-motion {cmd}: note: {msg}", file=sys.stderr)
 
 
-def load_params_file(path: str | None) -> dict:
+def load_params_file(path: str | None, node_params: bool = False) -> dict:
     """Flat pipeline parameters from a YAML file: the ROS params-file form
-    (``<node>: {ros__parameters: {...}}``, nested groups allowed) or a plain mapping."""
+    (``<node>: {ros__parameters: {...}}``, nested groups allowed) or a plain mapping.
+    ``node_params``: the node shell's parameters (node_params.NODE_PARAMS) instead."""
     if not path:
         return {}
     import yaml
@@ -72,7 +73,20 @@ def load_params_file(path: str | None) -> dict:
                 flat[key] = v
     walk("", data)
     from .node_params import NODE_ONLY_PARAMS
+    if node_params:
+        return {k: v for k, v in flat.items() if k in NODE_ONLY_PARAMS}
     return {k: v for k, v in flat.items() if k not in NODE_ONLY_PARAMS}
+
+
+def _diagnostics_period(params_file: str | None) -> float:
+    """The node's ``diagnostics_period_s`` from a params file (evaluate writes /diagnostics
+    at it in bag time)."""
+    from .node_params import NODE_PARAMS
+    v = load_params_file(params_file, node_params=True).get(
+        "diagnostics_period_s", NODE_PARAMS["diagnostics_period_s"][0])
+    if isinstance(v, bool) or not isinstance(v, (int, float)) or not v > 0:
+        raise ValueError(f"diagnostics_period_s: must be a number > 0, got {v!r}")
+    return float(v)
 
 
 def _config_from(params_file: str | None):
@@ -85,12 +99,13 @@ def cmd_evaluate(a) -> int:
     from .evaluate import evaluate, progress_printer
     try:
         config = _config_from(a.params)
+        period = _diagnostics_period(a.params)
     except (ValueError, TypeError) as exc:
         return _err("evaluate", str(exc))
     try:
         summary = evaluate(a.bags, a.output, config, jobs=a.jobs, resume=not a.no_resume,
                            progress=None if a.quiet else progress_printer(),
-                           report=not a.no_report)
+                           report=not a.no_report, diagnostics_period_s=period)
     except BagError as exc:
         return _err("evaluate", str(exc))
     usable = [b for b in summary["bags"] if "error" not in b]

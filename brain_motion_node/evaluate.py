@@ -3,8 +3,9 @@
 ``evaluate_bag`` reads ``/head/imu`` of one bag in arrival (log-time) order, runs
 ``pipeline.Pipeline`` exactly as the node does, and writes ``<bag>.mcap`` with
 ``/brain/state`` and ``/brain/injury_risk`` holding the bytes of the same ``cdr``
-functions; the records' log times are the input sample's log time (the time the sample
-arrived). Input and output go in bulk (``fastread``, ``fastwrite``: same values, same
+functions, and ``/diagnostics`` with the node's statuses (``diagnostics.build_statuses``)
+every ``diagnostics_period_s`` of bag time; the records' log times are the input
+sample's log time (the time the sample arrived). Input and output go in bulk (``fastread``, ``fastwrite``: same values, same
 bytes, docs/performance.md); ``run_pipeline`` is the per-message form of the same loop.
 ``evaluate`` does it for a file, a rosbag2 directory or a directory of bags, with
 ``jobs`` processes, resumable (a bag whose output exists with the same parameter hash is
@@ -28,7 +29,12 @@ import numpy as np
 
 from . import cdr, fastread, fastwrite, kernels
 from .bags import (IMU_TOPIC, BagError, ReadReport, bag_name, discover_bags)
+from .diagnostics import OfflineDiagnostics
+from .node_params import NODE_PARAMS
 from .pipeline import Pipeline, PipelineConfig
+
+#: the node's /diagnostics period (s), used in bag time by the offline evaluation
+DIAGNOSTICS_PERIOD_S = NODE_PARAMS["diagnostics_period_s"][0]
 
 SUMMARY_FIELDS = ("bag", "impact_index", "impact_id", "start_time_s", "end_time_s", "complete",
                   "peak_theta_rad", "at_risk", "risk", "bric", "damage", "damage_risk_ais2",
@@ -40,36 +46,61 @@ class EvaluationError(Exception):
     """A bag that gave nothing usable; one line."""
 
 
-def config_hash(config: PipelineConfig) -> str:
-    blob = json.dumps(config.flat(), sort_keys=True, default=str).encode()
+def config_hash(config: PipelineConfig,
+                diagnostics_period_s: float = DIAGNOSTICS_PERIOD_S) -> str:
+    """Hash of what the output depends on: the pipeline parameters and the /diagnostics
+    period (an output of other parameters, or of an older version, is not resumed)."""
+    blob = json.dumps({**config.flat(), "diagnostics_period_s": float(diagnostics_period_s),
+                       "output_version": 2}, sort_keys=True, default=str).encode()
     return hashlib.sha256(blob).hexdigest()[:16]
 
 
-def run_pipeline(messages, config: PipelineConfig, on_state=None, on_risk=None) -> Pipeline:
-    """Run the pipeline over raw ``/head/imu`` messages (RawMessage) in the given order."""
+def run_pipeline(messages, config: PipelineConfig, on_state=None, on_risk=None,
+                 on_diagnostics=None, diagnostics_period_s: float = DIAGNOSTICS_PERIOD_S
+                 ) -> Pipeline:
+    """Run the pipeline over raw ``/head/imu`` messages (RawMessage) in the given order.
+
+    ``on_diagnostics(log_ns, bytes)`` gets the ``/diagnostics`` DiagnosticArrays
+    (``diagnostics.OfflineDiagnostics``: the node's statuses at its period in bag time).
+    """
     p = Pipeline(config)
+    diag = _offline_diagnostics(p, config, diagnostics_period_s)
     decode = cdr.decode_imu
     process = p.process
     for m in messages:
+        if diag.due(m.log_time_ns) and on_diagnostics is not None:
+            on_diagnostics(m.log_time_ns, diag.emit(m.log_time_ns, p))
         try:
             s = decode(m.data)
         except cdr.CdrError:
             p.reject("malformed")
             continue
+        diag.gaps.add(s.stamp_ns)
         states, risks = process(s.stamp_ns, s.frame_id, s.angular_velocity, s.linear_acceleration,
                                 s.angular_velocity_covariance, s.linear_acceleration_covariance)
         _emit(m.log_time_ns, states, risks, on_state, on_risk)
-    _emit(messages[-1].log_time_ns if messages else 0, *p.finish(), on_state, on_risk)
+    t_end = messages[-1].log_time_ns if messages else 0
+    _emit(t_end, *p.finish(), on_state, on_risk)
+    if on_diagnostics is not None and messages:
+        on_diagnostics(t_end, diag.emit(t_end, p))
     return p
 
 
-def run_columns(cols, config: PipelineConfig):
+def _offline_diagnostics(p: Pipeline, config: PipelineConfig, period_s: float):
+    return OfflineDiagnostics(period_s, p.model_name, config.sensor_frame_id or "imu",
+                              config.segmenter.gap_s, kernels.describe())
+
+
+def run_columns(cols, config: PipelineConfig, diagnostics: list | None = None,
+                diagnostics_period_s: float = DIAGNOSTICS_PERIOD_S):
     """The same as :func:`run_pipeline`, over decoded columns (``fastread.ImuColumns``).
 
     Returns ``(pipeline, states, state_log_ns, risks)``: every StateRecord in output
     order, their log times (the input sample's; int64 array), and ``(after, log_ns,
     RiskRecord)`` with ``after`` the number of states written before the record (the
     order ``run_pipeline``'s callbacks see: a sample's states, then its risks).
+    ``diagnostics``: if a list, gets ``(after, log_ns, bytes, risks_before)`` per
+    ``/diagnostics`` record (``risks_before``: risk records written before it).
     """
     p = Pipeline(config)
     process = p.process
@@ -77,27 +108,40 @@ def run_columns(cols, config: PipelineConfig):
     out = []  # per input sample: its states
     app = out.append
     risk_at = []
+    diag = _offline_diagnostics(p, config, diagnostics_period_s)
+    due, gap = diag.due, diag.gaps.add
+    diag_at = []  # (input index, log ns, bytes, risks before)
+    n_risk = 0
     # nothing in the loop makes reference cycles; the collector would only walk the
     # growing list of kept records again and again
     gc_was = gc.isenabled()
     gc.disable()
     try:
-        for st, fr, g, a, gcov, acov in zip(cols.stamp_ns, cols.frame_id, cols.angular_velocity,
-                                            cols.linear_acceleration,
-                                            cols.angular_velocity_covariance,
-                                            cols.linear_acceleration_covariance):
+        for lt_i, st, fr, g, a, gcov, acov in zip(cols.log_time_ns.tolist(), cols.stamp_ns,
+                                                  cols.frame_id, cols.angular_velocity,
+                                                  cols.linear_acceleration,
+                                                  cols.angular_velocity_covariance,
+                                                  cols.linear_acceleration_covariance):
+            if due(lt_i):
+                diag_at.append((len(out), lt_i, diag.emit(lt_i, p), n_risk))
             if st is None:
                 reject("malformed")
                 app(())
                 continue
+            gap(st)
             ss, rr = process(st, fr, g, a, gcov, acov)
             app(ss)
             if rr:
                 risk_at.append((len(out) - 1, rr))
+                n_risk += len(rr)
         ss, rr = p.finish()
         app(ss)
         if rr:
             risk_at.append((len(out) - 1, rr))
+            n_risk += len(rr)
+        if len(cols):
+            t_end = int(cols.log_time_ns[-1])
+            diag_at.append((len(out), t_end, diag.emit(t_end, p), n_risk))
     finally:
         if gc_was:
             gc.enable()
@@ -108,6 +152,9 @@ def run_columns(cols, config: PipelineConfig):
     states = list(chain.from_iterable(out))
     cum = np.cumsum(counts)
     risks = [(int(cum[k]), int(log_in[k]), r) for k, rr in risk_at for r in rr]
+    if diagnostics is not None:
+        # a status before input sample k follows the states of the samples before it
+        diagnostics.extend((int(cum[k - 1]) if k else 0, t, b, nr) for k, t, b, nr in diag_at)
     return p, states, state_log, risks
 
 
@@ -121,7 +168,8 @@ def _emit(t, states, risks, on_state, on_risk):
 
 
 def evaluate_bag(bag: Path, outdir: Path, config: PipelineConfig,
-                 config_digest: str | None = None) -> dict:
+                 config_digest: str | None = None,
+                 diagnostics_period_s: float = DIAGNOSTICS_PERIOD_S) -> dict:
     """Evaluate one bag; write ``outdir/<bag>.mcap``; return its summary entry.
 
     ``config_digest``: :func:`config_hash` of ``config`` if the caller has it already.
@@ -132,14 +180,15 @@ def evaluate_bag(bag: Path, outdir: Path, config: PipelineConfig,
     gc.disable()  # read, run and write make many small objects and no cycles (run_columns)
     try:
         return _evaluate_bag(bag, outdir, config, name, report,
-                             config_digest or config_hash(config))
+                             config_digest or config_hash(config, diagnostics_period_s),
+                             diagnostics_period_s)
     finally:
         if gc_was:
             gc.enable()
 
 
 def _evaluate_bag(bag: Path, outdir: Path, config: PipelineConfig, name: str,
-                  report: ReadReport, digest: str) -> dict:
+                  report: ReadReport, digest: str, diagnostics_period_s: float) -> dict:
     cols = fastread.read_imu(bag, report)  # arrival (log-time) order, as the node sees it
     notes = report.notes()
     if not len(cols):
@@ -151,7 +200,8 @@ def _evaluate_bag(bag: Path, outdir: Path, config: PipelineConfig, name: str,
     # the node's per-sample code over every sample; the output is written in bulk
     # (fastwrite: the bytes cdr.encode_brain_state / encode_injury_risk give, in the order
     # run_pipeline's callbacks would write them)
-    p, states, state_log, risks = run_columns(cols, config)
+    diags: list = []
+    p, states, state_log, risks = run_columns(cols, config, diags, diagnostics_period_s)
     c = p.counters()
     rejected = {k: v for k, v in c["rejected"].items() if v}
     if c["processed"] == 0:
@@ -160,7 +210,8 @@ def _evaluate_bag(bag: Path, outdir: Path, config: PipelineConfig, name: str,
             f"{bag}: no usable sample on {IMU_TOPIC}: {c['samples_in']} read, all rejected "
             f"({', '.join(f'{k} {v}' for k, v in sorted(rejected.items()))})"
             + (f"; {'; '.join(notes)}" if notes else ""))
-    fastwrite.write_evaluation(out_path, frame, p.model_name, states, state_log, risks)
+    fastwrite.write_evaluation(out_path, frame, p.model_name, states, state_log, risks,
+                               diagnostics=diags)
     return {
         "bag": name,
         "path": str(bag),
@@ -182,21 +233,21 @@ def _evaluate_bag(bag: Path, outdir: Path, config: PipelineConfig, name: str,
 _CONFIGS: dict = {}  # per process: the flat parameters as JSON -> (PipelineConfig, hash)
 
 
-def _config_for(flat: dict) -> tuple:
+def _config_for(flat: dict, period_s: float) -> tuple:
     """The worker's config for ``flat``, built once per process (not once per bag)."""
-    key = json.dumps(flat, sort_keys=True, default=str)
+    key = json.dumps([flat, period_s], sort_keys=True, default=str)
     hit = _CONFIGS.get(key)
     if hit is None:
         config = PipelineConfig.from_flat(flat)
-        hit = _CONFIGS[key] = (config, config_hash(config))
+        hit = _CONFIGS[key] = (config, config_hash(config, period_s))
     return hit
 
 
 def _worker(args):
-    bag, outdir, flat = args
-    config, digest = _config_for(flat)
+    bag, outdir, flat, period_s = args
+    config, digest = _config_for(flat, period_s)
     try:
-        return evaluate_bag(Path(bag), Path(outdir), config, digest)
+        return evaluate_bag(Path(bag), Path(outdir), config, digest, period_s)
     except (EvaluationError, BagError) as exc:
         return {"bag": bag_name(Path(bag)), "path": str(bag), "error": str(exc)}
     except OSError as exc:
@@ -258,8 +309,12 @@ def _read_journal(out: Path) -> dict:
 
 
 def evaluate(path: str, outdir: str, config: PipelineConfig | None = None, jobs: int = 1,
-             resume: bool = True, progress=None, report: bool = True) -> dict:
-    """Evaluate every bag under ``path`` into ``outdir``. Returns the summary dict."""
+             resume: bool = True, progress=None, report: bool = True,
+             diagnostics_period_s: float = DIAGNOSTICS_PERIOD_S) -> dict:
+    """Evaluate every bag under ``path`` into ``outdir``. Returns the summary dict.
+
+    ``diagnostics_period_s``: the node parameter of that name; ``/diagnostics`` is
+    written into each output bag at this period of bag time."""
     config = config or PipelineConfig()
     bags = discover_bags(path)
     out = Path(outdir)
@@ -282,7 +337,7 @@ def evaluate(path: str, outdir: str, config: PipelineConfig | None = None, jobs:
     for pattern in _PARTIAL_GLOBS:
         for stale in out.glob(pattern):
             stale.unlink(missing_ok=True)
-    h = config_hash(config)
+    h = config_hash(config, diagnostics_period_s)
     done = _read_journal(out) if resume else {}
     results: dict[str, dict] = {}
     todo = []
@@ -319,11 +374,12 @@ def evaluate(path: str, outdir: str, config: PipelineConfig | None = None, jobs:
     try:
         if jobs > 1 and len(todo) > 1:
             with ProcessPoolExecutor(max_workers=jobs) as ex:
-                for b, res in zip(todo, ex.map(_worker, [(str(b), str(out), flat) for b in todo])):
+                for b, res in zip(todo, ex.map(_worker, [(str(b), str(out), flat, diagnostics_period_s)
+                                                         for b in todo])):
                     _store(resolved[b], res)
         else:
             for b in todo:
-                _store(resolved[b], _worker((str(b), str(out), flat)))
+                _store(resolved[b], _worker((str(b), str(out), flat, diagnostics_period_s)))
     finally:
         journal.close()
     # compact the journal to one line per bag (resumed runs append to it)
@@ -335,6 +391,7 @@ def evaluate(path: str, outdir: str, config: PipelineConfig | None = None, jobs:
     summary = {
         "config_hash": h,
         "parameters": {k: v for k, v in flat.items()},
+        "diagnostics_period_s": diagnostics_period_s,
         "bags": ordered,
         "impacts": [
             {**imp_entry(r, i, s)} for r in ordered if "error" not in r

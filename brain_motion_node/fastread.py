@@ -1,5 +1,7 @@
 """Fast read of ``/head/imu`` from MCAP bags: chunks parsed directly, Imu records decoded
-with numpy (the offline evaluation's input path; docs/performance.md).
+with numpy (the offline evaluation's input path; docs/performance.md). A file-compressed
+split (``.mcap.zstd``) is decompressed to a temporary copy first; rosbag2 sqlite3 storage
+and per-message compression are read by ``bags.read_messages`` (the fallback below).
 
 ``bags.read_messages`` goes through mcap's ``StreamReader``, which builds a Python object
 per record (about 5 us per message here) before ``cdr.decode_imu`` decodes it (another
@@ -82,8 +84,11 @@ def read_imu(path, report: bags.ReadReport, topic: str = bags.IMU_TOPIC,
     trial = bags.ReadReport(report.path)
     segments: list = []
     try:
+        if bags.message_compression(path):
+            raise _Unusual("messages compressed one by one")
         for f in files:
-            _read_file(f, topic, schema, trial, segments)
+            with bags.storage_file(f) as g:  # a file-compressed split: decompressed copy
+                _read_file(g, topic, schema, trial, segments)
         fast = True
     except _Unusual:
         fast = False
@@ -131,6 +136,8 @@ def _read_file(f: Path, topic, schema, report, segments) -> None:
     if size == 0:
         raise bags.BagError(f"{f}: empty file (0 bytes), not an MCAP bag")
     if head != bags.MCAP_MAGIC:
+        if bags.sniff(f) == "sqlite3":
+            raise _Unusual("rosbag2 sqlite3 storage: read by bags.read_messages")
         raise bags.BagError(f"{f}: not an MCAP file (bad magic bytes)")
     with open(f, "rb") as fh:
         buf = mmap.mmap(fh.fileno(), 0, access=mmap.ACCESS_READ)

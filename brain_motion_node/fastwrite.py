@@ -1,11 +1,12 @@
-"""Fast MCAP writer for the offline evaluation's output (``/brain/state`` + ``/brain/injury_risk``).
+"""Fast MCAP writer for the offline evaluation's output (``/brain/state``, ``/brain/injury_risk``,
+``/diagnostics``).
 
 ``bags.BagWriter`` (mcap's ``Writer``) costs about 4 us per message in Python. The
 evaluation knows all its output at the end of a bag, so this module writes the same
 records in bulk: the ``BrainState`` messages are encoded with numpy
 (``cdr.encode_brain_states``, byte-identical to ``cdr.encode_brain_state``), their MCAP
 message records are built as one array, the (few) ``InjuryRisk`` records are spliced in
-at their place in the output order, and the stream is cut into chunks of about 1 MiB,
+at their place in the output order (and so are the ``/diagnostics`` records), and the stream is cut into chunks of about 1 MiB,
 zstd-compressed, with message indexes, chunk indexes, statistics and summary offsets, as
 mcap's ``Writer`` lays them out (profile ros2, full ros2msg schemas, CRCs of chunks and
 summary; tests read the result back with mcap, mcap-ros2-support and rosbags). Chunks are
@@ -26,7 +27,8 @@ from pathlib import Path
 import numpy as np
 
 from . import cdr, msgdefs
-from .bags import RISK_TOPIC, RISK_TYPE, STATE_TOPIC, STATE_TYPE
+from .bags import (DIAGNOSTICS_TOPIC, DIAGNOSTICS_TYPE, RISK_TOPIC, RISK_TYPE, STATE_TOPIC,
+                   STATE_TYPE)
 
 CHUNK_SIZE = 1024 * 1024
 _MAGIC = b"\x89MCAP0\r\n"
@@ -36,10 +38,13 @@ _OP_MESSAGE_INDEX = 0x07
 
 
 def write_evaluation(path, frame_id: str, model: str, states, state_log_ns, risks,
-                     compression: str = "lz4") -> int:
+                     compression: str = "lz4", diagnostics=()) -> int:
     """Write ``path`` (MCAP): ``states`` (StateRecords, in output order) with log times
     ``state_log_ns`` (int64 array), and ``risks``: ``(after, log_ns, RiskRecord)`` in output
     order, each written right after the first ``after`` states. Returns messages written.
+
+    diagnostics: ``(after, log_ns, DiagnosticArray CDR bytes, risks_before)`` in output
+    order, each written after the first ``after`` states and ``risks_before`` risks.
 
     compression: chunk compression, "lz4" (default: about 10x faster to write than zstd
     for these records, files about 15 % larger), "zstd" (as ``BagWriter``) or "none".
@@ -64,13 +69,29 @@ def write_evaluation(path, frame_id: str, model: str, states, state_log_ns, risk
     n_s = len(states)
     n_r = len(risks)
 
+    # -- the records between states (risks, diagnostics), in output order ---------------
+    extras = []  # (after, log ns, topic, encoded message)
+    ri = 0
+    for after_d, t_d, b_d, nr in list(diagnostics) + [(None, None, None, n_r)]:
+        while ri < nr:
+            a_r, t_r, r = risks[ri]
+            extras.append((a_r, t_r, RISK_TOPIC,
+                           cdr.encode_injury_risk(r.stamp_ns, frame_id, *r[1:])))
+            ri += 1
+        if b_d is not None:
+            extras.append((after_d, t_d, DIAGNOSTICS_TOPIC, b_d))
+    n_r = len(extras)
+
     # -- channels, in order of first use (as BagWriter registers them) -----------------
     order = []
-    if n_s and (not n_r or risks[0][0] > 0):
-        order = [STATE_TOPIC] + ([RISK_TOPIC] if n_r else [])
-    elif n_r:
-        order = [RISK_TOPIC] + ([STATE_TOPIC] if n_s else [])
-    types = {STATE_TOPIC: STATE_TYPE, RISK_TOPIC: RISK_TYPE}
+    for a_e, _t, topic, _b in extras:
+        if n_s and a_e > 0 and STATE_TOPIC not in order:
+            order.append(STATE_TOPIC)
+        if topic not in order:
+            order.append(topic)
+    if n_s and STATE_TOPIC not in order:
+        order.append(STATE_TOPIC)
+    types = {STATE_TOPIC: STATE_TYPE, RISK_TOPIC: RISK_TYPE, DIAGNOSTICS_TOPIC: DIAGNOSTICS_TYPE}
     schemas, channels, cid = [], [], {}
     for i, topic in enumerate(order, start=1):
         schemas.append(Schema(id=i, name=types[topic], encoding="ros2msg",
@@ -109,11 +130,12 @@ def write_evaluation(path, frame_id: str, model: str, states, state_log_ns, risk
         lt = np.zeros(0, np.int64)
         stream = np.zeros(0, np.uint8)
     risk_bytes = []
-    for seq, (_after, t, r) in enumerate(risks):
-        d = cdr.encode_injury_risk(r.stamp_ns, frame_id, *r[1:])
+    seqs = dict.fromkeys(order, 0)
+    for _after, t, topic, d in extras:
         risk_bytes.append(_MSG_HEAD.pack(_OP_MESSAGE, _MSG_HEAD.size - 9 + len(d),
-                                         cid[RISK_TOPIC], seq, int(t), int(t)) + d)
-    after = np.array([a for a, _t, _r in risks], dtype=np.int64)
+                                         cid[topic], seqs[topic], int(t), int(t)) + d)
+        seqs[topic] += 1
+    after = np.array([a for a, _t, _tp, _d in extras], dtype=np.int64)
     rsize = np.array([len(b) for b in risk_bytes], dtype=np.int64)
     # offsets in the whole record stream
     before = np.concatenate([[0], np.cumsum(rsize)])  # risk bytes before risk j
@@ -136,9 +158,9 @@ def write_evaluation(path, frame_id: str, model: str, states, state_log_ns, risk
     # all records by offset: (offset, end, log time, channel, record index)
     rec_off = np.concatenate([s_off, r_off])
     rec_end = np.concatenate([s_off + size, r_off + rsize])
-    rec_log = np.concatenate([lt, np.array([int(t) for _a, t, _r in risks], dtype=np.int64)])
+    rec_log = np.concatenate([lt, np.array([int(t) for _a, t, _tp, _d in extras], dtype=np.int64)])
     rec_ch = np.concatenate([np.full(n_s, cid.get(STATE_TOPIC, 0), np.int64),
-                             np.full(n_r, cid.get(RISK_TOPIC, 0), np.int64)])
+                             np.array([cid[tp] for _a, _t, tp, _d in extras], dtype=np.int64)])
     srt = np.argsort(rec_off, kind="stable")
     rec_off, rec_end, rec_log, rec_ch = rec_off[srt], rec_end[srt], rec_log[srt], rec_ch[srt]
 

@@ -43,6 +43,7 @@ from sensor_msgs.msg import Imu
 
 from . import cdr, kernels
 from .bags import DIAGNOSTICS_TOPIC, RISK_TOPIC, STATE_TOPIC
+from .diagnostics import TransportGaps, build_statuses
 from .node_params import NODE_PARAMS
 from .pipeline import Pipeline, PipelineConfig
 
@@ -50,20 +51,25 @@ def _descriptor(desc: str) -> ParameterDescriptor:
     return ParameterDescriptor(description=desc, read_only=True)
 
 
-class BrainMotionNode(Node):
-    """The node; every per-sample decision is the pipeline's."""
+class BrainMotionShell:
+    """The node's building blocks over any rclpy node class (``Node`` or ``LifecycleNode``):
+    parameters, the pipeline and its outputs, the input subscription, diagnostics."""
 
-    def __init__(self, **kwargs):
-        super().__init__("brain_motion", **kwargs)
-        defaults = PipelineConfig().flat()
+    def _declare_parameters(self) -> None:
         for name, (value, desc) in NODE_PARAMS.items():
             self.declare_parameter(name, value, _descriptor(desc))
-        for name, value in defaults.items():
+        for name, value in PipelineConfig().flat().items():
             self.declare_parameter(name, value, _descriptor(
                 "Pipeline parameter (meaning and units: config/brain_motion.yaml)."))
         self.add_on_set_parameters_callback(self._refuse_changes)
         self.gc_pauses = GcPauses()
 
+    def _make_publisher(self, msg_type, topic, qos):
+        return self.create_publisher(msg_type, topic, qos)
+
+    def _configure(self) -> None:
+        """Pipeline, counters, outputs and the restart state (no input yet)."""
+        defaults = PipelineConfig().flat()
         p = {n: self.get_parameter(n).value for n in defaults}
         self.config = PipelineConfig.from_flat(p)
         self.pipeline = Pipeline(self.config)
@@ -75,18 +81,15 @@ class BrainMotionNode(Node):
             raise ValueError("state_decimation must be >= 1")
         self._state_count = self._state_every - 1  # the first state is published
 
-        depth = int(self.get_parameter("qos_depth").value)
-        in_qos = QoSProfile(reliability=ReliabilityPolicy.BEST_EFFORT,
-                            history=HistoryPolicy.KEEP_LAST, depth=depth,
-                            durability=DurabilityPolicy.VOLATILE)
+        self._depth = int(self.get_parameter("qos_depth").value)
         out_qos = QoSProfile(reliability=ReliabilityPolicy.RELIABLE,
                              history=HistoryPolicy.KEEP_LAST,
                              depth=int(self.get_parameter("output_depth").value))
-        self.pub_state = self.create_publisher(BrainState, STATE_TOPIC, out_qos)
-        self.pub_risk = self.create_publisher(InjuryRisk, RISK_TOPIC, out_qos)
-        self.pub_diag = self.create_publisher(DiagnosticArray, DIAGNOSTICS_TOPIC, 10)
-        topic = self.get_parameter("imu_topic").value
-        self.sub = self.create_subscription(Imu, topic, self._on_imu, in_qos, raw=True)
+        self.pub_state = self._make_publisher(BrainState, STATE_TOPIC, out_qos)
+        self.pub_risk = self._make_publisher(InjuryRisk, RISK_TOPIC, out_qos)
+        self.pub_diag = self._make_publisher(DiagnosticArray, DIAGNOSTICS_TOPIC, 10)
+        self.sub = None
+        self._diag_timer = None
         self._pending_resume = ()
         self._state_warned = False
         self._max_lag = float(self.get_parameter("overload_max_lag_s").value)
@@ -94,23 +97,39 @@ class BrainMotionNode(Node):
         self._busy = 0.0
         self._cb_start = 0.0
         self._shedding = False
-        self._depth = depth
-        self._gap_ns = int(self.config.segmenter.gap_s * 1e9)
-        self._rx_last_stamp = None
-        self._rx_period = None
-        self.lost_in_transport = 0
+        self._gaps = TransportGaps(int(self.config.segmenter.gap_s * 1e9))
         self._last_rx = None
         self._start = time.monotonic()
         self._warned_no_data = False
         self._diag_prev = (time.monotonic(), 0)
-        self.create_timer(float(self.get_parameter("diagnostics_period_s").value),
-                          self._publish_diagnostics)
         self.state_path = self._state_path()
         self._resume()
+
+    def _start_input(self) -> None:
+        """Subscribe to the IMU and start the diagnostics timer."""
+        in_qos = QoSProfile(reliability=ReliabilityPolicy.BEST_EFFORT,
+                            history=HistoryPolicy.KEEP_LAST, depth=self._depth,
+                            durability=DurabilityPolicy.VOLATILE)
+        topic = self.get_parameter("imu_topic").value
+        self.sub = self.create_subscription(Imu, topic, self._on_imu, in_qos, raw=True)
+        self._diag_timer = self.create_timer(
+            float(self.get_parameter("diagnostics_period_s").value), self._publish_diagnostics)
         self.get_logger().info(
-            f"listening on {topic} (best effort, depth {depth}); model {self.model_name}; "
+            f"listening on {topic} (best effort, depth {self._depth}); model {self.model_name}; "
             f"flag at peak |theta| > {self.config.theta_threshold_rad:.4g} rad; "
             f"kernels {kernels.describe()}")
+
+    def _stop_input(self) -> None:
+        if self.sub is not None:
+            self.destroy_subscription(self.sub)
+            self.sub = None
+        if self._diag_timer is not None:
+            self.destroy_timer(self._diag_timer)
+            self._diag_timer = None
+
+    @property
+    def lost_in_transport(self) -> int:
+        return self._gaps.lost
 
     # -- restart state ------------------------------------------------------------
     def _state_path(self) -> Path:
@@ -192,21 +211,8 @@ class BrainMotionNode(Node):
 
     def _count_transport_gaps(self, stamp_ns: int) -> None:
         """Samples that never reached us (the best-effort queue overflowed, the network lost
-        them) are invisible to rclpy; estimate them from stamp gaps of a steady stream:
-        a gap of n nominal periods (n >= 2, shorter than the impact gap) is n - 1 lost."""
-        last = self._rx_last_stamp
-        self._rx_last_stamp = stamp_ns
-        if last is None or stamp_ns <= last:
-            return
-        d = stamp_ns - last
-        p = self._rx_period
-        if p is None:
-            self._rx_period = float(d)
-            return
-        if d < 1.5 * p:
-            self._rx_period = p + 0.01 * (d - p)
-        elif d < self._gap_ns:
-            self.lost_in_transport += int(round(d / p)) - 1
+        them) are invisible to rclpy; estimated from stamp gaps (diagnostics.TransportGaps)."""
+        self._gaps.add(stamp_ns)
 
     def _overloaded(self, stamp_ns: int) -> bool:
         """Load shedding: lag = wall clock - stamp, relative to the smallest lag seen (the
@@ -218,8 +224,8 @@ class BrainMotionNode(Node):
             self._lag0 = lag  # first sample, faster clock, or a new timeline
         behind = (lag - self._lag0) * 1e-9
         limit = self._max_lag
-        if self._rx_period is not None:
-            limit = min(limit, 0.5 * self._depth * self._rx_period * 1e-9)
+        if self._gaps.period is not None:
+            limit = min(limit, 0.5 * self._depth * self._gaps.period * 1e-9)
         if self._shedding:
             if behind < 0.5 * limit:
                 self._shedding = False
@@ -272,39 +278,21 @@ class BrainMotionNode(Node):
         if self._last_rx is None and not self._warned_no_data and \
                 now - self._start > float(self.get_parameter("no_data_warning_s").value):
             self._warned_no_data = True
-            self.get_logger().warn(f"still waiting for data on {self.sub.topic_name}")
-        rejected = sum(c["rejected"].values())
-        st = DiagnosticStatus()
-        st.name = "brain_motion: input"
-        st.hardware_id = self.config.sensor_frame_id or "imu"
-        if self._last_rx is None:
-            st.level, st.message = DiagnosticStatus.WARN, "no data"
-        elif rejected or any(c["estimator"].get(k, 0) for k in ("saturated_gyro", "saturated_accel")):
-            st.level, st.message = DiagnosticStatus.WARN, f"{rejected} sample(s) rejected"
-        else:
-            st.level, st.message = DiagnosticStatus.OK, "ok"
-        kv = [("rate_hz", f"{rate:.1f}"), ("samples_in", c["samples_in"]),
-              ("processed", c["processed"])]
-        kv += [(f"rejected.{k}", v) for k, v in c["rejected"].items()]
-        kv += [(f"events.{k}", v) for k, v in c["events"].items()]
-        kv += [("lost_in_transport_estimated", self.lost_in_transport), ("load", f"{self._busy:.2f}"),
-               ("gc_max_pause_ms", f"{self.gc_pauses.max_pause_s * 1e3:.2f}"),
-               ("gc_full_collections", self.gc_pauses.full_collections),
-               ("kernels", kernels.describe())]
-        kv += [(f"estimator.{k}", v) for k, v in c["estimator"].items()]
-        st.values = [KeyValue(key=k, value=str(v)) for k, v in kv]
-        imp = DiagnosticStatus()
-        imp.name = "brain_motion: impacts"
-        imp.hardware_id = st.hardware_id
-        n_risk = sum(1 for s in self.pipeline.impacts if s.at_risk)
-        imp.level = DiagnosticStatus.OK
-        imp.message = f"{len(self.pipeline.impacts)} impact(s), {n_risk} at risk"
-        imp.values = [KeyValue(key="impacts", value=str(len(self.pipeline.impacts))),
-                      KeyValue(key="at_risk", value=str(n_risk)),
-                      KeyValue(key="model", value=self.model_name)]
+            self.get_logger().warn(
+                f"still waiting for data on {self.get_parameter('imu_topic').value}")
+        live = [("load", f"{self._busy:.2f}"),
+                ("gc_max_pause_ms", f"{self.gc_pauses.max_pause_s * 1e3:.2f}"),
+                ("gc_full_collections", self.gc_pauses.full_collections)]
+        statuses = build_statuses(c, self.pipeline.impacts, self.model_name,
+                                  self.config.sensor_frame_id or "imu", rate,
+                                  self._last_rx is not None, self.lost_in_transport,
+                                  kernels.describe(), live)
         msg = DiagnosticArray()
         msg.header.stamp = self.get_clock().now().to_msg()
-        msg.status = [st, imp]
+        msg.status = [DiagnosticStatus(level=bytes([st.level]), name=st.name, message=st.message,
+                                       hardware_id=st.hardware_id,
+                                       values=[KeyValue(key=k, value=v) for k, v in st.values])
+                      for st in statuses]
         self.pub_diag.publish(msg)
 
     def shutdown(self) -> None:
@@ -318,6 +306,16 @@ class BrainMotionNode(Node):
         self.get_logger().info(f"longest garbage-collector pause {self.gc_pauses.max_pause_s * 1e3:.1f} ms, "
                                f"{self.gc_pauses.full_collections} full collection(s)")
         self.gc_pauses.close()
+
+
+class BrainMotionNode(BrainMotionShell, Node):
+    """The node; every per-sample decision is the pipeline's."""
+
+    def __init__(self, **kwargs):
+        super().__init__("brain_motion", **kwargs)
+        self._declare_parameters()
+        self._configure()
+        self._start_input()
 
 
 def _use_fastdds_profile() -> None:

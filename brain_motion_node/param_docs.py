@@ -1,7 +1,7 @@
 """One paragraph per parameter (meaning, units): the source of config/brain_motion.yaml.
 
 ``python -m brain_motion_node.param_docs > config/brain_motion.yaml`` regenerates the
-shipped file from the code's defaults; tests/test_config.py checks that it is current.
+shipped file from the code's defaults; tests/test_package.py checks that it is current.
 """
 
 from __future__ import annotations

@@ -29,7 +29,7 @@ no held-out set.
 
 Usage::
 
-    /tmp/venvtest/bin/python scripts/calibrate_risk.py [--measured DIR] [--write-doc]
+    .venv/bin/python scripts/calibrate_risk.py [--measured DIR] [--write-doc]
 """
 
 from __future__ import annotations

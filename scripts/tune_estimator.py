@@ -3,7 +3,7 @@
 
 Source of every number and figure in ``docs/estimation.md``::
 
-    cd <repo> && /tmp/venvtest/bin/python scripts/tune_estimator.py \
+    .venv/bin/python scripts/tune_estimator.py \
         [--data-dir ../shared/data/measured/dts_headform] [--figures docs/figures]
 
 Procedure (deterministic; the noise generator is seeded per file and rate):

@@ -192,7 +192,8 @@ def _callbacks_output(bag, config):
         lambda t, s: out.append((bags.STATE_TOPIC, t, cdr.encode_brain_state(
             s.stamp_ns, frame, *s[1:], model))),
         lambda t, r: out.append((bags.RISK_TOPIC, t, cdr.encode_injury_risk(
-            r.stamp_ns, frame, *r[1:]))))
+            r.stamp_ns, frame, *r[1:]))),
+        lambda t, d: out.append((bags.DIAGNOSTICS_TOPIC, t, d)))
     return out, p
 
 

@@ -1,0 +1,220 @@
+"""The ``/diagnostics`` statuses, built once for the live node and the offline evaluation.
+
+``build_statuses`` turns the pipeline's accounting (``Pipeline.counters()``), its
+impacts and a rate into the two ``diagnostic_msgs/DiagnosticStatus`` entries the node
+publishes every ``diagnostics_period_s`` (``brain_motion: input`` and ``brain_motion:
+impacts``); ``node.py`` converts them to rclpy messages, ``evaluate`` encodes them with
+:func:`encode_diagnostic_array` into its output bags. No rclpy import: the offline tools
+use it without ROS.
+
+``TransportGaps`` is the stamp-gap estimate of samples lost before the node (the
+best-effort queue overflowed, the network lost them); the node runs it on every decoded
+sample, ``evaluate`` on the decoded samples of a bag (gaps there are what the recorder
+never got).
+
+Keys that describe the live process only -- ``load`` (the callback's share of wall
+time), ``gc_max_pause_ms`` and ``gc_full_collections`` -- are given by the node as
+``live_values``; offline they are absent. The rate is samples in per second of wall time
+(node) or of bag log time (evaluate).
+"""
+
+from __future__ import annotations
+
+import struct
+from dataclasses import dataclass, field
+
+from . import cdr
+
+OK, WARN, ERROR, STALE = 0, 1, 2, 3
+INPUT_STATUS = "brain_motion: input"
+IMPACTS_STATUS = "brain_motion: impacts"
+
+
+@dataclass
+class Status:
+    """One ``diagnostic_msgs/msg/DiagnosticStatus``: values are (key, str) pairs."""
+
+    level: int
+    name: str
+    message: str
+    hardware_id: str
+    values: list = field(default_factory=list)
+
+
+def build_statuses(counters: dict, impacts, model_name: str, hardware_id: str,
+                   rate_hz: float, has_data: bool, lost_in_transport: int,
+                   kernels: str, live_values=()) -> list[Status]:
+    """The node's two statuses.
+
+    counters: ``Pipeline.counters()``. impacts: the pipeline's ImpactSummary list
+    (``at_risk`` attribute). rate_hz: samples in per second since the previous status.
+    has_data: a sample has arrived. live_values: (key, value) pairs of the live process,
+    inserted after ``lost_in_transport_estimated`` (the node's key order).
+    """
+    c = counters
+    rejected = sum(c["rejected"].values())
+    est = c["estimator"]
+    if not has_data:
+        level, message = WARN, "no data"
+    elif rejected or any(est.get(k, 0) for k in ("saturated_gyro", "saturated_accel")):
+        level, message = WARN, f"{rejected} sample(s) rejected"
+    else:
+        level, message = OK, "ok"
+    kv = [("rate_hz", f"{rate_hz:.1f}"), ("samples_in", c["samples_in"]),
+          ("processed", c["processed"])]
+    kv += [(f"rejected.{k}", v) for k, v in c["rejected"].items()]
+    kv += [(f"events.{k}", v) for k, v in c["events"].items()]
+    kv += [("lost_in_transport_estimated", lost_in_transport)]
+    kv += list(live_values)
+    kv += [("kernels", kernels)]
+    kv += [(f"estimator.{k}", v) for k, v in est.items()]
+    inp = Status(level, INPUT_STATUS, message, hardware_id, [(k, str(v)) for k, v in kv])
+    n_imp = len(impacts)
+    n_risk = sum(1 for s in impacts if s.at_risk)
+    imp = Status(OK, IMPACTS_STATUS, f"{n_imp} impact(s), {n_risk} at risk", hardware_id,
+                 [("impacts", str(n_imp)), ("at_risk", str(n_risk)), ("model", model_name)])
+    return [inp, imp]
+
+
+class TransportGaps:
+    """Samples that never arrived, estimated from stamp gaps of a steady stream.
+
+    A gap of n nominal periods (n >= 2, shorter than the impact gap ``gap_ns``) counts
+    n - 1 lost; the nominal period follows the stream (EWMA of steps under 1.5 periods).
+    """
+
+    __slots__ = ("gap_ns", "last", "period", "lost")
+
+    def __init__(self, gap_ns: int):
+        self.gap_ns = gap_ns
+        self.last = None
+        self.period = None
+        self.lost = 0
+
+    def add(self, stamp_ns: int) -> None:
+        last = self.last
+        self.last = stamp_ns
+        if last is None or stamp_ns <= last:
+            return
+        d = stamp_ns - last
+        p = self.period
+        if p is None:
+            self.period = float(d)
+            return
+        if d < 1.5 * p:
+            self.period = p + 0.01 * (d - p)
+        elif d < self.gap_ns:
+            self.lost += int(round(d / p)) - 1
+
+
+# -- CDR of diagnostic_msgs/msg/DiagnosticArray ------------------------------------------
+_U32 = struct.Struct("<I")
+
+
+def encode_diagnostic_array(stamp_ns: int, statuses, frame_id: str = "") -> bytes:
+    """CDR bytes of a DiagnosticArray (header, status[]): those of rosbags' serializer;
+    rclpy's differ only in padding bytes it leaves uninitialised (tests/test_diagnostics.py)."""
+    buf = cdr._header(stamp_ns, frame_id)
+    cdr._pad_to(buf, 4)
+    buf += _U32.pack(len(statuses))
+    for s in statuses:
+        buf += struct.pack("<b", int(s.level))  # byte level: 1-byte, no alignment
+        cdr._string(buf, s.name)
+        cdr._string(buf, s.message)
+        cdr._string(buf, s.hardware_id)
+        cdr._pad_to(buf, 4)
+        buf += _U32.pack(len(s.values))
+        for k, v in s.values:
+            cdr._string(buf, k)
+            cdr._string(buf, v)
+    return bytes(buf)
+
+
+def decode_diagnostic_array(data) -> tuple[int, list[Status]]:
+    """(stamp_ns, statuses) of DiagnosticArray CDR bytes; raises cdr.CdrError."""
+    mv = memoryview(data)
+    pos = [4]
+
+    def align(n):
+        body = pos[0] - 4
+        pos[0] = 4 + (body + n - 1) // n * n
+
+    def u32():
+        align(4)
+        (v,) = _U32.unpack_from(mv, pos[0])
+        pos[0] += 4
+        return v
+
+    def string():
+        n = u32()
+        if n < 1 or pos[0] + n > len(mv):
+            raise cdr.CdrError("bad string length")
+        s = bytes(mv[pos[0]:pos[0] + n - 1]).decode("utf-8")
+        pos[0] += n
+        return s
+
+    try:
+        if bytes(mv[0:2]) != b"\x00\x01":
+            raise cdr.CdrError("not little-endian CDR")
+        sec, nsec = struct.unpack_from("<iI", mv, 4)
+        pos[0] = 12
+        string()  # frame_id
+        out = []
+        for _ in range(u32()):
+            (level,) = struct.unpack_from("<b", mv, pos[0])
+            pos[0] += 1
+            name, message, hw = string(), string(), string()
+            values = [(string(), string()) for _ in range(u32())]
+            out.append(Status(level, name, message, hw, values))
+    except (struct.error, UnicodeDecodeError, IndexError) as exc:
+        raise cdr.CdrError(f"not a DiagnosticArray: {exc}") from None
+    return sec * 1_000_000_000 + nsec, out
+
+
+class OfflineDiagnostics:
+    """``/diagnostics`` of an offline run, at the node's period in bag (log) time.
+
+    The node's timer fires every ``period_s`` of wall time from its start; offline, the
+    periods are counted from the first sample's log time: before the first sample whose
+    log time reaches the next boundary, one DiagnosticArray (stamp and log time = that
+    sample's log time) is written with the counters so far (as the node's timer fires
+    between two callbacks), and one more at the end (the node's shutdown publishes one).
+    A stretch of bag time without samples gives no status (the bag has no time there).
+    The rate is samples in per second of log time since the previous status.
+    """
+
+    def __init__(self, period_s: float, model_name: str, hardware_id: str, gap_s: float,
+                 kernels: str):
+        if not period_s > 0:
+            raise ValueError(f"diagnostics_period_s must be > 0, got {period_s}")
+        self.period_ns = int(round(period_s * 1e9))
+        self.model_name = model_name
+        self.hardware_id = hardware_id
+        self.kernels = kernels
+        self.gaps = TransportGaps(int(gap_s * 1e9))
+        self.next_ns = None  # the next boundary (log time, ns)
+        self._t0 = None
+        self._prev = None  # (log ns, samples_in) of the previous status
+
+    def due(self, log_ns: int) -> bool:
+        """True if a status is to be written before the sample of log time ``log_ns``."""
+        if self.next_ns is None:
+            self._t0 = log_ns
+            self._prev = (log_ns, 0)
+            self.next_ns = log_ns + self.period_ns
+            return False
+        return log_ns >= self.next_ns
+
+    def emit(self, log_ns: int, pipeline) -> bytes:
+        """The DiagnosticArray bytes at ``log_ns``; moves the next boundary past it."""
+        c = pipeline.counters()
+        t_prev, n_prev = self._prev if self._prev is not None else (log_ns, 0)
+        dt = (log_ns - t_prev) * 1e-9
+        rate = (c["samples_in"] - n_prev) / dt if dt > 0 else 0.0
+        self._prev = (log_ns, c["samples_in"])
+        if self._t0 is not None:
+            k = (log_ns - self._t0) // self.period_ns + 1
+            self.next_ns = self._t0 + k * self.period_ns
+        st = build_statuses(c, pipeline.impacts, self.model_name, self.hardware_id, rate,
+                            c["samples_in"] > 0, self.gaps.lost, self.kernels)
+        return encode_diagnostic_array(log_ns, st)

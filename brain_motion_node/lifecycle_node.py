@@ -1,0 +1,175 @@
+"""``brain_motion_lifecycle_node``: the node as a managed (lifecycle) node.
+
+The same building blocks as the plain node (``node.BrainMotionShell``: parameters,
+pipeline, CDR in and out, diagnostics, restart state) driven by the lifecycle transitions
+of ``rclpy.lifecycle`` (REP-2002 / ROS 2 managed nodes), for integrators who bring
+processing nodes up through their launch system or a lifecycle manager:
+
+- ``configure``: read the parameters, build the pipeline, create the (lifecycle)
+  publishers, read the restart state. A bad parameter fails the transition (one line in
+  the log) and the node stays unconfigured.
+- ``activate``: subscribe to the IMU and start the diagnostics timer; samples are
+  processed only while active.
+- ``deactivate``: unsubscribe and stop the timer (the pipeline keeps its state: an impact
+  still open resumes, or ends by the gap rule when the next sample is more than
+  ``segmenter.gap_s`` later), then deactivate the publishers.
+- ``cleanup``: save the restart state (an open impact included) and drop the pipeline and
+  the publishers; the next ``configure`` resumes from that state as a restarted node does
+  (an impact left open is closed as incomplete).
+- ``shutdown`` (from any state, and on SIGINT/SIGTERM): if active, end the stream as the
+  plain node does at exit (an open impact closed as incomplete and published, last
+  diagnostics, accounting in the log); save the state; the process exits.
+
+Run::
+
+    brain_motion_lifecycle_node --ros-args --params-file config/brain_motion.yaml
+    ros2 lifecycle set /brain_motion configure   # (ros2cli) or the lifecycle services
+    ros2 lifecycle set /brain_motion activate
+"""
+
+from __future__ import annotations
+
+import os
+
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")  # before numpy, as node.py
+
+import gc
+import signal
+import sys
+import time
+
+import rclpy
+from rclpy.exceptions import ParameterException
+from rclpy.executors import ExternalShutdownException
+from rclpy.lifecycle import LifecycleNode, State, TransitionCallbackReturn
+from rclpy.signals import SignalHandlerOptions
+
+from .node import BrainMotionShell, _use_fastdds_profile
+
+
+class BrainMotionLifecycleNode(BrainMotionShell, LifecycleNode):
+    """The managed node; only the transitions differ from ``node.BrainMotionNode``."""
+
+    def __init__(self, **kwargs):
+        super().__init__("brain_motion", **kwargs)
+        self._declare_parameters()
+        self.configured = False
+        self.active = False
+        self.finished = False  # shutdown transition done: the process may exit
+
+    def _make_publisher(self, msg_type, topic, qos):
+        return self.create_lifecycle_publisher(msg_type, topic, qos)
+
+    def _drop_outputs(self) -> None:
+        for pub in (self.pub_state, self.pub_risk, self.pub_diag):
+            self.destroy_lifecycle_publisher(pub)
+        self.pub_state = self.pub_risk = self.pub_diag = None
+
+    # -- transitions ----------------------------------------------------------------
+    def on_configure(self, state: State) -> TransitionCallbackReturn:
+        try:
+            self._configure()
+        except (ValueError, TypeError, ParameterException) as exc:
+            self.get_logger().error(f"configure failed: {exc}")
+            for name in ("pub_state", "pub_risk", "pub_diag"):
+                pub = getattr(self, name, None)
+                if pub is not None:
+                    self.destroy_lifecycle_publisher(pub)
+                    setattr(self, name, None)
+            return TransitionCallbackReturn.FAILURE
+        self.configured = True
+        self.get_logger().info(f"configured: model {self.model_name}")
+        return TransitionCallbackReturn.SUCCESS
+
+    def on_activate(self, state: State) -> TransitionCallbackReturn:
+        ret = super().on_activate(state)  # activates the lifecycle publishers
+        self._start_input()
+        self.active = True
+        return ret
+
+    def on_deactivate(self, state: State) -> TransitionCallbackReturn:
+        self._stop_input()
+        self.active = False
+        c = self.pipeline.counters()
+        self.get_logger().info(f"deactivated: {c['samples_in']} sample(s) in, "
+                               f"{c['processed']} processed so far")
+        return super().on_deactivate(state)
+
+    def on_cleanup(self, state: State) -> TransitionCallbackReturn:
+        self._save_state()
+        self._drop_outputs()
+        self.pipeline = None
+        self.configured = False
+        self.get_logger().info("cleaned up (state saved for the next configure)")
+        return TransitionCallbackReturn.SUCCESS
+
+    def on_shutdown(self, state: State) -> TransitionCallbackReturn:
+        if self.active:
+            self._stop_input()
+            self.shutdown()  # the plain node's end of stream, publishers still active
+            self.active = False
+        elif self.configured:
+            self._save_state()
+            self.gc_pauses.close()
+        self.finished = True
+        return TransitionCallbackReturn.SUCCESS
+
+    def on_error(self, state: State) -> TransitionCallbackReturn:
+        self.get_logger().error(f"error in transition from {state.label}")
+        if getattr(self, "sub", None) is not None:
+            self._stop_input()
+        self.active = False
+        return TransitionCallbackReturn.SUCCESS
+
+
+def main(args=None) -> int:
+    _use_fastdds_profile()
+    try:
+        rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    except Exception as exc:  # noqa: BLE001 - bad --ros-args etc.: one line, no traceback
+        print(f"brain_motion_lifecycle_node: error: {exc}", file=sys.stderr)
+        return 2
+    stop = {"flag": False}
+
+    def _on_signal(signum, frame):
+        stop["flag"] = True
+
+    signal.signal(signal.SIGTERM, _on_signal)
+    signal.signal(signal.SIGINT, _on_signal)
+    node = None
+    try:
+        try:
+            node = BrainMotionLifecycleNode()
+        except (ValueError, TypeError, ParameterException) as exc:
+            print(f"brain_motion_lifecycle_node: error: {exc}", file=sys.stderr)
+            return 2
+        # the lifecycle services are plain services; the default executor serves them
+        # and the raw subscription alike (EventsExecutor does not serve lifecycle services
+        # in this rclpy build)
+        from rclpy.executors import SingleThreadedExecutor
+        executor = SingleThreadedExecutor()
+        executor.add_node(node)
+        gc.collect()
+        gc.freeze()
+        node.gc_pauses.reset()
+        while rclpy.ok() and not stop["flag"] and not node.finished:
+            executor.spin_once(timeout_sec=0.1)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        if node is not None:
+            try:
+                if not node.finished:
+                    node.trigger_shutdown()  # from any primary state: on_shutdown
+                t_end = time.monotonic() + 0.3
+                while time.monotonic() < t_end and rclpy.ok():
+                    time.sleep(0.05)
+            finally:
+                node.destroy_node()
+        if rclpy.ok():
+            rclpy.shutdown()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,223 @@
+"""The managed node over real DDS: a client node in this process drives the lifecycle
+services of ``brain_motion_lifecycle_node`` (another process) through configure, activate,
+deactivate, cleanup and shutdown, and checks that samples are processed only while active
+(issue 12). ros2cli (`ros2 lifecycle`) is not among the wheels here, so the test calls the
+services ``ros2 lifecycle`` calls: ``<node>/change_state`` and ``<node>/get_state``."""
+
+import json
+import os
+import subprocess
+import time
+
+import pytest
+
+rclpy = pytest.importorskip("rclpy")
+from diagnostic_msgs.msg import DiagnosticArray  # noqa: E402
+from lifecycle_msgs.msg import State, Transition  # noqa: E402
+from lifecycle_msgs.srv import ChangeState, GetState  # noqa: E402
+from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy  # noqa: E402
+from sensor_msgs.msg import Imu  # noqa: E402
+
+from brain_motion_msgs.msg import BrainState, InjuryRisk  # noqa: E402
+from brain_motion_node.bags import DIAGNOSTICS_TOPIC, RISK_TOPIC, STATE_TOPIC  # noqa: E402
+from brain_motion_node.synth import ImpactSpec, StreamSpec, kinematics  # noqa: E402
+
+from rosenv import fresh_domain, ros_env, start, wait_until  # noqa: E402
+
+SPEC = StreamSpec(rate_hz=1000.0, duration_s=3.0, impacts=[ImpactSpec(2.2, 4000.0, 0.01, 40.0)])
+
+
+def _imu(stamp_ns, gyro, acc):
+    m = Imu()
+    m.header.stamp.sec, m.header.stamp.nanosec = divmod(int(stamp_ns), 1_000_000_000)
+    m.header.frame_id = "mouthguard"
+    m.orientation_covariance[0] = -1.0
+    m.angular_velocity.x, m.angular_velocity.y, m.angular_velocity.z = (float(v) for v in gyro)
+    m.linear_acceleration.x, m.linear_acceleration.y, m.linear_acceleration.z = (float(v) for v in acc)
+    return m
+
+
+class Peer:
+    """The test's side: lifecycle client, IMU publisher, output subscribers."""
+
+    def __init__(self):
+        self.n = rclpy.create_node("lifecycle_test_peer")
+        self.change = self.n.create_client(ChangeState, "/brain_motion/change_state")
+        self.get = self.n.create_client(GetState, "/brain_motion/get_state")
+        self.states, self.risks, self.diags = [], [], []
+        qos = QoSProfile(reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST,
+                         depth=5000)
+        self.n.create_subscription(BrainState, STATE_TOPIC, self.states.append, qos)
+        self.n.create_subscription(InjuryRisk, RISK_TOPIC, self.risks.append, qos)
+        self.n.create_subscription(DiagnosticArray, DIAGNOSTICS_TOPIC, self.diags.append, 10)
+        self.pub = self.n.create_publisher(Imu, "/head/imu", QoSProfile(
+            reliability=ReliabilityPolicy.BEST_EFFORT, history=HistoryPolicy.KEEP_LAST, depth=1000))
+        t, omega, _a, f = kinematics(SPEC)
+        t0 = 1_000_000_000_000
+        self.msgs = [_imu(t0 + int(round(ti * 1e9)), omega[i], f[i]) for i, ti in enumerate(t)]
+        self.sent = 0
+
+    def spin(self, s=0.05):
+        rclpy.spin_once(self.n, timeout_sec=s)
+
+    def call(self, client, req, timeout=10.0):
+        fut = client.call_async(req)
+        assert wait_until(lambda: (self.spin(0.02), fut.done())[1], timeout), "no service reply"
+        return fut.result()
+
+    def state(self) -> int:
+        return self.call(self.get, GetState.Request()).current_state.id
+
+    def transition(self, tid) -> bool:
+        return self.call(self.change, ChangeState.Request(transition=Transition(id=tid))).success
+
+    def send(self, k):
+        """Publish the next k samples at 1 kHz; returns their count."""
+        due = time.perf_counter()
+        for m in self.msgs[self.sent:self.sent + k]:
+            self.pub.publish(m)
+            due += 0.001
+            while time.perf_counter() < due:
+                self.spin(0.0005)
+        self.sent += k
+        return k
+
+    def settle(self, want=None, timeout=5.0):
+        """Spin until ``want`` states arrived (or, for None, a quiet second)."""
+        if want is None:
+            t_end = time.monotonic() + 1.0
+            while time.monotonic() < t_end:
+                self.spin(0.05)
+            return True
+        return wait_until(lambda: (self.spin(0.05), len(self.states) >= want)[1], timeout)
+
+
+@pytest.fixture
+def node_and_peer(tmp_path):
+    d = fresh_domain()
+    env = ros_env(d)
+    old = {k: os.environ.get(k) for k in env if k.startswith("ROS_")}
+    os.environ.update({k: v for k, v in env.items() if k.startswith("ROS_")})
+    node = start(["brain_motion_lifecycle_node", "--ros-args", "-p", "qos_depth:=20000",
+                  "-p", "overload_max_lag_s:=60.0", "-p", "diagnostics_period_s:=0.2",
+                  "-p", f"state_file:={tmp_path / 'state.json'}"], env,
+                 stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    rclpy.init(domain_id=d)
+    peer = Peer()
+    try:
+        yield node, peer
+    finally:
+        peer.n.destroy_node()
+        rclpy.shutdown()
+        if node.poll() is None:
+            node.kill()
+            node.wait(10)
+        for k, v in old.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
+
+
+def test_lifecycle_transitions_over_dds(node_and_peer):
+    node, p = node_and_peer
+    assert p.get.wait_for_service(timeout_sec=20) and p.change.wait_for_service(timeout_sec=5)
+    assert p.state() == State.PRIMARY_STATE_UNCONFIGURED
+    # unconfigured: nothing listens, nothing comes out; activate is not a transition from here
+    assert not p.transition(Transition.TRANSITION_ACTIVATE)
+    p.send(100)
+    p.settle()
+    assert p.states == [] and p.diags == []
+
+    assert p.transition(Transition.TRANSITION_CONFIGURE)
+    assert p.state() == State.PRIMARY_STATE_INACTIVE
+    p.send(100)  # inactive: no subscription, no output
+    p.settle()
+    assert p.states == [] and p.diags == []
+
+    assert p.transition(Transition.TRANSITION_ACTIVATE)
+    assert p.state() == State.PRIMARY_STATE_ACTIVE
+    assert wait_until(lambda: (p.spin(0.05), p.pub.get_subscription_count() > 0)[1], 10)
+    time.sleep(0.3)
+    first = p.sent
+    n1 = p.send(800)
+    assert p.settle(n1), f"{len(p.states)} of {n1} states"
+    assert len(p.states) == n1
+    assert p.states[0].header.stamp == p.msgs[first].header.stamp  # the first active sample
+    assert wait_until(lambda: (p.spin(0.05), len(p.diags) > 0)[1], 3)
+
+    assert p.transition(Transition.TRANSITION_DEACTIVATE)
+    assert p.state() == State.PRIMARY_STATE_INACTIVE
+    p.settle()
+    n_diag = len(p.diags)
+    p.send(200)  # inactive again: these samples are not processed
+    p.settle()
+    assert len(p.states) == n1 and len(p.diags) == n_diag
+
+    assert p.transition(Transition.TRANSITION_ACTIVATE)
+    assert wait_until(lambda: (p.spin(0.05), p.pub.get_subscription_count() > 0)[1], 10)
+    time.sleep(0.3)
+    second = p.sent
+    n2 = p.send(1000)  # holds the impact (at 2.2 s of the stream)
+    assert p.settle(n1 + n2), f"{len(p.states)} of {n1 + n2} states"
+    assert p.states[n1].header.stamp == p.msgs[second].header.stamp
+    # the 200 samples sent while inactive left a 0.2 s stamp gap the node bridged: no
+    # state for them
+    stamps = {(s.header.stamp.sec, s.header.stamp.nanosec) for s in p.states}
+    skipped = [(m.header.stamp.sec, m.header.stamp.nanosec) for m in p.msgs[first + n1:second]]
+    assert not stamps.intersection(skipped)
+
+    assert p.transition(Transition.TRANSITION_DEACTIVATE)
+    assert p.transition(Transition.TRANSITION_CLEANUP)
+    assert p.state() == State.PRIMARY_STATE_UNCONFIGURED
+    assert p.transition(Transition.TRANSITION_CONFIGURE)
+    assert p.transition(Transition.TRANSITION_ACTIVATE)
+    assert wait_until(lambda: (p.spin(0.05), p.pub.get_subscription_count() > 0)[1], 10)
+    time.sleep(0.3)
+    n3 = p.send(len(p.msgs) - p.sent)
+    assert p.settle(n1 + n2 + n3)
+    # shutdown from active: the open impact is closed and published, the process ends
+    assert p.transition(Transition.TRANSITION_ACTIVE_SHUTDOWN)
+    assert wait_until(lambda: (p.spin(0.05), node.poll() is not None)[1], 10)
+    for _ in range(10):
+        p.spin(0.05)
+    out = node.communicate()[0]
+    assert node.returncode == 0, out
+    assert "Traceback" not in out
+    assert any(r.impact_complete for r in p.risks), out[-2000:]
+    acc = [json.loads(line.split("accounting: ", 1)[1]) for line in out.splitlines()
+           if "accounting: " in line]
+    # the pipeline after the second configure counted exactly the samples sent while active
+    assert acc and acc[-1]["samples_in"] == n3 == acc[-1]["processed"], acc
+    assert "cleaned up" in out and "configured" in out
+
+
+def test_bad_parameter_fails_configure_and_node_keeps_running(tmp_path):
+    d = fresh_domain()
+    env = ros_env(d)
+    node = start(["brain_motion_lifecycle_node", "--ros-args", "-p", "state_decimation:=0"],
+                 env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    rclpy.init(domain_id=d)
+    try:
+        n = rclpy.create_node("lifecycle_test_peer2")
+        change = n.create_client(ChangeState, "/brain_motion/change_state")
+        assert change.wait_for_service(timeout_sec=20)
+        fut = change.call_async(ChangeState.Request(
+            transition=Transition(id=Transition.TRANSITION_CONFIGURE)))
+        assert wait_until(lambda: (rclpy.spin_once(n, timeout_sec=0.05), fut.done())[1], 10)
+        assert not fut.result().success
+        get = n.create_client(GetState, "/brain_motion/get_state")
+        fut = get.call_async(GetState.Request())
+        assert wait_until(lambda: (rclpy.spin_once(n, timeout_sec=0.05), fut.done())[1], 10)
+        assert fut.result().current_state.id == State.PRIMARY_STATE_UNCONFIGURED
+        assert node.poll() is None
+        node.terminate()  # SIGTERM: ends cleanly
+        node.wait(10)
+        n.destroy_node()
+    finally:
+        rclpy.shutdown()
+        if node.poll() is None:
+            node.kill()
+    out = node.communicate()[0]
+    assert node.returncode == 0, out
+    assert "state_decimation must be >= 1" in out and "Traceback" not in out
