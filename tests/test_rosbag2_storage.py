@@ -204,3 +204,38 @@ def test_a_folder_of_unrelated_bags_is_not_one_bag(tmp_path):
     # fit / diagnose read impacts with the same rule
     from brain_motion_node.identification.dataset import load_impacts
     assert len(load_impacts(d)) == 4
+
+
+def test_fit_and_diagnose_read_sqlite3_and_compressed_bags(tmp_path):
+    """The same identification from the two measured Zhan impacts as MCAP originals and as
+    a sqlite3 rosbag2 directory plus a lone zstd-compressed .mcap.zstd."""
+    orig, conv = tmp_path / "orig", tmp_path / "conv"
+    orig.mkdir()
+    conv.mkdir()
+    for i in (1, 2):
+        shutil.copy(REPO / "bags" / f"measured_zhan_impact{i}.mcap", orig)
+    # same names and order as the originals: a zstd-compressed file, then a sqlite3 rosbag2 dir
+    (conv / "measured_zhan_impact1.mcap.zstd").write_bytes(zstandard.ZstdCompressor().compress(
+        (orig / "measured_zhan_impact1.mcap").read_bytes()))
+    _rosbags_copy(orig / "measured_zhan_impact2.mcap", conv / "measured_zhan_impact2")
+    assert bags.discover_bags(conv) == [conv / "measured_zhan_impact1.mcap.zstd",
+                                        conv / "measured_zhan_impact2"]
+    out = {}
+    for name, d in (("orig", orig), ("conv", conv)):
+        for cmd in ("fit", "diagnose"):
+            o = tmp_path / f"{cmd}_{name}"
+            r = subprocess.run([str(BIN / "brain-motion"), cmd, str(d), "-o", str(o), "--quiet"]
+                               + (["--no-figures"] if cmd == "diagnose" else []),
+                               capture_output=True, text=True, timeout=600)
+            assert r.returncode == 0, r.stderr
+            res = {}
+            for f in sorted(o.glob("*.json")):
+                j = json.loads(f.read_text())
+                for k in ("params_file", "input", "elapsed_s"):  # where and how long, not what
+                    j.pop(k, None)
+                res[f.name] = j
+            assert res, f"{cmd} wrote no JSON"
+            out[(name, cmd)] = res
+    for cmd in ("fit", "diagnose"):
+        a, b = out[("orig", cmd)], out[("conv", cmd)]
+        assert a == b, cmd
