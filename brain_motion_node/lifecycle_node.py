@@ -42,6 +42,7 @@ import rclpy
 from rclpy.exceptions import ParameterException
 from rclpy.executors import ExternalShutdownException
 from rclpy.lifecycle import LifecycleNode, State, TransitionCallbackReturn
+from rclpy.lifecycle.node import LifecycleNodeMixin
 from rclpy.signals import SignalHandlerOptions
 
 from .node import BrainMotionShell, _use_fastdds_profile
@@ -56,6 +57,18 @@ class BrainMotionLifecycleNode(BrainMotionShell, LifecycleNode):
         self.configured = False
         self.active = False
         self.finished = False  # shutdown transition done: the process may exit
+
+    # rclpy 7.1's change_state service lets the RCLError of a transition that is not
+    # available in the current state (activate while unconfigured) raise out of the
+    # executor, which ends the process without a reply; refuse it instead (success false),
+    # as rclcpp's lifecycle node does. Overrides LifecycleNodeMixin's private __change_state.
+    def _LifecycleNodeMixin__change_state(self, transition_id: int) -> TransitionCallbackReturn:
+        sm = self._state_machine
+        if transition_id not in {t[0] for t in sm.available_transitions}:
+            self.get_logger().warn(f"transition {transition_id} is not available in state "
+                                   f"{sm.current_state[1]}: refused")
+            return TransitionCallbackReturn.FAILURE
+        return LifecycleNodeMixin._LifecycleNodeMixin__change_state(self, transition_id)
 
     def _make_publisher(self, msg_type, topic, qos):
         return self.create_lifecycle_publisher(msg_type, topic, qos)
@@ -143,11 +156,9 @@ def main(args=None) -> int:
         except (ValueError, TypeError, ParameterException) as exc:
             print(f"brain_motion_lifecycle_node: error: {exc}", file=sys.stderr)
             return 2
-        # the lifecycle services are plain services; the default executor serves them
-        # and the raw subscription alike (EventsExecutor does not serve lifecycle services
-        # in this rclpy build)
-        from rclpy.executors import SingleThreadedExecutor
-        executor = SingleThreadedExecutor()
+        # as node.main: spin_once of the EventsExecutor (it serves the lifecycle services too)
+        from rclpy.experimental import EventsExecutor
+        executor = EventsExecutor()
         executor.add_node(node)
         gc.collect()
         gc.freeze()

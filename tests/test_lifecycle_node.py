@@ -37,20 +37,28 @@ def _imu(stamp_ns, gyro, acc):
     return m
 
 
+# Other test runs on this host may share the ROS domain (it is picked from the pid): the
+# node and its topics get names of this run only, so no other node answers or listens.
+NAME = f"brain_motion_lc{os.getpid()}"
+TOPICS = {"/head/imu": f"/{NAME}/imu", STATE_TOPIC: f"/{NAME}/state",
+          RISK_TOPIC: f"/{NAME}/injury_risk", DIAGNOSTICS_TOPIC: f"/{NAME}/diagnostics"}
+REMAP = ["-r", f"__node:={NAME}"] + [a for k, v in TOPICS.items() for a in ("-r", f"{k}:={v}")]
+
+
 class Peer:
     """The test's side: lifecycle client, IMU publisher, output subscribers."""
 
     def __init__(self):
         self.n = rclpy.create_node("lifecycle_test_peer")
-        self.change = self.n.create_client(ChangeState, "/brain_motion/change_state")
-        self.get = self.n.create_client(GetState, "/brain_motion/get_state")
+        self.change = self.n.create_client(ChangeState, f"/{NAME}/change_state")
+        self.get = self.n.create_client(GetState, f"/{NAME}/get_state")
         self.states, self.risks, self.diags = [], [], []
         qos = QoSProfile(reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST,
                          depth=5000)
-        self.n.create_subscription(BrainState, STATE_TOPIC, self.states.append, qos)
-        self.n.create_subscription(InjuryRisk, RISK_TOPIC, self.risks.append, qos)
-        self.n.create_subscription(DiagnosticArray, DIAGNOSTICS_TOPIC, self.diags.append, 10)
-        self.pub = self.n.create_publisher(Imu, "/head/imu", QoSProfile(
+        self.n.create_subscription(BrainState, TOPICS[STATE_TOPIC], self.states.append, qos)
+        self.n.create_subscription(InjuryRisk, TOPICS[RISK_TOPIC], self.risks.append, qos)
+        self.n.create_subscription(DiagnosticArray, TOPICS[DIAGNOSTICS_TOPIC], self.diags.append, 10)
+        self.pub = self.n.create_publisher(Imu, TOPICS["/head/imu"], QoSProfile(
             reliability=ReliabilityPolicy.BEST_EFFORT, history=HistoryPolicy.KEEP_LAST, depth=1000))
         t, omega, _a, f = kinematics(SPEC)
         t0 = 1_000_000_000_000
@@ -98,7 +106,7 @@ def node_and_peer(tmp_path):
     env = ros_env(d)
     old = {k: os.environ.get(k) for k in env if k.startswith("ROS_")}
     os.environ.update({k: v for k, v in env.items() if k.startswith("ROS_")})
-    node = start(["brain_motion_lifecycle_node", "--ros-args", "-p", "qos_depth:=20000",
+    node = start(["brain_motion_lifecycle_node", "--ros-args", *REMAP, "-p", "qos_depth:=20000",
                   "-p", "overload_max_lag_s:=60.0", "-p", "diagnostics_period_s:=0.2",
                   "-p", f"state_file:={tmp_path / 'state.json'}"], env,
                  stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
@@ -158,7 +166,7 @@ def test_lifecycle_transitions_over_dds(node_and_peer):
     assert wait_until(lambda: (p.spin(0.05), p.pub.get_subscription_count() > 0)[1], 10)
     time.sleep(0.3)
     second = p.sent
-    n2 = p.send(1000)  # holds the impact (at 2.2 s of the stream)
+    n2 = p.send(1000)
     assert p.settle(n1 + n2), f"{len(p.states)} of {n1 + n2} states"
     assert p.states[n1].header.stamp == p.msgs[second].header.stamp
     # the 200 samples sent while inactive left a 0.2 s stamp gap the node bridged: no
@@ -174,7 +182,7 @@ def test_lifecycle_transitions_over_dds(node_and_peer):
     assert p.transition(Transition.TRANSITION_ACTIVATE)
     assert wait_until(lambda: (p.spin(0.05), p.pub.get_subscription_count() > 0)[1], 10)
     time.sleep(0.3)
-    n3 = p.send(len(p.msgs) - p.sent)
+    n3 = p.send(len(p.msgs) - p.sent)  # holds the impact (at 2.2 s of the stream)
     assert p.settle(n1 + n2 + n3)
     # shutdown from active: the open impact is closed and published, the process ends
     assert p.transition(Transition.TRANSITION_ACTIVE_SHUTDOWN)
@@ -195,18 +203,18 @@ def test_lifecycle_transitions_over_dds(node_and_peer):
 def test_bad_parameter_fails_configure_and_node_keeps_running(tmp_path):
     d = fresh_domain()
     env = ros_env(d)
-    node = start(["brain_motion_lifecycle_node", "--ros-args", "-p", "state_decimation:=0"],
+    node = start(["brain_motion_lifecycle_node", "--ros-args", *REMAP, "-p", "state_decimation:=0"],
                  env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     rclpy.init(domain_id=d)
     try:
         n = rclpy.create_node("lifecycle_test_peer2")
-        change = n.create_client(ChangeState, "/brain_motion/change_state")
+        change = n.create_client(ChangeState, f"/{NAME}/change_state")
         assert change.wait_for_service(timeout_sec=20)
         fut = change.call_async(ChangeState.Request(
             transition=Transition(id=Transition.TRANSITION_CONFIGURE)))
         assert wait_until(lambda: (rclpy.spin_once(n, timeout_sec=0.05), fut.done())[1], 10)
         assert not fut.result().success
-        get = n.create_client(GetState, "/brain_motion/get_state")
+        get = n.create_client(GetState, f"/{NAME}/get_state")
         fut = get.call_async(GetState.Request())
         assert wait_until(lambda: (rclpy.spin_once(n, timeout_sec=0.05), fut.done())[1], 10)
         assert fut.result().current_state.id == State.PRIMARY_STATE_UNCONFIGURED
@@ -221,3 +229,25 @@ def test_bad_parameter_fails_configure_and_node_keeps_running(tmp_path):
     out = node.communicate()[0]
     assert node.returncode == 0, out
     assert "state_decimation must be >= 1" in out and "Traceback" not in out
+
+
+def test_launch_file_switch_names_installed_executables():
+    """launch/launch_ros are not wheels here (docs/ros2_wheels.md), so the launch file is
+    not run; what can be checked: it parses, declares ``lifecycle`` (default false), and the
+    executables it starts are console scripts of setup.py that exist in .venv."""
+    import ast
+    from rosenv import BIN, REPO
+    src = (REPO / "launch" / "brain_motion.launch.py").read_text()
+    tree = ast.parse(src)
+    calls = [n for n in ast.walk(tree) if isinstance(n, ast.Call)]
+    args = {c.args[0].value: c for c in calls if getattr(c.func, "id", "") == "DeclareLaunchArgument"}
+    assert "lifecycle" in args
+    default = {k.arg: k.value.value for k in args["lifecycle"].keywords if k.arg == "default_value"}
+    assert default == {"default_value": "false"}
+    exes = {k.value.value for c in calls for k in c.keywords if k.arg == "executable"}
+    assert exes == {"brain_motion_node", "brain_motion_lifecycle_node"}
+    setup = (REPO / "setup.py").read_text()
+    for e in exes:
+        assert f'"{e} = brain_motion_node.' in setup and (BIN / e).exists(), e
+    conds = {getattr(c.func, "id", "") for c in calls}
+    assert {"IfCondition", "UnlessCondition", "LifecycleNode", "Node"} <= conds
