@@ -151,6 +151,25 @@ def test_live_node_and_evaluate_agree_on_demo_bag(tmp_path, domain):
     for k in live_final:
         for f in ("peak_theta", "at_risk", "bric", "damage", "hic15"):
             assert live_final[k][f] == off_final[k][f], (k, f)
+    # /diagnostics: the node's statuses and evaluate's (diagnostics.build_statuses for both)
+    # agree on everything but the rate and the live process's own keys
+    from brain_motion_node import bags, diagnostics
+
+    def statuses(path):
+        return [diagnostics.decode_diagnostic_array(m.data)[1] for m in bags.read_messages(
+            path, {bags.DIAGNOSTICS_TOPIC: bags.DIAGNOSTICS_TYPE})]
+    live_d = statuses(tmp_path / "live" / "demo_live.mcap")
+    off_d = statuses(tmp_path / "eval" / "demo.mcap")
+    assert len(off_d) >= 6 and live_d  # 6 s of bag at 1 s, plus the end
+    final = [st for st in live_d if dict(st[0].values)["samples_in"] == "12000"]
+    assert final, [dict(st[0].values)["samples_in"] for st in live_d]
+    lv, ov = final[-1], off_d[-1]
+    assert [(s.name, s.level, s.message, s.hardware_id) for s in lv] == \
+        [(s.name, s.level, s.message, s.hardware_id) for s in ov]
+    skip = {"rate_hz", "load", "gc_max_pause_ms", "gc_full_collections"}
+    assert [kv for kv in lv[0].values if kv[0] not in skip] == \
+        [kv for kv in ov[0].values if kv[0] not in skip]
+    assert lv[1].values == ov[1].values
     report = (tmp_path / "live" / "demo_live_report.md").read_text()
     for png in ("demo_live_overview.png", "demo_live_impact1.png"):
         assert png in report and (tmp_path / "live" / "figures" / png).stat().st_size > 10_000
