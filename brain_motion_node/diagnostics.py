@@ -13,8 +13,10 @@ sample, ``evaluate`` on the decoded samples of a bag (gaps there are what the re
 never got).
 
 Keys that describe the live process only -- ``load`` (the callback's share of wall
-time), ``gc_max_pause_ms`` and ``gc_full_collections`` -- are given by the node as
-``live_values``; offline they are absent. The rate is samples in per second of wall time
+time), ``gc_max_pause_ms``, ``gc_full_collections`` and ``kernels`` (which build of the
+per-sample kernels runs: the numbers do not depend on it) -- are given by the node as
+``live_values``; offline they are absent, so that an output bag is the same bytes with
+either build (summary.json says which build ran). The rate is samples in per second of wall time
 (node) or of bag log time (evaluate).
 """
 
@@ -43,7 +45,7 @@ class Status:
 
 def build_statuses(counters: dict, impacts, model_name: str, hardware_id: str,
                    rate_hz: float, has_data: bool, lost_in_transport: int,
-                   kernels: str, live_values=()) -> list[Status]:
+                   live_values=()) -> list[Status]:
     """The node's two statuses.
 
     counters: ``Pipeline.counters()``. impacts: the pipeline's ImpactSummary list
@@ -66,7 +68,6 @@ def build_statuses(counters: dict, impacts, model_name: str, hardware_id: str,
     kv += [(f"events.{k}", v) for k, v in c["events"].items()]
     kv += [("lost_in_transport_estimated", lost_in_transport)]
     kv += list(live_values)
-    kv += [("kernels", kernels)]
     kv += [(f"estimator.{k}", v) for k, v in est.items()]
     inp = Status(level, INPUT_STATUS, message, hardware_id, [(k, str(v)) for k, v in kv])
     n_imp = len(impacts)
@@ -183,14 +184,12 @@ class OfflineDiagnostics:
     The rate is samples in per second of log time since the previous status.
     """
 
-    def __init__(self, period_s: float, model_name: str, hardware_id: str, gap_s: float,
-                 kernels: str):
+    def __init__(self, period_s: float, model_name: str, hardware_id: str, gap_s: float):
         if not period_s > 0:
             raise ValueError(f"diagnostics_period_s must be > 0, got {period_s}")
         self.period_ns = int(round(period_s * 1e9))
         self.model_name = model_name
         self.hardware_id = hardware_id
-        self.kernels = kernels
         self.gaps = TransportGaps(int(gap_s * 1e9))
         self.next_ns = None  # the next boundary (log time, ns)
         self._t0 = None
@@ -216,5 +215,5 @@ class OfflineDiagnostics:
             k = (log_ns - self._t0) // self.period_ns + 1
             self.next_ns = self._t0 + k * self.period_ns
         st = build_statuses(c, pipeline.impacts, self.model_name, self.hardware_id, rate,
-                            c["samples_in"] > 0, self.gaps.lost, self.kernels)
+                            c["samples_in"] > 0, self.gaps.lost)
         return encode_diagnostic_array(log_ns, st)

@@ -88,7 +88,7 @@ def run_pipeline(messages, config: PipelineConfig, on_state=None, on_risk=None,
 
 def _offline_diagnostics(p: Pipeline, config: PipelineConfig, period_s: float):
     return OfflineDiagnostics(period_s, p.model_name, config.sensor_frame_id or "imu",
-                              config.segmenter.gap_s, kernels.describe())
+                              config.segmenter.gap_s)
 
 
 def run_columns(cols, config: PipelineConfig, diagnostics: list | None = None,

@@ -282,11 +282,11 @@ class BrainMotionShell:
                 f"still waiting for data on {self.get_parameter('imu_topic').value}")
         live = [("load", f"{self._busy:.2f}"),
                 ("gc_max_pause_ms", f"{self.gc_pauses.max_pause_s * 1e3:.2f}"),
-                ("gc_full_collections", self.gc_pauses.full_collections)]
+                ("gc_full_collections", self.gc_pauses.full_collections),
+                ("kernels", kernels.describe())]
         statuses = build_statuses(c, self.pipeline.impacts, self.model_name,
                                   self.config.sensor_frame_id or "imu", rate,
-                                  self._last_rx is not None, self.lost_in_transport,
-                                  kernels.describe(), live)
+                                  self._last_rx is not None, self.lost_in_transport, live)
         msg = DiagnosticArray()
         msg.header.stamp = self.get_clock().now().to_msg()
         msg.status = [DiagnosticStatus(level=bytes([st.level]), name=st.name, message=st.message,

@@ -110,8 +110,8 @@ def test_evaluate_writes_diagnostics_at_the_period_in_bag_time(tmp_path, period_
     rates = [float(_values(st[0])["rate_hz"]) for _t, _s, st in recs[:-1]]
     assert max(rates) == pytest.approx(2000.0, rel=0.01)
     # keys of the live process only are not made up offline
-    assert "load" not in v and "gc_max_pause_ms" not in v
-    assert "lost_in_transport_estimated" in v and "kernels" in v
+    assert "load" not in v and "gc_max_pause_ms" not in v and "kernels" not in v
+    assert "lost_in_transport_estimated" in v
 
 
 def test_other_readers_decode_the_offline_diagnostics(tmp_path):
