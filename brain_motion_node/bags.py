@@ -162,26 +162,23 @@ def read_rosbag2_metadata(d: Path) -> Rosbag2Info:
 
 
 def resolve_bag_files(path: str | os.PathLike) -> list[Path]:
-    """The storage file(s) of one bag: a file (``.mcap``, ``.db3``, either ``.zstd``), or a
-    rosbag2 directory (its ``metadata.yaml`` lists them), or a directory holding exactly
-    one bag file. Several bag files without ``metadata.yaml`` are several bags, not one."""
+    """The storage file(s) of one bag, by the rule of :func:`discover_bags`: a file (``.mcap``,
+    ``.db3``, either ``.zstd``), a rosbag2 directory (its ``metadata.yaml`` lists them), or
+    a directory holding exactly one bag. Several bags in a directory without
+    ``metadata.yaml`` are several bags, not one: BagError."""
     p = Path(path)
-    if not p.exists():
-        raise BagError(f"{p}: no such file or directory")
+    found = discover_bags(p)
+    if found != [p]:
+        if len(found) == 1:
+            return resolve_bag_files(found[0])
+        raise BagError(f"{p}: directory holds {len(found)} bags and no metadata.yaml, so "
+                       "they are separate bags: name one (or, for a rosbag2 recording that "
+                       "lost its metadata, run `ros2 bag reindex` on it)")
     if p.is_file():
         return [p]
-    if (p / "metadata.yaml").exists():
-        files = read_rosbag2_metadata(p).files
-        if not files:
-            raise BagError(f"{p}: rosbag2 directory holds no storage file")
-        return files
-    files = sorted(f for f in p.iterdir() if f.is_file() and is_bag_file(f))
+    files = read_rosbag2_metadata(p).files
     if not files:
-        raise BagError(f"{p}: directory holds no bag file ({', '.join(BAG_SUFFIXES)})")
-    if len(files) > 1:
-        raise BagError(f"{p}: directory holds {len(files)} bag files and no metadata.yaml, so "
-                       "they are separate bags: name one file (or, for a rosbag2 recording "
-                       "that lost its metadata, run `ros2 bag reindex` on it)")
+        raise BagError(f"{p}: rosbag2 directory holds no storage file")
     return files
 
 
