@@ -154,7 +154,8 @@ def test_every_path_names_a_topic_and_field_of_the_definitions():
             pending += 1
             continue
         _check_definition(bags.OUTPUT_TOPICS[topic], fields)
-    # the per-plane plots are there (sagittal is checked now, coronal and axial at merge)
+    # the per-plane plots are there (sagittal is checked now, coronal and axial at merge):
+    # 2 planes x (theta, +2 sigma, -2 sigma, rate). REMOVE with PENDING_PLANE_FIELDS.
     assert pending == 8
 
 
