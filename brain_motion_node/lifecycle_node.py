@@ -121,8 +121,9 @@ class BrainMotionLifecycleNode(BrainMotionShell, LifecycleNode):
             self._stop_input()
             self.shutdown()  # the plain node's end of stream, publishers still active
             self.active = False
-        elif self.configured:
-            self._save_state()
+        else:
+            if self.configured:
+                self._save_state()
             self.gc_pauses.close()
         self.finished = True
         return TransitionCallbackReturn.SUCCESS
