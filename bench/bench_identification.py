@@ -1,6 +1,6 @@
 """Cost of the offline identification kernels, against reference implementations.
 
-Run: ``python bench/bench_identification.py`` (from the repository root). Prints the time
+Run: ``.venv/bin/python bench/bench_identification.py`` (from the repository root). Prints the time
 of each kernel and of a reference implementation of the same math measured in the same
 run, and their ratio:
 

@@ -1,6 +1,6 @@
 """Cost of one online brain-model step, against a plain numpy reference.
 
-Run: ``python bench/bench_model_step.py`` (from the repository root). Prints
+Run: ``.venv/bin/python bench/bench_model_step.py`` (from the repository root). Prints
 microseconds per step of the pure-float steppers and of straightforward numpy
 implementations of the same math measured in the same run, and their ratio.
 """

@@ -1,6 +1,6 @@
 """The processes of the real-time benchmark and the overload test (one role per process).
 
-Run as ``python bench/rt_roles.py ROLE ...``:
+Run as ``.venv/bin/python bench/rt_roles.py ROLE ...``:
 
 ``publish``  a mouthguard-like IMU source: ``sensor_msgs/Imu`` on ``/head/imu`` (best
              effort, depth 1000), preserialized CDR bytes (``brain_motion_node.cdr``) with

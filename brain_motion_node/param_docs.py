@@ -1,6 +1,6 @@
 """One paragraph per parameter (meaning, units): the source of config/brain_motion.yaml.
 
-``python -m brain_motion_node.param_docs > config/brain_motion.yaml`` regenerates the
+``.venv/bin/python -m brain_motion_node.param_docs > config/brain_motion.yaml`` regenerates the
 shipped file from the code's defaults; tests/test_package.py checks that it is current.
 """
 

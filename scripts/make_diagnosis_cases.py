@@ -2,10 +2,10 @@
 """Write the diagnosis test cases (bags with undeclared effects), run ``diagnose`` on them,
 and regenerate the identification figures of docs/.
 
-    python scripts/make_diagnosis_cases.py OUT                 # write OUT/cases/*.mcap + cases.json
-    python scripts/make_diagnosis_cases.py OUT --run           # ... and diagnose each -> OUT/<case>/, OUT/summary.md
-    python scripts/make_diagnosis_cases.py OUT --real          # diagnose the measured mouthguard pairs -> OUT/mouthguard/
-    python scripts/make_diagnosis_cases.py OUT --run --real --docs-figures   # ... and copy docs/figures/ident_*.png
+    .venv/bin/python scripts/make_diagnosis_cases.py OUT                 # write OUT/cases/*.mcap + cases.json
+    .venv/bin/python scripts/make_diagnosis_cases.py OUT --run           # ... and diagnose each -> OUT/<case>/, OUT/summary.md
+    .venv/bin/python scripts/make_diagnosis_cases.py OUT --real          # diagnose the measured mouthguard pairs -> OUT/mouthguard/
+    .venv/bin/python scripts/make_diagnosis_cases.py OUT --run --real --docs-figures   # ... and copy docs/figures/ident_*.png
 
 The skull kinematics come from the measured data folder (BRAIN_MOTION_MEASURED or
 ../shared/data/measured); nothing measured is written into the repository.

@@ -3,9 +3,9 @@
 
 Usage (from the repo root)::
 
-    python scripts/report_measured.py                       # -> out/measured/report.md
-    python scripts/report_measured.py --docs-figures docs/figures   # also refresh docs/figures/measured_*.png
-    python scripts/report_measured.py --measured DIR -o OUT --limit 4 --jobs 4
+    .venv/bin/python scripts/report_measured.py                       # -> out/measured/report.md
+    .venv/bin/python scripts/report_measured.py --docs-figures docs/figures   # also refresh docs/figures/measured_*.png
+    .venv/bin/python scripts/report_measured.py --measured DIR -o OUT --limit 4 --jobs 4
 
 Inputs: the read-only folder ``--measured`` (default ``$BRAIN_MOTION_MEASURED`` or
 ``<repo>/../shared/data/measured``; see its SOURCES.md). Nothing from it is written into

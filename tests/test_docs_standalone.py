@@ -19,6 +19,7 @@ MACHINE_PATH = re.compile(r"(?<![\w.~-])(/(?:tmp|work|home|root|opt|usr|var|mnt|
                           r"/[^\s`'\")\]]*)")
 PARENT_PATH = re.compile(r"(?<![\w.])(\.\./[^\s`'\")\]]*)")
 INTERPRETER = re.compile(r"(?<![\w.$])([\w./~$-]*/bin/python[\w.]*)")
+BARE_PYTHON = re.compile(r"(?<![\w/.$-])(python3? (?:-m|scripts/|bench/))")
 ALLOWED_PARENT = "../shared/data/measured"
 #: system places a document may name because it tells the user to change a setting there
 ALLOWED_SYSTEM = {"/etc/sysctl.d/"}
@@ -85,6 +86,8 @@ def test_commands_use_the_venv_interpreter():
             if m.group(1) not in (".venv/bin/python", ".venv/bin/python3", "$VENV/bin/python",
                                   "sys.executable/bin/python"):
                 bad.append(f"{where}: {m.group(1)}")
+        # a bare `python` is whatever interpreter the shell finds, not the one set up here
+        bad += [f"{where}: {m.group(1)}" for m in BARE_PYTHON.finditer(text)]
     assert not bad, "\n".join(bad)
 
 
@@ -98,3 +101,5 @@ def test_the_scan_finds_what_it_should():
     assert [m.group(1).rstrip(".,;:") for m in PARENT_PATH.finditer(sample)] == \
         ["../shared/docs/reference.md", "../shared/data/measured/dts"]
     assert [m.group(1) for m in INTERPRETER.finditer(sample)] == ["/tmp/venvtest/bin/python"]
+    assert [m.group(1) for m in BARE_PYTHON.finditer(
+        "run `python -m pkg.mod` or .venv/bin/python -m pkg.mod")] == ["python -m"]

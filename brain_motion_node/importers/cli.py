@@ -13,7 +13,7 @@ with a single input, a ``.mcap`` path. A file that cannot be imported gives one 
 good ones are still written, and the exit status is 2 if any input failed (0 otherwise).
 An output never overwrites an input file.
 
-Standalone (before the main CLI registers it): ``python -m brain_motion_node.importers.cli``.
+Standalone (before the main CLI registers it): ``.venv/bin/python -m brain_motion_node.importers.cli``.
 """
 
 from __future__ import annotations

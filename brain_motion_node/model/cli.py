@@ -3,7 +3,7 @@
 Usage::
 
     brain-motion simulate KINEMATICS.csv --params PARAMS.yaml [--model nonlinear|linear] -o OUT.csv
-    python -m brain_motion_node.model.cli KINEMATICS.csv --params subject1 -o OUT.csv
+    .venv/bin/python -m brain_motion_node.model.cli KINEMATICS.csv --params subject1 -o OUT.csv
 
 KINEMATICS.csv: a header row naming at least ``t, theta_s, theta_s_dot,
 theta_s_ddot, x_s_ddot, z_s_ddot`` (SI, seed frame N, planar about y; column

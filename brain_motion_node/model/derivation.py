@@ -1,6 +1,6 @@
 """Symbolic derivation (sympy) of the brain-skull model of the seed appendix A.1-A.2.
 
-Run ``python -m brain_motion_node.model.derivation`` to print the derived
+Run ``.venv/bin/python -m brain_motion_node.model.derivation`` to print the derived
 equations and the check of every printed seed equation (A.3, A.4, A.5, A.6,
 A.7, A.10, A.11) against the derivation and by units; add ``--compare`` to
 compare the Lagrangian and the substituted constrained models on a pulse.

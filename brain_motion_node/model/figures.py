@@ -1,6 +1,6 @@
 """Transmissibility plots of the bundled parameter sets.
 
-``python -m brain_motion_node.model.figures [OUTDIR]`` writes
+``.venv/bin/python -m brain_motion_node.model.figures [OUTDIR]`` writes
 ``model_transmissibility_<set>.png`` (default OUTDIR: ``docs/figures`` of the
 repository) showing |theta_b / theta_s''| and its phase over 1-100 Hz for the
 rotation-only input and the A.9-coupled input (f_x = theta_s'' / C).
