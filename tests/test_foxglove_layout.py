@@ -21,12 +21,6 @@ from rosenv import REPO
 LAYOUT = REPO / "config" / "foxglove_brain_motion.json"
 SHARE = Path(sys.executable).parents[1] / "share"  # the wheels' interface definitions
 
-# Per-plane BrainState fields another branch adds (theta/theta_rate/theta_variance stay
-# sagittal). Paths using them are checked once they exist: REMOVE THIS LIST AT MERGE of
-# that branch, so that every path of the layout is checked.
-PENDING_PLANE_FIELDS = {"theta_coronal", "theta_axial", "theta_rate_coronal",
-                        "theta_rate_axial", "theta_variance_coronal", "theta_variance_axial"}
-
 PANEL_ID = re.compile(r"^[A-Za-z0-9 ]+![A-Za-z0-9]+$")
 # /topic.field.field[0].field{key=="x"} with optional FoxQL functions .@name or .@name(arg)
 PATH = re.compile(r"^(?P<topic>/[A-Za-z0-9_/]+)(?P<fields>(?:\.[A-Za-z_][A-Za-z0-9_]*"
@@ -139,24 +133,19 @@ def _split(path):
     return m["topic"], fields, funcs
 
 
-def _pending(fields) -> bool:
-    return bool({n for n, _i in fields} & PENDING_PLANE_FIELDS)
-
-
 def test_every_path_names_a_topic_and_field_of_the_definitions():
     paths = _paths(_layout())
     assert len(paths) >= 15
-    pending = 0
+    planes = set()
     for pid, path in paths:
         topic, fields, _funcs = _split(path)
         assert topic in bags.OUTPUT_TOPICS, f"{pid}: {topic} is not an output topic"
-        if _pending(fields):
-            pending += 1
-            continue
         _check_definition(bags.OUTPUT_TOPICS[topic], fields)
-    # the per-plane plots are there (sagittal is checked now, coronal and axial at merge):
-    # 2 planes x (theta, +2 sigma, -2 sigma, rate). REMOVE with PENDING_PLANE_FIELDS.
-    assert pending == 8
+        planes |= {n for n, _i in fields if n.startswith("theta")}
+    # every plane is plotted with its rate and its variance (the 2-sigma band)
+    for suffix in ("", "_coronal", "_axial"):
+        for f in ("theta", "theta_rate", "theta_variance"):
+            assert f + suffix in planes, f + suffix
 
 
 @pytest.fixture(scope="module")
@@ -182,8 +171,6 @@ def test_every_path_resolves_in_a_bag_written_by_evaluate(output_bag):
     assert not missing, f"topics not in an evaluate output bag: {sorted(set(missing))}"
     for pid, path in _paths(_layout()):
         topic, fields, funcs = _split(path)
-        if _pending(fields):
-            continue
         v = _get(last[topic], fields)
         if pid.startswith("Plot!"):
             assert isinstance(v, (int, float)) and not isinstance(v, str), (path, v)
