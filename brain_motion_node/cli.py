@@ -18,6 +18,7 @@ ends with one line ``brain-motion <cmd>: error: ...`` on stderr and exit status 
 from __future__ import annotations
 
 import argparse
+import errno
 import json
 import os
 import signal
@@ -39,60 +40,67 @@ def _note(cmd: str, msg: str) -> None:
 
 
 def load_params_file(path: str | None) -> dict:
-    """Flat pipeline parameters from a YAML file: the ROS params-file form
-    (``<node>: {ros__parameters: {...}}``, nested groups allowed) or a plain mapping."""
-    if not path:
-        return {}
-    import yaml
-    p = Path(path)
-    if not p.is_file():
-        raise ValueError(f"{path}: no such file")
-    try:
-        data = yaml.safe_load(p.read_text())
-    except yaml.YAMLError as exc:
-        raise ValueError(f"{path}: not valid YAML ({str(exc).splitlines()[0]})") from None
-    if data is None:
-        return {}
-    if not isinstance(data, dict):
-        raise ValueError(f"{path}: expected a mapping of parameters")
-    for v in list(data.values()):
-        if isinstance(v, dict) and "ros__parameters" in v:
-            data = v["ros__parameters"]
-            break
-    if "/**" in data and isinstance(data["/**"], dict):
-        data = data["/**"].get("ros__parameters", data)
-    flat = {}
-
-    def walk(prefix, d):
-        for k, v in d.items():
-            key = f"{prefix}{k}"
-            if isinstance(v, dict):
-                walk(key + ".", v)
-            else:
-                flat[key] = v
-    walk("", data)
-    from .node_params import NODE_ONLY_PARAMS
-    return {k: v for k, v in flat.items() if k not in NODE_ONLY_PARAMS}
+    """Validated flat pipeline parameters of a params file: the ROS params-file form
+    (``<node>: {ros__parameters: {...}}``, ``/**`` wildcards, nested groups) or a plain
+    mapping, read and checked by ``param_check`` exactly as the node reads and checks it
+    (node-only parameters are checked too, then left out)."""
+    from .param_check import read_params_file, validate
+    pipe, _node = validate(read_params_file(path), node=False)
+    return pipe
 
 
 def _config_from(params_file: str | None):
-    from .pipeline import PipelineConfig
-    return PipelineConfig.from_flat(load_params_file(params_file))
+    from .param_check import config_from_file
+    return config_from_file(params_file)
 
 
 # -- evaluate ---------------------------------------------------------------------
+def _os_error(exc: OSError) -> str:
+    """One line for an output-side OSError (read-only, a file in the way, disk full)."""
+    where = exc.filename or ""
+    why = exc.strerror or str(exc)
+    hint = {errno.ENOSPC: "; nothing half-written was left",
+            errno.EDQUOT: "; nothing half-written was left"}.get(exc.errno, "")
+    return f"{where}: {why}{hint}" if where else f"{why}{hint}"
+
+
+#: the ways an output path cannot be written (read-only, permissions, a file in the way,
+#: a directory in the way, disk full)
+OUTPUT_ERRORS = (PermissionError, NotADirectoryError, IsADirectoryError, FileExistsError,
+                 OSError)
+
+
+def check_output_dir(cmd: str, outdir: str) -> int | None:
+    """Create ``outdir`` and check it can be written; an error line (exit 2) if not."""
+    d = Path(outdir)
+    try:
+        d.mkdir(parents=True, exist_ok=True)
+        probe = d / f".brain_motion_write_test.{os.getpid()}"
+        probe.write_bytes(b"")
+        probe.unlink()
+    except FileExistsError:
+        return _err(cmd, f"{outdir}: exists and is not a directory (a file is in the way)")
+    except OSError as exc:
+        return _err(cmd, f"{outdir}: cannot write the output directory ({_os_error(exc)})")
+    return None
+
+
 def cmd_evaluate(a) -> int:
     from .evaluate import evaluate, progress_printer
     try:
         config = _config_from(a.params)
     except (ValueError, TypeError) as exc:
         return _err("evaluate", str(exc))
+    if Path(a.output).exists() and not Path(a.output).is_dir():
+        return _err("evaluate", f"{a.output}: exists and is not a directory (-o takes a directory)")
     try:
         summary = evaluate(a.bags, a.output, config, jobs=a.jobs, resume=not a.no_resume,
                            progress=None if a.quiet else progress_printer(),
                            report=not a.no_report)
     except BagError as exc:
         return _err("evaluate", str(exc))
+    except OSError as exc:
+        return _err("evaluate", _os_error(exc))
     usable = [b for b in summary["bags"] if "error" not in b]
     failed = [b for b in summary["bags"] if "error" in b]
     if not usable and len(failed) == 1:
@@ -104,11 +112,28 @@ def cmd_evaluate(a) -> int:
             _note("evaluate", f"{b['bag']}: {note}")
     if not usable:
         return _err("evaluate", f"{a.bags}: no usable bag ({len(failed)} skipped, reasons above)")
+    for b in usable:
+        warn = mostly_rejected(b)
+        if warn:
+            print(f"brain-motion evaluate: warning: {b['bag']}: {warn}", file=sys.stderr)
     n = len(summary["impacts"])
     k = sum(1 for i in summary["impacts"] if i["at_risk"])
     print(f"evaluated {len(usable)} bag(s), {n} impact(s), {k} at risk -> {a.output}/summary.json"
           + ("" if a.no_report else f", {a.output}/report.md"))
     return 0
+
+
+def mostly_rejected(counts: dict) -> str:
+    """A warning when more than half of the samples were rejected ('' otherwise)."""
+    n_in = counts.get("samples_in") or 0
+    rej = counts.get("samples_rejected")
+    if rej is None:
+        rej = {k: v for k, v in (counts.get("rejected") or {}).items() if v}
+    n_rej = sum(rej.values())
+    if not n_in or 2 * n_rej <= n_in:
+        return ""
+    return (f"{n_rej} of {n_in} samples rejected ({', '.join(f'{k} {v}' for k, v in sorted(rej.items()))}); "
+            f"the results rest on {n_in - n_rej} sample(s)")
 
 
 # -- play / record ------------------------------------------------------------------
@@ -120,7 +145,7 @@ def cmd_play(a) -> int:
 def cmd_record(a) -> int:
     from .rostools import record
     return record(a.output, a.topics, a.duration, a.idle_timeout,
-                  log=lambda s: print(s, file=sys.stderr))
+                  log=lambda s: print(s, file=sys.stderr), overwrite=a.overwrite)
 
 
 # -- live: the main job ---------------------------------------------------------------
@@ -156,9 +181,9 @@ def _wait_for_line(proc: subprocess.Popen, prefix: str, timeout: float) -> bool:
     return False
 
 
-def _stop(proc: subprocess.Popen, timeout: float = 10.0) -> int:
+def _stop(proc: subprocess.Popen, timeout: float = 10.0, sig=signal.SIGINT) -> int:
     if proc.poll() is None:
-        proc.send_signal(signal.SIGINT)
+        proc.send_signal(sig)
         try:
             return proc.wait(timeout)
         except subprocess.TimeoutExpired:
@@ -167,7 +192,12 @@ def _stop(proc: subprocess.Popen, timeout: float = 10.0) -> int:
     return proc.returncode
 
 
+class _Terminated(Exception):
+    """SIGTERM to ``live``: stop the children, keep what is complete, exit 143."""
+
+
 def cmd_live(a) -> int:
+    from . import isolation
     bad = _check_input_bag("live", a.bag)
     if bad is not None:
         return bad
@@ -175,32 +205,67 @@ def cmd_live(a) -> int:
         config = _config_from(a.params)
     except (ValueError, TypeError) as exc:
         return _err("live", str(exc))
+    bad = check_output_dir("live", a.output)
+    if bad is not None:
+        return bad
     out = Path(a.output)
-    out.mkdir(parents=True, exist_ok=True)
     name = Path(a.bag).stem if Path(a.bag).is_file() else Path(a.bag).name
     out_bag = out / f"{name}_live.mcap"
     bindir = Path(sys.executable).parent
-    env = dict(os.environ)
+    lock = None
     if a.domain_id is not None:
-        env["ROS_DOMAIN_ID"] = str(a.domain_id)
+        env = dict(os.environ, ROS_DOMAIN_ID=str(a.domain_id))
+        print(f"live: on ROS domain {a.domain_id} as asked (--domain-id): NOT isolated, anything "
+              "else on that domain shares the samples", file=sys.stderr)
+    else:
+        # isolated by default: a domain nobody on the host uses, locked for this run
+        try:
+            user = int(os.environ.get("ROS_DOMAIN_ID", "0") or 0)
+            domain, lock, lock_path = isolation.claim_free_domain(exclude=(user,))
+        except (RuntimeError, OSError, ValueError) as exc:
+            return _err("live", f"cannot isolate the run: {exc} (give --domain-id N)")
+        env = isolation.isolated_env(os.environ, domain)
+        print(f"live: isolated on ROS domain {domain} (no UDP socket on this host was bound to "
+              f"it; locked for this run by {lock_path}), discovery on this host only "
+              "(ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST, no static peers): nothing else can "
+              "send to or take from this run; --domain-id N joins another graph",
+              file=sys.stderr)
     # a replay is a new stream: its own restart-state file, started empty
     state_file = out / f"{name}_node.state.json"
-    state_file.unlink(missing_ok=True)
     node_cmd = [str(bindir / "brain_motion_node"), "--ros-args"]
     if a.params:
         node_cmd += ["--params-file", a.params]
     node_cmd += ["-p", f"state_file:={state_file}"]
-    node_log = open(out / f"{name}_node.log", "w")
-    rec_log = open(out / f"{name}_recorder.log", "w")
-    print(f"live: starting node and recorder, then playing {a.bag} at rate {a.rate} ...",
-          file=sys.stderr)
-    node = subprocess.Popen(node_cmd, env=env, stdout=node_log, stderr=subprocess.STDOUT)
-    rec = subprocess.Popen([str(bindir / "brain-motion"), "record", str(out_bag)],
-                           env=env, stdout=subprocess.PIPE, stderr=rec_log, text=True)
+
+    def _on_term(signum, frame):
+        raise _Terminated()
+
+    old_term = signal.signal(signal.SIGTERM, _on_term)
+    node = rec = None
+    node_log = rec_log = None
     try:
+        try:
+            state_file.unlink(missing_ok=True)
+            node_log = open(out / f"{name}_node.log", "w")
+            rec_log = open(out / f"{name}_recorder.log", "w")
+        except OSError as exc:
+            return _err("live", _os_error(exc))
+        print(f"live: starting node and recorder, then playing {a.bag} at rate {a.rate} ...",
+              file=sys.stderr)
+        # every child dies with this process, even if it is killed with SIGKILL
+        # (PR_SET_PDEATHSIG: the node closes its impact, the recorder finalises its bag)
+        node = subprocess.Popen(node_cmd, env=env, stdout=node_log, stderr=subprocess.STDOUT,
+                                preexec_fn=isolation.die_with_parent)
+        rec = subprocess.Popen([str(bindir / "brain-motion"), "record", str(out_bag), "--overwrite"],
+                               env=env, stdout=subprocess.PIPE, stderr=rec_log, text=True,
+                               preexec_fn=isolation.die_with_parent)
         # the recorder says when it sees the node's publishers; only then play, so that
         # the first impact is not lost to discovery
         if not _wait_for_line(rec, "recording:", a.wait):
+            if rec.poll() is not None:
+                rec_log.flush()
+                last = (Path(rec_log.name).read_text().strip().splitlines() or ["no output"])[-1]
+                return _err("live", f"the recorder exited at start-up: {last}")
             _note("live", f"recorder not matched to the node after {a.wait:.0f} s; playing anyway")
         if node.poll() is not None:
             node_log.flush()
@@ -208,33 +273,81 @@ def cmd_live(a) -> int:
             return _err("live", f"brain_motion_node exited at start-up: {last}")
         time.sleep(0.5)
         play = subprocess.run([str(bindir / "brain-motion"), "play", a.bag, "--rate", str(a.rate)],
-                              env=env, capture_output=True, text=True)
+                              env=env, capture_output=True, text=True,
+                              preexec_fn=isolation.die_with_parent)
         if play.returncode != 0:
             print(play.stderr, file=sys.stderr, end="")
             return _err("live", "player failed")
         for line in play.stderr.strip().splitlines():
             print(f"live: {line}", file=sys.stderr)
         time.sleep(0.5)
+    except _Terminated:
+        _stop_children(node, rec)
+        kept = f"; the recording so far is complete in {out_bag}" if out_bag.exists() else ""
+        print(f"brain-motion live: stopped by SIGTERM; node and recorder stopped{kept}; "
+              "no report", file=sys.stderr)
+        return 143
+    except KeyboardInterrupt:
+        _stop_children(node, rec)
+        kept = f"; the recording so far is complete in {out_bag}" if out_bag.exists() else ""
+        print(f"brain-motion live: interrupted (SIGINT); node and recorder stopped{kept}; "
+              "no report", file=sys.stderr)
+        return 130
     finally:
-        _stop(node)
-        time.sleep(1.0)
-        _stop(rec)
-        node_log.close()
-        rec_log.close()
+        _stop_children(node, rec)
+        for fh in (node_log, rec_log):
+            if fh is not None:
+                fh.close()
+        signal.signal(signal.SIGTERM, old_term)
+        if lock is not None:
+            lock.close()
     accounting = None
-    for line in Path(node_log.name).read_text().splitlines():
+    node_lines = Path(node_log.name).read_text().splitlines()
+    for line in node_lines:
         if "accounting: " in line:
             try:
                 accounting = json.loads(line.split("accounting: ", 1)[1])
             except json.JSONDecodeError:
                 pass
+    for line in node_lines:
+        if "second source" in line:
+            print(f"live: node: {line.split(']: ', 1)[-1]}", file=sys.stderr)
     if not out_bag.exists():
         return _err("live", f"recorder wrote no bag (see {rec_log.name})")
     from .report import write_live_report
-    path, summary = write_live_report(out_bag, out, config.theta_threshold_rad, accounting, a.bag)
+    try:
+        path, summary = write_live_report(out_bag, out, config.theta_threshold_rad, accounting,
+                                          a.bag)
+    except OSError as exc:
+        return _err("live", f"writing the report: {_os_error(exc)}")
     print("\n".join(summary))
     print(f"report          : {path}")
+    # the exit status tells the truth: nothing usable processed is a failure
+    if accounting is None:
+        return _err("live", f"the node reported no accounting (see {node_log.name})")
+    if not accounting.get("samples_in"):
+        return _err("live", f"the node received no IMU sample from {a.bag}")
+    if not accounting.get("processed"):
+        rej = {k: v for k, v in accounting.get("rejected", {}).items() if v}
+        return _err("live", f"no usable sample: {accounting['samples_in']} received, all rejected "
+                            f"({', '.join(f'{k} {v}' for k, v in sorted(rej.items()))})")
+    warn = mostly_rejected(accounting)
+    if warn:
+        print(f"brain-motion live: warning: {warn}", file=sys.stderr)
     return 0
+
+
+def _stop_children(node, rec) -> None:
+    """The node first (it publishes the end of an open impact), then the recorder."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # a second Ctrl-C must not cut this short
+    try:
+        if node is not None and node.poll() is None:
+            _stop(node)
+            time.sleep(1.0)
+        if rec is not None and rec.poll() is None:
+            _stop(rec, sig=signal.SIGTERM)
+    finally:
+        signal.signal(signal.SIGINT, signal.default_int_handler)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -246,7 +359,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("-o", "--output", default="out")
     p.add_argument("--rate", type=float, default=1.0)
     p.add_argument("--params", help="ROS params file for the node (config/brain_motion.yaml)")
-    p.add_argument("--domain-id", type=int, default=None)
+    p.add_argument("--domain-id", type=int, default=None,
+                   help="run on this ROS domain (default: a free one, locked for the run)")
     p.add_argument("--wait", type=float, default=20.0,
                    help="wait up to this long for the node and recorder to find each other, s")
     p.set_defaults(func=cmd_live)
@@ -265,6 +379,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--duration", type=float, default=None, help="stop after this long, s")
     p.add_argument("--idle-timeout", type=float, default=None,
                    help="stop this long after the last message, s")
+    p.add_argument("--overwrite", action="store_true",
+                   help="replace an existing OUT.mcap (never an input bag)")
     p.set_defaults(func=cmd_record)
 
     p = sub.add_parser("evaluate", help="run the node's per-sample code over bags, offline")
@@ -290,10 +406,30 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv=None) -> int:
     ap = build_parser()
     a = ap.parse_args(argv)
+    cmd = getattr(a, "cmd", None) or "?"
+    if getattr(a, "fmt", None) and cmd == "import":
+        cmd = f"import {a.fmt}"
+    # Ctrl-C at any phase: one line, exit 130. The flag also catches an interrupt that
+    # library code swallowed (a KeyboardInterrupt raised inside a finalizer or callback is
+    # printed as "Exception ignored" and lost; the flag is not).
+    interrupted = []
+
+    def _on_sigint(signum, frame):
+        interrupted.append(signum)
+        raise KeyboardInterrupt
+
+    if signal.getsignal(signal.SIGINT) is signal.default_int_handler:
+        signal.signal(signal.SIGINT, _on_sigint)
     try:
-        return a.func(a)
+        rc = a.func(a)
     except KeyboardInterrupt:
+        rc = None
+        interrupted.append(signal.SIGINT)
+    if interrupted and rc != 130:
+        print(f"brain-motion {cmd}: interrupted (SIGINT); stopped, outputs written so far are "
+              "complete (partial files are removed or renamed only when complete)", file=sys.stderr)
         return 130
+    return rc
 
 
 if __name__ == "__main__":

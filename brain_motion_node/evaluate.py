@@ -14,6 +14,7 @@ skipped), and writes ``summary.json`` / ``summary.csv`` / ``report.md``.
 from __future__ import annotations
 
 import csv
+import errno
 import gc
 import hashlib
 import json
@@ -121,12 +122,13 @@ def _emit(t, states, risks, on_state, on_risk):
 
 
 def evaluate_bag(bag: Path, outdir: Path, config: PipelineConfig,
-                 config_digest: str | None = None) -> dict:
-    """Evaluate one bag; write ``outdir/<bag>.mcap``; return its summary entry.
+                 config_digest: str | None = None, name: str | None = None) -> dict:
+    """Evaluate one bag; write ``outdir/<name>.mcap``; return its summary entry.
 
     ``config_digest``: :func:`config_hash` of ``config`` if the caller has it already.
+    ``name``: the output name (:func:`output_names`; default the bag's own name).
     """
-    name = bag_name(bag)
+    name = name or bag_name(bag)
     report = ReadReport(str(bag))
     gc_was = gc.isenabled()
     gc.disable()  # read, run and write make many small objects and no cycles (run_columns)
@@ -160,12 +162,17 @@ def _evaluate_bag(bag: Path, outdir: Path, config: PipelineConfig, name: str,
             f"{bag}: no usable sample on {IMU_TOPIC}: {c['samples_in']} read, all rejected "
             f"({', '.join(f'{k} {v}' for k, v in sorted(rejected.items()))})"
             + (f"; {'; '.join(notes)}" if notes else ""))
-    fastwrite.write_evaluation(out_path, frame, p.model_name, states, state_log, risks)
+    n_written = fastwrite.write_evaluation(out_path, frame, p.model_name, states, state_log, risks)
+    note = p.second_source_note()
+    if note:
+        notes = notes + [note]
     return {
         "bag": name,
         "path": str(bag),
         "input_id": _input_id(bag),
         "output": str(out_path),
+        "output_messages": n_written,
+        "output_bytes": out_path.stat().st_size,
         "config_hash": digest,
         "model": p.model_name,
         "samples_in": c["samples_in"],
@@ -173,6 +180,7 @@ def _evaluate_bag(bag: Path, outdir: Path, config: PipelineConfig, name: str,
         "samples_rejected": rejected,
         "events": c["events"],
         "estimator": c["estimator"],
+        "sources": c["sources"],
         "read_complete": report.complete,
         "notes": notes,
         "impacts": [asdict(s) for s in p.impacts],
@@ -193,19 +201,81 @@ def _config_for(flat: dict) -> tuple:
 
 
 def _worker(args):
-    bag, outdir, flat = args
+    bag, outdir, flat, name = args
     config, digest = _config_for(flat)
     try:
-        return evaluate_bag(Path(bag), Path(outdir), config, digest)
+        return evaluate_bag(Path(bag), Path(outdir), config, digest, name)
     except (EvaluationError, BagError) as exc:
-        return {"bag": bag_name(Path(bag)), "path": str(bag), "error": str(exc)}
+        return {"bag": name, "path": str(bag), "error": str(exc)}
     except OSError as exc:
-        return {"bag": bag_name(Path(bag)), "path": str(bag),
+        if exc.errno in _FATAL_ERRNOS or exc.errno in (errno.EACCES, errno.EPERM) and \
+                _inside(Path(str(exc.filename or "")).absolute(), Path(outdir).absolute()):
+            raise  # the output cannot be written at all: the run stops with one line
+        return {"bag": name, "path": str(bag),
                 "error": f"{bag}: {exc.strerror or exc} ({getattr(exc, 'filename', '') or outdir})"}
     except Exception as exc:  # noqa: BLE001 - one bad bag must not stop the others
-        return {"bag": bag_name(Path(bag)), "path": str(bag),
+        return {"bag": name, "path": str(bag),
                 "error": f"{bag}: internal error ({type(exc).__name__}: "
                          f"{(str(exc).splitlines() or [''])[0]}); please report it"}
+
+
+#: errors of the output side that no later bag can escape (disk full, read-only, quota)
+_FATAL_ERRNOS = (errno.ENOSPC, errno.EROFS, errno.EDQUOT)
+
+
+def _worker_signals() -> None:
+    import signal
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
+def output_names(bags: list) -> dict:
+    """A distinct output name per bag: its own name (``a.mcap`` -> ``a``, rosbag2 dir ``a/``
+    -> ``a``) where that is unique; where two bags share one, each gets its kind appended
+    (``a.mcap`` -> ``a.mcap``, dir ``a/`` -> ``a.rosbag2``), then ``-2``, ``-3`` ... if still
+    taken, so no result ever overwrites another's."""
+    base = {b: bag_name(Path(b)) for b in bags}
+    count: dict = {}
+    for n in base.values():
+        count[n] = count.get(n, 0) + 1
+    out, used = {}, set()
+    for b in bags:
+        n = base[b]
+        if count[n] > 1:
+            n = f"{n}.mcap" if Path(b).is_file() else f"{n}.rosbag2"
+        cand, k = n, 1
+        while cand in used:
+            k += 1
+            cand = f"{n}-{k}"
+        used.add(cand)
+        out[b] = cand
+    return out
+
+
+def output_complete(entry: dict) -> str:
+    """'' if the output bag of a journal entry is complete, else why not: it exists, has
+    the recorded size, its MCAP footer and summary read back, and its statistics count the
+    messages recorded when it was written."""
+    path = Path(entry.get("output", ""))
+    try:
+        size = path.stat().st_size
+    except OSError:
+        return "missing"
+    want_size, want_n = entry.get("output_bytes"), entry.get("output_messages")
+    if want_size is None or want_n is None:
+        return "written by an older version (no size and message count in the journal)"
+    if size != want_size:
+        return f"{size} bytes, {want_size} were written"
+    try:
+        from mcap.reader import make_reader
+        with open(path, "rb") as fh:
+            summary = make_reader(fh).get_summary()
+    except Exception as exc:  # noqa: BLE001 - any damage means: evaluate again
+        return f"unreadable ({type(exc).__name__})"
+    if summary is None or summary.statistics is None:
+        return "no summary section"
+    if summary.statistics.message_count != want_n:
+        return f"{summary.statistics.message_count} messages, {want_n} were written"
+    return ""
 
 
 def _input_id(bag: Path) -> list:
@@ -224,7 +294,8 @@ def _inside(p: Path, d: Path) -> bool:
 
 #: temporary names the writers of this module use (renamed over the target when complete)
 _PARTIAL_GLOBS = ("*.mcap.partial", "summary.json.partial", "summary.csv.partial",
-                  "evaluated.json.partial", "evaluated.jsonl.partial", "report.md.partial")
+                  "evaluated.json.partial", "evaluated.jsonl.partial", "report.md.partial",
+                  "figures/*.partial.png")
 #: the resume state in the output directory: one JSON line per evaluated bag
 JOURNAL = "evaluated.jsonl"
 
@@ -273,8 +344,9 @@ def evaluate(path: str, outdir: str, config: PipelineConfig | None = None, jobs:
         bags = [b for b in bags if not _inside(Path(resolved[b]), out_r)]
         if not bags:
             raise BagError(f"{path}: no bags found outside the output directory {outdir}")
+    names = output_names(bags)
     for b in bags:
-        if Path(resolved[b]) in ((out_r / f"{bag_name(Path(b))}.mcap"), out_r):
+        if Path(resolved[b]) in ((out_r / f"{names[b]}.mcap"), out_r):
             raise BagError(f"{outdir}: output would overwrite the input bag {b}")
     out.mkdir(parents=True, exist_ok=True)
     # a run killed part-way may have left temporary files; every one is rewritten below or
@@ -286,14 +358,22 @@ def evaluate(path: str, outdir: str, config: PipelineConfig | None = None, jobs:
     done = _read_journal(out) if resume else {}
     results: dict[str, dict] = {}
     todo = []
+    incomplete = []
     for b in bags:
         key = resolved[b]
         prev = done.get(key)
-        if prev and prev.get("config_hash") == h and Path(prev.get("output", "")).exists() \
-                and prev.get("input_id") == _input_id(Path(b)):
-            results[key] = prev
-        else:
-            todo.append(b)
+        if prev and prev.get("config_hash") == h and prev.get("input_id") == _input_id(Path(b)) \
+                and Path(prev.get("output", "")) == out / f"{names[b]}.mcap":
+            why = output_complete(prev)
+            if not why:
+                results[key] = prev
+                continue
+            if why != "missing":
+                incomplete.append(f"{prev['output']}: {why}")
+        todo.append(b)
+    if progress:
+        for line in incomplete:
+            progress(0, len(bags), f"not complete, evaluated again: {line}")
     skipped = len(bags) - len(todo)
     flat = config.flat()
     total = len(bags)
@@ -318,12 +398,23 @@ def evaluate(path: str, outdir: str, config: PipelineConfig | None = None, jobs:
 
     try:
         if jobs > 1 and len(todo) > 1:
-            with ProcessPoolExecutor(max_workers=jobs) as ex:
-                for b, res in zip(todo, ex.map(_worker, [(str(b), str(out), flat) for b in todo])):
+            # workers leave SIGINT to this process, which stops them at once (a with-block
+            # would first wait for every queued bag)
+            ex = ProcessPoolExecutor(max_workers=jobs, initializer=_worker_signals)
+            try:
+                for b, res in zip(todo, ex.map(_worker, [(str(b), str(out), flat, names[b])
+                                                         for b in todo])):
                     _store(resolved[b], res)
+            except BaseException:
+                procs = list((getattr(ex, "_processes", None) or {}).values())
+                ex.shutdown(wait=False, cancel_futures=True)
+                for proc in procs:
+                    proc.terminate()
+                raise
+            ex.shutdown()
         else:
             for b in todo:
-                _store(resolved[b], _worker((str(b), str(out), flat)))
+                _store(resolved[b], _worker((str(b), str(out), flat, names[b])))
     finally:
         journal.close()
     # compact the journal to one line per bag (resumed runs append to it)
@@ -367,19 +458,33 @@ def imp_entry(r: dict, index: int, s: dict) -> dict:
 
 
 def _atomic_write(path: Path, text: str) -> None:
+    """Write ``path`` whole or not at all (a failed write, e.g. disk full, leaves no file)."""
     tmp = path.with_name(path.name + ".partial")
-    tmp.write_text(text)
-    os.replace(tmp, path)
+    try:
+        with open(tmp, "w") as fh:
+            fh.write(text)
+            fh.flush()
+            os.fsync(fh.fileno())  # ENOSPC shows here at the latest, not after the rename
+        os.replace(tmp, path)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
 
 
 def _write_csv(path: Path, rows: list[dict]) -> None:
     tmp = path.with_name(path.name + ".partial")
-    with open(tmp, "w", newline="") as fh:
-        w = csv.DictWriter(fh, fieldnames=SUMMARY_FIELDS)
-        w.writeheader()
-        for r in rows:
-            w.writerow({k: (json.dumps(v) if isinstance(v, dict) else v) for k, v in r.items()})
-    os.replace(tmp, path)
+    try:
+        with open(tmp, "w", newline="") as fh:
+            w = csv.DictWriter(fh, fieldnames=SUMMARY_FIELDS)
+            w.writeheader()
+            for r in rows:
+                w.writerow({k: (json.dumps(v) if isinstance(v, dict) else v) for k, v in r.items()})
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
 
 
 def progress_printer(stream=sys.stderr):

@@ -41,10 +41,25 @@ from brain_motion_msgs.msg import BrainState, InjuryRisk
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from sensor_msgs.msg import Imu
 
-from . import cdr, kernels
+from . import cdr, kernels, param_check
 from .bags import DIAGNOSTICS_TOPIC, RISK_TOPIC, STATE_TOPIC
 from .node_params import NODE_PARAMS
 from .pipeline import Pipeline, PipelineConfig
+
+def parameter_overrides(node: Node) -> dict:
+    """Every value rcl holds for ``node`` from --params-file and -p (its section rules,
+    ``/**`` included), as plain Python values: the input of ``param_check.validate``."""
+    out = {}
+    for name, param in getattr(node, "_parameter_overrides", {}).items():
+        v = param.value
+        out[name] = list(v) if not isinstance(v, (str, bytes, bool, int, float, list)) \
+            and v is not None else v
+    return out
+
+
+def _ros_value(v):
+    return list(v) if isinstance(v, tuple) else v
+
 
 def _descriptor(desc: str) -> ParameterDescriptor:
     return ParameterDescriptor(description=desc, read_only=True)
@@ -55,24 +70,26 @@ class BrainMotionNode(Node):
 
     def __init__(self, **kwargs):
         super().__init__("brain_motion", **kwargs)
-        defaults = PipelineConfig().flat()
-        for name, (value, desc) in NODE_PARAMS.items():
-            self.declare_parameter(name, value, _descriptor(desc))
-        for name, value in defaults.items():
-            self.declare_parameter(name, value, _descriptor(
-                "Pipeline parameter (meaning and units: config/brain_motion.yaml)."))
+        # one reader and validator for the node and evaluate (param_check): the values rcl
+        # read from --params-file / -p are checked there (types from the defaults, ranges,
+        # unknown names refused) and declared as checked, read-only
+        pipe, nodep = param_check.validate(parameter_overrides(self))
+        for name, (_value, desc) in NODE_PARAMS.items():
+            self.declare_parameter(name, _ros_value(nodep[name]), _descriptor(desc),
+                                   ignore_override=True)
+        for name, value in pipe.items():
+            self.declare_parameter(name, _ros_value(value), _descriptor(
+                "Pipeline parameter (meaning and units: config/brain_motion.yaml)."),
+                ignore_override=True)
         self.add_on_set_parameters_callback(self._refuse_changes)
         self.gc_pauses = GcPauses()
 
-        p = {n: self.get_parameter(n).value for n in defaults}
-        self.config = PipelineConfig.from_flat(p)
+        self.config = PipelineConfig.from_flat(pipe)
         self.pipeline = Pipeline(self.config)
         self.model_name = self.pipeline.model_name
         self.out_frame = self.config.output_frame_id
         self.publish_state = bool(self.get_parameter("publish_state").value)
         self._state_every = int(self.get_parameter("state_decimation").value)
-        if self._state_every < 1:
-            raise ValueError("state_decimation must be >= 1")
         self._state_count = self._state_every - 1  # the first state is published
 
         depth = int(self.get_parameter("qos_depth").value)
@@ -102,6 +119,8 @@ class BrainMotionNode(Node):
         self._last_rx = None
         self._start = time.monotonic()
         self._warned_no_data = False
+        self._warned_publishers = False
+        self._warned_source = ""
         self._diag_prev = (time.monotonic(), 0)
         self.create_timer(float(self.get_parameter("diagnostics_period_s").value),
                           self._publish_diagnostics)
@@ -169,14 +188,22 @@ class BrainMotionNode(Node):
             self.pipeline.reject("malformed")
             self._load(now)
             return
-        self._count_transport_gaps(s.stamp_ns)
         if self._overloaded(s.stamp_ns):
             self.pipeline.reject("overload")
+            locked = self.pipeline._locked_frame
+            if locked is None or s.frame_id == locked:
+                self._count_transport_gaps(s.stamp_ns)
             self._load(now)
             return
-        states, risks = self.pipeline.process(
+        p = self.pipeline
+        n0 = p.timeline_rejects
+        states, risks = p.process(
             s.stamp_ns, s.frame_id, s.angular_velocity, s.linear_acceleration,
             s.angular_velocity_covariance, s.linear_acceleration_covariance)
+        # gaps of the locked source's timeline only: a second source's interleaved stamps
+        # must not read as samples lost in transport
+        if p.timeline_rejects == n0:
+            self._count_transport_gaps(s.stamp_ns)
         self._publish(states, risks)
         self._load(now)
 
@@ -274,11 +301,16 @@ class BrainMotionNode(Node):
             self._warned_no_data = True
             self.get_logger().warn(f"still waiting for data on {self.sub.topic_name}")
         rejected = sum(c["rejected"].values())
+        publishers = self._check_sources()
         st = DiagnosticStatus()
         st.name = "brain_motion: input"
         st.hardware_id = self.config.sensor_frame_id or "imu"
         if self._last_rx is None:
             st.level, st.message = DiagnosticStatus.WARN, "no data"
+        elif c["rejected"]["second_source"] or publishers > 1:
+            st.level = DiagnosticStatus.WARN
+            st.message = (f"second source on {self.sub.topic_name}: {publishers} publisher(s), "
+                          f"{c['rejected']['second_source']} sample(s) rejected as second_source")
         elif rejected or any(c["estimator"].get(k, 0) for k in ("saturated_gyro", "saturated_accel")):
             st.level, st.message = DiagnosticStatus.WARN, f"{rejected} sample(s) rejected"
         else:
@@ -287,6 +319,10 @@ class BrainMotionNode(Node):
               ("processed", c["processed"])]
         kv += [(f"rejected.{k}", v) for k, v in c["rejected"].items()]
         kv += [(f"events.{k}", v) for k, v in c["events"].items()]
+        kv += [("publishers", publishers),
+               ("locked_frame_id", c["sources"]["locked_frame_id"] or "")]
+        kv += [(f"second_source.{o['kind']}.{o['frame_id']}", o["samples"])
+               for o in c["sources"]["second_sources"]]
         kv += [("lost_in_transport_estimated", self.lost_in_transport), ("load", f"{self._busy:.2f}"),
                ("gc_max_pause_ms", f"{self.gc_pauses.max_pause_s * 1e3:.2f}"),
                ("gc_full_collections", self.gc_pauses.full_collections),
@@ -307,6 +343,26 @@ class BrainMotionNode(Node):
         msg.status = [st, imp]
         self.pub_diag.publish(msg)
 
+    def _check_sources(self) -> int:
+        """Publishers on the IMU topic (graph) and second sources seen (pipeline): warn once
+        each, in one clear line. Returns the number of publishers."""
+        try:
+            publishers = self.count_publishers(self.sub.topic_name)
+        except Exception:  # noqa: BLE001 - the graph query is advisory
+            publishers = 0
+        if publishers > 1 and not self._warned_publishers:
+            self._warned_publishers = True
+            self.get_logger().warn(
+                f"second source: {publishers} publishers on {self.sub.topic_name}; this node "
+                "locks onto the first sensor (frame_id, clock) and rejects the others as "
+                "second_source; give each sensor its own topic")
+        note = self.pipeline.second_source_note()
+        if note and note != self._warned_source:
+            if not self._warned_source:
+                self.get_logger().warn(note)
+            self._warned_source = note
+        return publishers
+
     def shutdown(self) -> None:
         """End of stream: close an open impact (incomplete) and report the accounting."""
         self._publish(*self.pipeline.finish())
@@ -314,6 +370,9 @@ class BrainMotionNode(Node):
         self._publish_diagnostics()
         c = self.pipeline.counters()
         c["lost_in_transport_estimated"] = self.lost_in_transport
+        note = self.pipeline.second_source_note()
+        if note:
+            self.get_logger().warn(note)
         self.get_logger().info("accounting: " + json.dumps(c))
         self.get_logger().info(f"longest garbage-collector pause {self.gc_pauses.max_pause_s * 1e3:.1f} ms, "
                                f"{self.gc_pauses.full_collections} full collection(s)")
@@ -386,6 +445,7 @@ def main(args=None) -> int:
         try:
             node = BrainMotionNode()
         except (ValueError, TypeError, ParameterException) as exc:
+            # ParamError (param_check) is a ValueError naming the parameter
             # a bad params file or -p value: one line, no traceback
             print(f"brain_motion_node: error: {exc}", file=sys.stderr)
             return 2

@@ -29,7 +29,19 @@ Rejection reasons (docs/reliability.md has the full rules):
   clock reset).
 - ``stamp_jump``: the stamp jumped forward by ``gap_s`` or more and the next sample went
   back before it (a glitch, not a new timeline).
+- ``implausible``: a finite value far beyond any sensor's range: ``|angular velocity|``
+  above :data:`IMPLAUSIBLE_GYRO_RAD_S` or ten times the configured gyro full scale
+  (whichever is larger), ``|specific force|`` above :data:`IMPLAUSIBLE_ACCEL_M_S2` or ten
+  times the accelerometer full scale. Such a value is a corrupted word, not a saturated
+  reading (saturation is at full scale, and is processed with the filter update skipped).
 - ``wrong_frame``: ``frame_id`` differs from the configured ``sensor_frame_id``.
+- ``second_source``: the sample comes from another sensor than the one this pipeline
+  locked onto: another ``frame_id`` than the first valid sample's (when no
+  ``sensor_frame_id`` is configured), or a second clock interleaved with the locked one
+  (rejected samples whose stamps form a steady timeline of their own,
+  :data:`SECOND_CLOCK_CONFIRM` in a row; the ones counted before the confirmation as
+  ``out_of_order`` / ``stamp_jump`` are moved to ``second_source``). Two sensors are
+  never merged into one brain: a second sensor belongs on its own topic.
 - ``malformed``: the message bytes could not be decoded (counted by the caller through
   :meth:`Pipeline.reject`).
 - ``overload``: the live node shed the sample because it was saturated and falling behind
@@ -52,8 +64,24 @@ from .model import LinearBrainModel, NonlinearBrainModel, load_params
 from .uncertainty import ThetaVariance
 from .risk import OnlineDamage, OnlineHic15, RiskFlag, THETA_THRESHOLD_RAD, bric, damage_risk, DAMAGE_BETA_1_M
 
-REJECT_REASONS = ("non_finite", "duplicate_stamp", "out_of_order", "stamp_jump", "wrong_frame",
-                  "malformed", "overload")
+REJECT_REASONS = ("non_finite", "implausible", "duplicate_stamp", "out_of_order", "stamp_jump",
+                  "wrong_frame", "second_source", "malformed", "overload")
+#: |angular velocity| [rad/s] beyond which a finite value is taken as corrupt (unless ten
+#: times the configured full scale is larger): 5000 rad/s is 286 000 deg/s, 16x the
+#: 18 000 deg/s of the widest-range impact gyros (DTS ARS PRO-18K), 140x a mouthguard's 2000 deg/s
+IMPLAUSIBLE_GYRO_RAD_S = 5000.0
+#: |specific force| [m/s^2] beyond which a finite value is corrupt (unless ten times the
+#: configured full scale is larger): 2e5 m/s^2 is 20 400 g, 10x the 2000 g of the
+#: widest-range impact accelerometers, 100x a mouthguard's 200 g
+IMPLAUSIBLE_ACCEL_M_S2 = 2.0e5
+#: rejected samples on one steady timeline of their own that make a second clock
+SECOND_CLOCK_CONFIRM = 8
+
+
+def implausible_limits(estimator_config) -> tuple[float, float]:
+    """(gyro rad/s, accel m/s^2) magnitudes per axis beyond which a value is implausible."""
+    return (max(IMPLAUSIBLE_GYRO_RAD_S, 10.0 * estimator_config.gyro_full_scale_rad_s),
+            max(IMPLAUSIBLE_ACCEL_M_S2, 10.0 * estimator_config.accel_full_scale_m_s2))
 G0 = 9.80665
 
 
@@ -276,6 +304,19 @@ class Pipeline:
         self.flag = RiskFlag(theta_threshold_rad=c.theta_threshold_rad)
         self._risk_period_ns = int(c.risk_period_s * 1e9)
         self._frame = c.sensor_frame_id
+        self._gyro_limit, self._accel_limit = implausible_limits(c.estimator)
+        # second sources: the frame_id locked onto (first valid sample), frames seen besides
+        self._locked_frame = None
+        self.other_frames: dict[str, int] = {}
+        # a candidate second clock: the last rejected stamp of a steady chain, its members
+        # (reason each was counted as), and whether it is confirmed
+        self._alien_last = None
+        self._alien_members: list[str] = []
+        self._alien_at = 0
+        self._dt_ns = 0  # the locked stream's last sample interval
+        self.second_clock_samples = 0
+        #: samples rejected for their stamp, frame or source (off the locked timeline)
+        self.timeline_rejects = 0
         self.samples_in = 0
         self.processed = 0
         self.rejected = {r: 0 for r in REJECT_REASONS}
@@ -304,7 +345,29 @@ class Pipeline:
                "rejected": dict(self.rejected), "pending": 0 if self._pending is None else 1,
                "events": dict(self.events)}
         out["estimator"] = dict(self.estimator.counters)
+        out["sources"] = self.sources()
         return out
+
+    def sources(self) -> dict:
+        """The source this pipeline locked onto and the second sources it rejected."""
+        others = [{"kind": "frame_id", "frame_id": f, "samples": n}
+                  for f, n in self.other_frames.items()]
+        if self.second_clock_samples:
+            others.append({"kind": "clock", "frame_id": self._locked_frame,
+                           "samples": self.second_clock_samples})
+        return {"locked_frame_id": self._locked_frame, "second_sources": others}
+
+    def second_source_note(self) -> str:
+        """One line about second sources ('' if none)."""
+        s = self.sources()
+        if not s["second_sources"]:
+            return ""
+        parts = [f"{o['samples']} sample(s) of frame_id {o['frame_id']!r}" if o["kind"] == "frame_id"
+                 else f"{o['samples']} sample(s) on a second clock interleaved with it"
+                 for o in s["second_sources"]]
+        return (f"second source on the IMU topic: locked onto frame_id {s['locked_frame_id']!r}; "
+                f"rejected as second_source: {', '.join(parts)} (never merged into one brain; "
+                "give each sensor its own topic)")
 
     def reject(self, reason: str) -> None:
         """Count a sample the caller could not even decode (e.g. ``malformed``)."""
@@ -339,9 +402,25 @@ class Pipeline:
                 and isfinite(fz)) or type(stamp_ns) is not int:
             self.rejected["non_finite"] += 1
             return (), ()
-        if self._frame and frame_id != self._frame:
-            self.rejected["wrong_frame"] += 1
+        lg = self._gyro_limit
+        la = self._accel_limit
+        if not (-lg <= gx <= lg and -lg <= gy <= lg and -lg <= gz <= lg and -la <= fx <= la
+                and -la <= fy <= la and -la <= fz <= la):
+            self.rejected["implausible"] += 1
             return (), ()
+        if self._frame:
+            if frame_id != self._frame:
+                self.rejected["wrong_frame"] += 1
+                self.timeline_rejects += 1
+                return (), ()
+        elif frame_id != self._locked_frame:
+            if self._locked_frame is None:
+                self._locked_frame = frame_id
+            else:
+                self.rejected["second_source"] += 1
+                self.timeline_rejects += 1
+                self.other_frames[frame_id] = self.other_frames.get(frame_id, 0) + 1
+                return (), ()
         last = self._last_ns
         pend = self._pending
         if pend is not None:
@@ -360,21 +439,65 @@ class Pipeline:
                 s1, r1 = self._process_valid(*pend)
                 s2, r2 = self._process_valid(stamp_ns, gyro, accel, gyro_cov, accel_cov)
                 return (s1, s2), r0 + r1 + r2
-            self.rejected["stamp_jump" if p_stamp > last else "out_of_order"] += 1
+            self._off_timeline(p_stamp, "stamp_jump" if p_stamp > last else "out_of_order")
         if last is not None:
             if stamp_ns <= last:
                 if stamp_ns == last:
                     self.rejected["duplicate_stamp"] += 1
-                elif last - stamp_ns >= self._clock_reset_ns:
+                    self.timeline_rejects += 1
+                elif last - stamp_ns >= self._clock_reset_ns and not self._continues_alien(stamp_ns):
                     self._pending = (stamp_ns, gyro, accel, gyro_cov, accel_cov)
                 else:
-                    self.rejected["out_of_order"] += 1
+                    self._off_timeline(stamp_ns, "out_of_order")
                 return (), ()
             if stamp_ns - last >= self._gap_ns:
+                if self._continues_alien(stamp_ns):
+                    self._off_timeline(stamp_ns, "stamp_jump")
+                    return (), ()
                 self._pending = (stamp_ns, gyro, accel, gyro_cov, accel_cov)
                 return (), ()
         s, r = self._process_valid(stamp_ns, gyro, accel, gyro_cov, accel_cov)
         return (s,), r
+
+    def _continues_alien(self, stamp_ns) -> bool:
+        """``stamp_ns`` goes on the candidate second clock: after its last stamp by less than
+        gap_s, far (more than 4 periods) from the locked timeline, and, until confirmed, with
+        few (<= 16) accepted samples since its last member (a second sensor interleaves
+        steadily; a reordered sample of one stream is near its place and comes alone)."""
+        a = self._alien_last
+        if a is None or not 0 < stamp_ns - a < self._gap_ns:
+            return False
+        last = self._last_ns
+        if last is not None and abs(stamp_ns - last) <= 4 * self._dt_ns:
+            return False
+        return len(self._alien_members) >= SECOND_CLOCK_CONFIRM or \
+            self.processed - self._alien_at <= 16
+
+    def _off_timeline(self, stamp_ns, reason) -> None:
+        """Count a sample off the locked timeline; a steady chain of them is a second clock."""
+        self.timeline_rejects += 1
+        if self._continues_alien(stamp_ns):
+            self._alien_last = stamp_ns
+            self._alien_at = self.processed
+            if len(self._alien_members) >= SECOND_CLOCK_CONFIRM:  # confirmed: a second source
+                self.rejected["second_source"] += 1
+                self.second_clock_samples += 1
+                return
+            self._alien_members.append(reason)
+            if len(self._alien_members) >= SECOND_CLOCK_CONFIRM:
+                # they were a second sensor all along: move them to second_source
+                for r in self._alien_members[:-1]:
+                    self.rejected[r] -= 1
+                self.rejected["second_source"] += len(self._alien_members)
+                self.second_clock_samples += len(self._alien_members)
+                return
+        elif len(self._alien_members) < SECOND_CLOCK_CONFIRM:
+            last = self._last_ns
+            if last is None or abs(stamp_ns - last) > 4 * self._dt_ns:
+                self._alien_members = [reason]  # a new candidate chain starts here
+                self._alien_last = stamp_ns
+                self._alien_at = self.processed
+        self.rejected[reason] += 1
 
     def _process_valid(self, stamp_ns, gyro, accel, gyro_cov, accel_cov):
         """One accepted sample (stamp after the last processed one): the actual pipeline."""
@@ -386,6 +509,8 @@ class Pipeline:
                 # the segmenter ends the impact (reason "gap"); the filters restart
                 self.events["stamp_gap"] += 1
                 self._reset_dynamics()
+        if last is not None:
+            self._dt_ns = stamp_ns - last
         self._last_ns = stamp_ns
         self.processed += 1
         t = stamp_ns * 1e-9

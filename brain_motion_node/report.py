@@ -34,8 +34,29 @@ def save_png(fig, png: Path, dpi: int = 90) -> None:
     png = Path(png)
     png.parent.mkdir(parents=True, exist_ok=True)
     tmp = png.with_name(png.stem + ".partial.png")
-    fig.savefig(tmp, dpi=dpi)
-    os.replace(tmp, png)
+    try:
+        fig.savefig(tmp, dpi=dpi)
+        with open(tmp, "rb+") as fh:
+            os.fsync(fh.fileno())  # a full disk shows here, not after the rename
+        os.replace(tmp, png)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+
+
+def write_text_atomic(path: Path, text: str) -> None:
+    """``path`` whole or not at all: a failed write (disk full, interrupt) leaves no file."""
+    path = Path(path)
+    tmp = path.with_name(path.name + ".partial")
+    try:
+        with open(tmp, "w") as fh:
+            fh.write(text)
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
 
 
 def load_outputs(path) -> dict:
@@ -202,9 +223,7 @@ def write_evaluation_report(summary: dict, outdir: Path) -> Path:
     if len(impacts) > shown:
         lines.append(f"({len(impacts) - shown} more impacts not plotted; see summary.csv)")
     path = outdir / "report.md"
-    tmp = path.with_name("report.md.partial")
-    tmp.write_text("\n".join(lines) + "\n")
-    tmp.replace(path)
+    write_text_atomic(path, "\n".join(lines) + "\n")
     return path
 
 
@@ -244,5 +263,5 @@ def write_live_report(out_bag: Path, outdir: Path, theta_threshold: float, accou
         plot_impact(out, r["impact_id"], png, theta_threshold, title=f"{name}: impact {r['impact_id']}")
         lines += [f"## Impact {r['impact_id']}", "", f"![impact {r['impact_id']}](figures/{png.name})", ""]
     path = Path(outdir) / f"{name}_report.md"
-    path.write_text("\n".join(lines) + "\n")
+    write_text_atomic(path, "\n".join(lines) + "\n")
     return path, summary

@@ -120,9 +120,15 @@ class _Recorder(Node):
 
 
 def record(out: str, topics: list[str] | None = None, duration_s: float | None = None,
-           idle_timeout_s: float | None = None, depth: int = 10000, log=print) -> int:
+           idle_timeout_s: float | None = None, depth: int = 10000, log=print,
+           overwrite: bool = False) -> int:
     """Record ``topics`` to the MCAP ``out`` until SIGINT/SIGTERM, ``duration_s`` or
-    ``idle_timeout_s`` without a message (after the first one). Returns an exit code."""
+    ``idle_timeout_s`` without a message (after the first one). Returns an exit code.
+
+    An existing ``out`` is never replaced unless ``overwrite`` (and never if it is an input
+    bag or a directory). SIGINT and SIGTERM are the normal way to end a recording: the bag
+    is finalised (written as ``out.partial``, renamed when complete) and the exit status is 0.
+    """
     known = {**INPUT_TOPICS, **OUTPUT_TOPICS}
     wanted = {}
     for t in topics or DEFAULT_RECORD_TOPICS:
@@ -139,15 +145,25 @@ def record(out: str, topics: list[str] | None = None, duration_s: float | None =
         log(f"brain-motion record: error: {out}: exists and is an input bag or a directory; "
             "recording will not overwrite it (choose another name)")
         return 2
+    if out_path.exists() and not overwrite:
+        log(f"brain-motion record: error: {out}: exists; recording will not overwrite it "
+            "(choose another name, or --overwrite to replace it)")
+        return 2
     stop = {"flag": False}
 
     def _stop(signum, frame):
         stop["flag"] = True
+        stop["signum"] = signum
 
     signal.signal(signal.SIGTERM, _stop)
     signal.signal(signal.SIGINT, _stop)
+    try:
+        writer = BagWriter(out_path)
+    except OSError as exc:
+        where = exc.filename or out
+        log(f"brain-motion record: error: {where}: cannot write ({exc.strerror or exc})")
+        return 2
     rclpy.init(signal_handler_options=SignalHandlerOptions.NO)
-    writer = BagWriter(out_path)
     node = _Recorder(writer, wanted, depth)
     from rclpy.experimental import EventsExecutor
     ex = EventsExecutor()
@@ -168,11 +184,19 @@ def record(out: str, topics: list[str] | None = None, duration_s: float | None =
                     now - node.last_rx >= idle_timeout_s:
                 break
     finally:
-        writer.close()
         n = node.count
         node.destroy_node()
         rclpy.try_shutdown()
-    log(f"brain-motion record: wrote {n} message(s) to {out_path}")
+        try:
+            writer.close()
+        except OSError as exc:
+            writer.abort()
+            log(f"brain-motion record: error: {out_path}: cannot finish the bag "
+                f"({exc.strerror or exc}); nothing half-written was left")
+            return 2
+    how = {signal.SIGINT: " (stopped by SIGINT)", signal.SIGTERM: " (stopped by SIGTERM)"}.get(
+        stop.get("signum"), "")
+    log(f"brain-motion record: wrote {n} message(s) to {out_path}{how}")
     return 0
 
 

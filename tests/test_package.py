@@ -75,7 +75,7 @@ def test_node_refuses_a_bad_parameter_with_one_line():
     r = subprocess.run([str(BIN / "brain_motion_node"), "--ros-args", "-p", "model:=quadratic"],
                        env=env, capture_output=True, text=True, timeout=30)
     assert r.returncode == 2 and "Traceback" not in r.stderr + r.stdout
-    assert "model must be" in r.stderr
+    assert "parameter model: must be" in r.stderr
     r = subprocess.run([str(BIN / "brain_motion_node"), "--ros-args", "-p", "qos_depth:=abc"],
                        env=env, capture_output=True, text=True, timeout=30)
     assert r.returncode == 2 and "Traceback" not in r.stderr + r.stdout
