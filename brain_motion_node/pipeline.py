@@ -58,6 +58,7 @@ import math
 from dataclasses import asdict, dataclass, field, fields
 from typing import NamedTuple
 
+from . import plausibility
 from .estimation import EstimatorConfig, SkullKinematicsEstimator
 from .impacts import ImpactEnded, ImpactSegmenter, ImpactStarted
 from .model import LinearBrainModel, NonlinearBrainModel, load_params
@@ -66,22 +67,16 @@ from .risk import OnlineDamage, OnlineHic15, RiskFlag, THETA_THRESHOLD_RAD, bric
 
 REJECT_REASONS = ("non_finite", "implausible", "duplicate_stamp", "out_of_order", "stamp_jump",
                   "wrong_frame", "second_source", "malformed", "overload")
-#: |angular velocity| [rad/s] beyond which a finite value is taken as corrupt (unless ten
-#: times the configured full scale is larger): 5000 rad/s is 286 000 deg/s, 16x the
-#: 18 000 deg/s of the widest-range impact gyros (DTS ARS PRO-18K), 140x a mouthguard's 2000 deg/s
-IMPLAUSIBLE_GYRO_RAD_S = 5000.0
-#: |specific force| [m/s^2] beyond which a finite value is corrupt (unless ten times the
-#: configured full scale is larger): 2e5 m/s^2 is 20 400 g, 10x the 2000 g of the
-#: widest-range impact accelerometers, 100x a mouthguard's 200 g
-IMPLAUSIBLE_ACCEL_M_S2 = 2.0e5
+IMPLAUSIBLE_GYRO_RAD_S = plausibility.GYRO_RAD_S  # rad/s; docs in plausibility.py
+IMPLAUSIBLE_ACCEL_M_S2 = plausibility.ACCEL_M_S2  # m/s^2
 #: rejected samples on one steady timeline of their own that make a second clock
 SECOND_CLOCK_CONFIRM = 8
 
 
 def implausible_limits(estimator_config) -> tuple[float, float]:
     """(gyro rad/s, accel m/s^2) magnitudes per axis beyond which a value is implausible."""
-    return (max(IMPLAUSIBLE_GYRO_RAD_S, 10.0 * estimator_config.gyro_full_scale_rad_s),
-            max(IMPLAUSIBLE_ACCEL_M_S2, 10.0 * estimator_config.accel_full_scale_m_s2))
+    return plausibility.limits(estimator_config.gyro_full_scale_rad_s,
+                               estimator_config.accel_full_scale_m_s2)
 G0 = 9.80665
 
 
@@ -313,7 +308,6 @@ class Pipeline:
         self._alien_last = None
         self._alien_members: list[str] = []
         self._alien_at = 0
-        self._dt_ns = 0  # the locked stream's last sample interval
         self.second_clock_samples = 0
         #: samples rejected for their stamp, frame or source (off the locked timeline)
         self.timeline_rejects = 0
@@ -325,6 +319,9 @@ class Pipeline:
         self._pending = None
         self._gap_ns = int(round(c.segmenter.gap_s * 1e9))
         self._clock_reset_ns = int(round(c.clock_reset_s * 1e9))
+        # 4 x the locked stream's last sample interval (0 before the first interval: the
+        # second sample of a timeline is held until the third confirms it)
+        self._hold_ns = 0
         self.impacts: list[ImpactSummary] = []
         self._impact: _Impact | None = None
         self._last_ns = None
@@ -423,6 +420,17 @@ class Pipeline:
                 return (), ()
         last = self._last_ns
         pend = self._pending
+        a = self._alien_last
+        if a is not None and last is not None and 0 < stamp_ns - a < self._gap_ns:
+            # closer to the candidate second clock than to this timeline (or behind it):
+            # a second source's sample neither joins this timeline nor confirms a held one
+            ref = pend[0] if pend is not None and pend[0] > last else last
+            if (stamp_ns <= ref or stamp_ns - a < stamp_ns - ref) and (
+                    len(self._alien_members) >= SECOND_CLOCK_CONFIRM
+                    or self.processed - self._alien_at <= 16):
+                self._off_timeline(stamp_ns, "duplicate_stamp" if stamp_ns == last else
+                                   "out_of_order" if stamp_ns < last else "stamp_jump")
+                return (), ()
         if pend is not None:
             self._pending = None
             p_stamp = pend[0]
@@ -445,15 +453,16 @@ class Pipeline:
                 if stamp_ns == last:
                     self.rejected["duplicate_stamp"] += 1
                     self.timeline_rejects += 1
-                elif last - stamp_ns >= self._clock_reset_ns and not self._continues_alien(stamp_ns):
+                elif last - stamp_ns >= self._clock_reset_ns:
                     self._pending = (stamp_ns, gyro, accel, gyro_cov, accel_cov)
                 else:
                     self._off_timeline(stamp_ns, "out_of_order")
                 return (), ()
-            if stamp_ns - last >= self._gap_ns:
-                if self._continues_alien(stamp_ns):
-                    self._off_timeline(stamp_ns, "stamp_jump")
-                    return (), ()
+            d = stamp_ns - last
+            if d >= self._gap_ns or d > self._hold_ns:
+                # a jump forward (by gap_s, or by more than 4 of the last intervals: a second
+                # clock ahead of this one would take the stream over) waits for the next
+                # sample to confirm it
                 self._pending = (stamp_ns, gyro, accel, gyro_cov, accel_cov)
                 return (), ()
         s, r = self._process_valid(stamp_ns, gyro, accel, gyro_cov, accel_cov)
@@ -461,20 +470,17 @@ class Pipeline:
 
     def _continues_alien(self, stamp_ns) -> bool:
         """``stamp_ns`` goes on the candidate second clock: after its last stamp by less than
-        gap_s, far (more than 4 periods) from the locked timeline, and, until confirmed, with
-        few (<= 16) accepted samples since its last member (a second sensor interleaves
-        steadily; a reordered sample of one stream is near its place and comes alone)."""
+        gap_s and, until confirmed, with few (<= 16) accepted samples since its last member
+        (a second sensor interleaves steadily; a stray late sample comes alone)."""
         a = self._alien_last
         if a is None or not 0 < stamp_ns - a < self._gap_ns:
-            return False
-        last = self._last_ns
-        if last is not None and abs(stamp_ns - last) <= 4 * self._dt_ns:
             return False
         return len(self._alien_members) >= SECOND_CLOCK_CONFIRM or \
             self.processed - self._alien_at <= 16
 
     def _off_timeline(self, stamp_ns, reason) -> None:
-        """Count a sample off the locked timeline; a steady chain of them is a second clock."""
+        """Count a sample off the locked timeline (not processed); a steady chain of them,
+        each following the last by less than gap_s, is a second clock: a second sensor."""
         self.timeline_rejects += 1
         if self._continues_alien(stamp_ns):
             self._alien_last = stamp_ns
@@ -492,11 +498,9 @@ class Pipeline:
                 self.second_clock_samples += len(self._alien_members)
                 return
         elif len(self._alien_members) < SECOND_CLOCK_CONFIRM:
-            last = self._last_ns
-            if last is None or abs(stamp_ns - last) > 4 * self._dt_ns:
-                self._alien_members = [reason]  # a new candidate chain starts here
-                self._alien_last = stamp_ns
-                self._alien_at = self.processed
+            self._alien_members = [reason]  # a new candidate chain starts here
+            self._alien_last = stamp_ns
+            self._alien_at = self.processed
         self.rejected[reason] += 1
 
     def _process_valid(self, stamp_ns, gyro, accel, gyro_cov, accel_cov):
@@ -509,8 +513,8 @@ class Pipeline:
                 # the segmenter ends the impact (reason "gap"); the filters restart
                 self.events["stamp_gap"] += 1
                 self._reset_dynamics()
-        if last is not None:
-            self._dt_ns = stamp_ns - last
+        # the next forward step beyond 4 of this interval is held for confirmation
+        self._hold_ns = (stamp_ns - last) * 4 if last is not None else 0
         self._last_ns = stamp_ns
         self.processed += 1
         t = stamp_ns * 1e-9

@@ -23,6 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..plausibility import KINEMATICS_LIMITS
 from .params import PARAMETER_SETS, load_params
 from .simulate import MODELS, N_FRAME_COLUMNS, OUTPUT_COLUMNS, simulate
 
@@ -70,6 +71,11 @@ def read_kinematics_csv(path: Path) -> dict[str, np.ndarray]:
                         raise _InputError(str(path), f"line {lineno}: {c} is not a number: {cell!r}") from None
                     if not math.isfinite(value):
                         raise _InputError(str(path), f"line {lineno}: {c} is not finite: {cell!r}")
+                    lim = KINEMATICS_LIMITS.get(c)
+                    if lim is not None and abs(value) > lim:
+                        raise _InputError(str(path), f"line {lineno}: {c} = {cell} is implausible "
+                                          f"(|{c}| > {lim:g}, far beyond any sensor's range; "
+                                          "see brain_motion_node/plausibility.py)")
                     cols[c].append(value)
         except (csv.Error, UnicodeDecodeError) as exc:
             raise _InputError(str(path), f"unreadable CSV ({exc})") from None
@@ -80,11 +86,22 @@ def read_kinematics_csv(path: Path) -> dict[str, np.ndarray]:
 
 def write_output_csv(path: Path, out: dict[str, np.ndarray]) -> None:
     """Write ``t, theta_b, theta_b_dot, x_b, z_b`` with full double precision."""
+    import os
     data = np.column_stack([out[c] for c in OUTPUT_COLUMNS])
-    try:
-        np.savetxt(path, data, delimiter=",", header=",".join(OUTPUT_COLUMNS), comments="", fmt="%.17g")
+    tmp = Path(path).with_name(Path(path).name + ".partial")
+    try:  # whole or not at all: a full disk or an interrupt leaves no half-written CSV
+        with open(tmp, "w") as fh:
+            np.savetxt(fh, data, delimiter=",", header=",".join(OUTPUT_COLUMNS), comments="",
+                       fmt="%.17g")
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp, path)
     except OSError as exc:
+        tmp.unlink(missing_ok=True)
         raise _InputError(str(path), f"cannot write ({exc.strerror or exc})") from None
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
 
 
 def run_simulate(args: argparse.Namespace) -> int:
