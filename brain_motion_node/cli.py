@@ -17,6 +17,17 @@ ends with one line ``brain-motion <cmd>: error: ...`` on stderr and exit status 
 
 from __future__ import annotations
 
+import signal
+import sys
+
+# Ctrl-C during start-up (the imports below take a while): remember it, and let main()
+# stop with its one line, rather than a traceback from inside some import
+_EARLY_SIGINT: list = []
+if signal.getsignal(signal.SIGINT) is signal.default_int_handler and \
+        sys.argv and sys.argv[0].rsplit("/", 1)[-1] in ("brain-motion", "cli.py"):
+    signal.signal(signal.SIGINT, lambda signum, frame: _EARLY_SIGINT.append(signum))
+_EARLY_HANDLER = signal.getsignal(signal.SIGINT)
+
 import argparse
 import errno
 import json
@@ -405,10 +416,18 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv=None) -> int:
     ap = build_parser()
-    a = ap.parse_args(argv)
+    try:
+        a = ap.parse_args(argv)
+    finally:
+        if _EARLY_SIGINT:
+            first = (sys.argv[1:] if argv is None else list(argv))[:1]
+            name = f"brain-motion {first[0]}" if first and not first[0].startswith("-") \
+                else "brain-motion"
+            print(f"{name}: interrupted (SIGINT) while starting; stopped", file=sys.stderr)
+            return 130
     cmd = getattr(a, "cmd", None) or "?"
-    if getattr(a, "fmt", None) and cmd == "import":
-        cmd = f"import {a.fmt}"
+    if cmd == "import" and getattr(a, "import_format", None):
+        cmd = f"import {a.import_format}"
     # Ctrl-C at any phase: one line, exit 130. The flag also catches an interrupt that
     # library code swallowed (a KeyboardInterrupt raised inside a finalizer or callback is
     # printed as "Exception ignored" and lost; the flag is not).
@@ -418,7 +437,7 @@ def main(argv=None) -> int:
         interrupted.append(signum)
         raise KeyboardInterrupt
 
-    if signal.getsignal(signal.SIGINT) is signal.default_int_handler:
+    if signal.getsignal(signal.SIGINT) in (signal.default_int_handler, _EARLY_HANDLER):
         signal.signal(signal.SIGINT, _on_sigint)
     try:
         rc = a.func(a)

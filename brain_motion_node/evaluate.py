@@ -439,7 +439,12 @@ def evaluate(path: str, outdir: str, config: PipelineConfig | None = None, jobs:
     _write_csv(out / "summary.csv", summary["impacts"])
     if report:
         from .report import write_evaluation_report
-        write_evaluation_report(summary, out)
+        try:
+            write_evaluation_report(summary, out)
+        except OSError as exc:  # disk full, quota: the writers left nothing half-written
+            raise OSError(exc.errno, f"writing the report: {exc.strerror or exc} "
+                          "(summary.json and the bags are complete; figures and report.md are "
+                          "whole or absent)", str(out)) from None
     return summary
 
 

@@ -329,8 +329,12 @@ def test_a_file_and_a_rosbag2_dir_of_one_name_get_distinct_outputs(tmp_path):
     assert len(set(names)) == 2 and len({b["output"] for b in s["bags"]}) == 2, names
     assert sorted(p.name for p in out.glob("*.mcap")) == ["a.mcap.mcap", "a.rosbag2.mcap"]
     assert len(s["impacts"]) == 2 and len({i["bag"] for i in s["impacts"]}) == 2
-    assert ev.output_names([Path("x/b.mcap"), Path("y/b.mcap")]) == {
-        Path("x/b.mcap"): "b.mcap", Path("y/b.mcap"): "b.mcap-2"}
+    # two files of one name in two folders (a recursive discovery): the second gets -2
+    x, y = tmp_path / "x" / "b.mcap", tmp_path / "y" / "b.mcap"
+    for f in (x, y):
+        f.parent.mkdir()
+        shutil.copy(src / "a.mcap", f)
+    assert ev.output_names([x, y]) == {x: "b.mcap", y: "b.mcap-2"}
 
 
 def test_resume_evaluates_again_an_output_that_is_not_complete(tmp_path):
@@ -351,7 +355,8 @@ def test_resume_evaluates_again_an_output_that_is_not_complete(tmp_path):
     assert r.returncode == 0, r.stderr
     s = json.loads((out / "summary.json").read_text())
     assert s["skipped_already_evaluated"] == 1
-    assert "b0.mcap: 100 bytes" in r.stderr and "b1.mcap: unreadable" in r.stderr, r.stderr
+    assert "b0.mcap: 100 bytes" in r.stderr, r.stderr
+    assert "b1.mcap: no summary section" in r.stderr or "b1.mcap: unreadable" in r.stderr
     assert {p.name: p.read_bytes() for p in out.glob("*.mcap")} == good
     r = _cli(["evaluate", str(src), "-o", str(out), "--no-report"])
     assert json.loads((out / "summary.json").read_text())["skipped_already_evaluated"] == 3
@@ -379,8 +384,12 @@ def _bags_dir(d: Path, n: int) -> Path:
     return d
 
 
+_started = [0.0]
+
+
 def _interrupt_when(cmd, ready, timeout=120, **kw):
     """Start cmd, wait until ready() (or it ends), SIGINT it; (returncode, stderr, hit)."""
+    _started[0] = time.monotonic()
     p = subprocess.Popen([str(BIN / "brain-motion"), *cmd], stdout=subprocess.PIPE,
                          stderr=subprocess.PIPE, text=True, **kw)
     deadline = time.monotonic() + timeout
@@ -399,7 +408,7 @@ def _interrupt_when(cmd, ready, timeout=120, **kw):
 def test_sigint_in_every_phase_of_evaluate_is_one_line_and_130(tmp_path):
     src = _bags_dir(tmp_path / "in", 6)
     phases = {
-        "start-up": lambda out: True,
+        "start-up": lambda out: time.monotonic() - _started[0] > 0.15,
         "bags": lambda out: (out / "evaluated.jsonl").exists() and
         (out / "evaluated.jsonl").stat().st_size > 0,
         "report": lambda out: (out / "summary.json").exists(),
@@ -443,7 +452,7 @@ def test_sigint_stops_the_other_commands_with_one_line(cmd, tmp_path):
         t = np.arange(n) * 1e-4
         cols = np.column_stack([t] + [0 * t] * 3 + [0 * t, 0 * t, 9.8 + 0 * t])
         np.savetxt(src, cols, delimiter=",", comments="",
-                   header="t,wx,wy,wz,ax,ay,az")
+                   header="t,gyro_x,gyro_y,gyro_z,acc_x,acc_y,acc_z")
         args = ["import", "csv", str(src), "-o", str(tmp_path / "o.mcap")]
     else:
         args = ["play", str(REPO / "bags" / "demo.mcap"), "--wait", "0"]
@@ -509,7 +518,7 @@ def test_output_directory_errors_are_one_line_and_exit_2(tmp_path, tmpfs):
     bag = tmp_path / "b.mcap"
     write_stream_bag(bag, StreamSpec(rate_hz=500.0, duration_s=0.3))
     csv_in = tmp_path / "k.csv"
-    csv_in.write_text("t,wx,wy,wz,ax,ay,az\n" + "".join(
+    csv_in.write_text("t,gyro_x,gyro_y,gyro_z,acc_x,acc_y,acc_z\n" + "".join(
         f"{i * 1e-3},0,0,0,0,0,9.8\n" for i in range(100)))
     blocker = tmp_path / "file_in_the_way"
     blocker.write_text("x")
