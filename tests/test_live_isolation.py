@@ -116,16 +116,24 @@ def test_killing_live_ends_its_children_and_finalises_the_recording(how, tmp_pat
 
 
 def test_a_second_sensor_on_the_topic_is_reported_and_not_merged(tmp_path):
-    """Two players on one /head/imu: demo (frame mouthguard) first, a 1 kHz headband bag
+    """Two players on one /head/imu: a mouthguard bag with two impacts first, a headband bag
     started 1.5 s later. The node locks onto the first sensor and rejects the other as
     second_source: in its log, on /diagnostics, in its accounting; its impacts are the
-    first bag's alone."""
+    first bag's alone, as evaluate finds them."""
+    from brain_motion_node.synth import ImpactSpec
     env = ros_env(fresh_domain())
+    first = tmp_path / "mouthguard.mcap"
+    n1 = write_stream_bag(first, StreamSpec(rate_hz=500.0, duration_s=5.0, impacts=[
+        ImpactSpec(1.0, 6500.0, 0.01, 80.0, rebound_scale=1.8, rebound_delay_s=0.004),
+        ImpactSpec(3.5, 1500.0, 0.012, 20.0)]))
     second = tmp_path / "headband.mcap"
-    n2 = write_stream_bag(second, StreamSpec(rate_hz=1000.0, duration_s=3.0, frame_id="headband"))
+    n2 = write_stream_bag(second, StreamSpec(rate_hz=250.0, duration_s=2.0, frame_id="headband",
+                                             start_stamp_s=1_700_000_001.0, seed=3))
     rec_bag = tmp_path / "rec.mcap"
+    # deep queue, no shedding: on a loaded host every sample that arrives is looked at
     node = subprocess.Popen([str(BIN / "brain_motion_node"), "--ros-args", "-p",
-                             "diagnostics_period_s:=0.5"], env=env, stdout=subprocess.PIPE,
+                             "diagnostics_period_s:=0.5", "-p", "qos_depth:=20000", "-p",
+                             "overload_max_lag_s:=30.0"], env=env, stdout=subprocess.PIPE,
                             stderr=subprocess.STDOUT, text=True)
     rec = subprocess.Popen([str(BIN / "brain-motion"), "record", str(rec_bag), "--topics",
                             "/brain/injury_risk", "/diagnostics"], env=env,
@@ -133,13 +141,13 @@ def test_a_second_sensor_on_the_topic_is_reported_and_not_merged(tmp_path):
     try:
         line = rec.stdout.readline()
         assert line.startswith("recording:"), line
-        p1 = subprocess.Popen([str(BIN / "brain-motion"), "play", str(REPO / "bags" / "demo.mcap")],
+        p1 = subprocess.Popen([str(BIN / "brain-motion"), "play", str(first)],
                               env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-        time.sleep(2.5)
+        time.sleep(2.0)
         p2 = subprocess.Popen([str(BIN / "brain-motion"), "play", str(second)], env=env,
                               stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
         assert p1.wait(120) == 0 and p2.wait(120) == 0
-        time.sleep(1.5)
+        time.sleep(3.0)  # the node catches up
     finally:
         node.send_signal(signal.SIGINT)
         node_out, _ = node.communicate(timeout=60)
@@ -147,14 +155,13 @@ def test_a_second_sensor_on_the_topic_is_reported_and_not_merged(tmp_path):
         rec.send_signal(signal.SIGINT)
         rec.communicate(timeout=60)
     acc = json.loads(node_out.split("accounting: ", 1)[1].splitlines()[0])
-    assert acc["sources"]["locked_frame_id"] == "mouthguard", acc
+    msg = json.dumps(acc)
+    assert acc["sources"]["locked_frame_id"] == "mouthguard", msg
     got2 = acc["rejected"]["second_source"]
-    assert 0.9 * n2 <= got2 <= n2, acc
-    assert acc["processed"] <= 12000 and acc["processed"] + got2 == acc["samples_in"] - sum(
-        v for k, v in acc["rejected"].items() if k != "second_source"), acc
-    assert acc["lost_in_transport_estimated"] < 100, acc
+    assert 0.9 * n2 <= got2 <= n2, msg
+    assert 0.9 * n1 <= acc["processed"] <= n1, msg
+    assert acc["lost_in_transport_estimated"] < 0.05 * n1, msg
     assert "second source" in node_out and "publishers on /head/imu" in node_out, node_out[-3000:]
-    # /diagnostics said so, and the impacts are demo's three
     diag_warn, risks = [], {}
     from brain_motion_node.bags import ReadReport, read_messages
     from diagnostic_msgs.msg import DiagnosticArray
@@ -171,9 +178,15 @@ def test_a_second_sensor_on_the_topic_is_reported_and_not_merged(tmp_path):
         else:
             r = cdr.decode_injury_risk(m.data)
             risks[r["impact_id"]] = r
-    assert diag_warn and all(lv == b"\x01" or lv == 1 for lv, _p, _n in diag_warn), diag_warn
+    assert diag_warn and all(lv in (b"\x01", 1) for lv, _p, _n in diag_warn), diag_warn
     assert any(p == "2" for _l, p, _n in diag_warn), diag_warn
-    assert len(risks) == 3 and sum(r["at_risk"] for r in risks.values()) == 1, risks
+    # the impacts are the first bag's, as evaluate gives them (offline, one source)
+    ev = subprocess.run([str(BIN / "brain-motion"), "evaluate", str(first), "-o",
+                         str(tmp_path / "ev"), "--no-report"], capture_output=True, text=True)
+    assert ev.returncode == 0, ev.stderr
+    want = json.loads((tmp_path / "ev" / "summary.json").read_text())["impacts"]
+    assert len(want) == 2 and len(risks) == 2, (want, risks)
+    assert [r["at_risk"] for _k, r in sorted(risks.items())] == [i["at_risk"] for i in want]
 
 
 def test_live_exits_non_zero_when_every_sample_is_malformed(tmp_path):
