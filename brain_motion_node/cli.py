@@ -350,7 +350,10 @@ def cmd_live(a) -> int:
 
 def _stop_children(node, rec) -> None:
     """The node first (it publishes the end of an open impact), then the recorder."""
-    signal.signal(signal.SIGINT, signal.SIG_IGN)  # a second Ctrl-C must not cut this short
+    # a second Ctrl-C or SIGTERM must not cut this short (SIGKILL still does; the children
+    # then get SIGTERM from the kernel, PR_SET_PDEATHSIG)
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    old_term = signal.signal(signal.SIGTERM, signal.SIG_IGN)
     try:
         if node is not None and node.poll() is None:
             _stop(node)
@@ -359,6 +362,7 @@ def _stop_children(node, rec) -> None:
             _stop(rec, sig=signal.SIGTERM)
     finally:
         signal.signal(signal.SIGINT, signal.default_int_handler)
+        signal.signal(signal.SIGTERM, old_term)
 
 
 def build_parser() -> argparse.ArgumentParser:

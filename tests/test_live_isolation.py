@@ -65,9 +65,15 @@ def test_two_live_runs_at_once_with_the_defaults_do_not_mix(tmp_path):
     samples, 3 impacts for a bag of 1). The user's own domain (ROS_DOMAIN_ID) is left alone."""
     env = dict(os.environ, ROS_DOMAIN_ID="0")
     env.pop("ROS_AUTOMATIC_DISCOVERY_RANGE", None)  # the defaults a new user has
-    a = _live(REPO / "bags" / "demo.mcap", tmp_path / "a", env=env)
+    # half speed and no load shedding: on a loaded test host a missing impact must not
+    # come from shedding (rejected.overload), only from mixing
+    params = tmp_path / "p.yaml"
+    params.write_text("brain_motion:\n  ros__parameters:\n    qos_depth: 20000\n"
+                      "    overload_max_lag_s: 30.0\n")
+    extra = ("--rate", "0.5", "--params", str(params))
+    a = _live(REPO / "bags" / "demo.mcap", tmp_path / "a", *extra, env=env)
     time.sleep(0.3)
-    b = _live(REPO / "bags" / "sim_sports_impact.mcap", tmp_path / "b", env=env)
+    b = _live(REPO / "bags" / "sim_sports_impact.mcap", tmp_path / "b", *extra, env=env)
     out_a, err_a = a.communicate(timeout=240)
     out_b, err_b = b.communicate(timeout=240)
     assert a.returncode == 0 and b.returncode == 0, err_a + err_b
