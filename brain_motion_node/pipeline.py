@@ -71,6 +71,9 @@ IMPLAUSIBLE_GYRO_RAD_S = plausibility.GYRO_RAD_S  # rad/s; docs in plausibility.
 IMPLAUSIBLE_ACCEL_M_S2 = plausibility.ACCEL_M_S2  # m/s^2
 #: rejected samples on one steady timeline of their own that make a second clock
 SECOND_CLOCK_CONFIRM = 8
+#: the second sample of a timeline is held for confirmation if it is further ahead than
+#: this (no interval known yet; 20 ms is a 50 Hz period, slower than any impact sensor)
+FIRST_STEP_HOLD_NS = 20_000_000
 
 
 def implausible_limits(estimator_config) -> tuple[float, float]:
@@ -319,9 +322,9 @@ class Pipeline:
         self._pending = None
         self._gap_ns = int(round(c.segmenter.gap_s * 1e9))
         self._clock_reset_ns = int(round(c.clock_reset_s * 1e9))
-        # 4 x the locked stream's last sample interval (0 before the first interval: the
-        # second sample of a timeline is held until the third confirms it)
-        self._hold_ns = 0
+        # 4 x the locked stream's last sample interval (before the first interval: 20 ms,
+        # a 50 Hz period; a second sample further ahead is held until the third confirms it)
+        self._hold_ns = FIRST_STEP_HOLD_NS
         self.impacts: list[ImpactSummary] = []
         self._impact: _Impact | None = None
         self._last_ns = None
@@ -392,18 +395,18 @@ class Pipeline:
         self.samples_in += 1
         gx, gy, gz = gyro
         fx, fy, fz = accel
-        isfinite = math.isfinite
-        # a finite sum means every value is finite; otherwise look at each (a sum can overflow)
-        if not isfinite(gx + gy + gz + fx + fy + fz) and not (
-                isfinite(gx) and isfinite(gy) and isfinite(gz) and isfinite(fx) and isfinite(fy)
-                and isfinite(fz)) or type(stamp_ns) is not int:
-            self.rejected["non_finite"] += 1
-            return (), ()
         lg = self._gyro_limit
         la = self._accel_limit
+        # one chained comparison per value: NaN and inf fail it as well as huge values
         if not (-lg <= gx <= lg and -lg <= gy <= lg and -lg <= gz <= lg and -la <= fx <= la
-                and -la <= fy <= la and -la <= fz <= la):
-            self.rejected["implausible"] += 1
+                and -la <= fy <= la and -la <= fz <= la) or type(stamp_ns) is not int:
+            isfinite = math.isfinite
+            if type(stamp_ns) is not int or not (
+                    isfinite(gx) and isfinite(gy) and isfinite(gz) and isfinite(fx)
+                    and isfinite(fy) and isfinite(fz)):
+                self.rejected["non_finite"] += 1
+            else:
+                self.rejected["implausible"] += 1
             return (), ()
         if self._frame:
             if frame_id != self._frame:
@@ -514,7 +517,7 @@ class Pipeline:
                 self.events["stamp_gap"] += 1
                 self._reset_dynamics()
         # the next forward step beyond 4 of this interval is held for confirmation
-        self._hold_ns = (stamp_ns - last) * 4 if last is not None else 0
+        self._hold_ns = (stamp_ns - last) * 4 if last is not None else FIRST_STEP_HOLD_NS
         self._last_ns = stamp_ns
         self.processed += 1
         t = stamp_ns * 1e-9

@@ -97,10 +97,11 @@ def test_killing_live_ends_its_children_and_finalises_the_recording(how, tmp_pat
     out = tmp_path / "o"
     live = _live(REPO / "bags" / "demo.mcap", out)
     try:
-        # playing: the player has published for a while
-        assert wait_until(lambda: len(_children(live.pid)) >= 3, 90), live.stderr
-        time.sleep(2.0)
+        # playing: the node has finished the demo's first impact (at 1.1 s of 6)
+        log = out / "demo_node.log"
+        assert wait_until(lambda: log.exists() and "impact 1 complete" in log.read_text(), 120)
         kids = _children(live.pid)
+        assert len(kids) == 3, kids  # node, recorder, player
         live.send_signal(getattr(signal, how))
         live.wait(30)
         _out, err = live.communicate(timeout=30)
@@ -212,8 +213,8 @@ def test_sigint_to_live_is_one_line_and_130(tmp_path):
     out = tmp_path / "o"
     live = _live(REPO / "bags" / "demo.mcap", out)
     try:
-        assert wait_until(lambda: len(_children(live.pid)) >= 3, 90)
-        time.sleep(1.0)
+        log = out / "demo_node.log"
+        assert wait_until(lambda: log.exists() and "impact 1 complete" in log.read_text(), 120)
         kids = _children(live.pid)
         live.send_signal(signal.SIGINT)
         _o, err = live.communicate(timeout=60)
