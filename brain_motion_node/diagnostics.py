@@ -45,19 +45,25 @@ class Status:
 
 def build_statuses(counters: dict, impacts, model_name: str, hardware_id: str,
                    rate_hz: float, has_data: bool, lost_in_transport: int,
-                   live_values=()) -> list[Status]:
+                   live_values=(), publishers: int = 0) -> list[Status]:
     """The node's two statuses.
 
     counters: ``Pipeline.counters()``. impacts: the pipeline's ImpactSummary list
     (``at_risk`` attribute). rate_hz: samples in per second since the previous status.
     has_data: a sample has arrived. live_values: (key, value) pairs of the live process,
-    inserted after ``lost_in_transport_estimated`` (the node's key order).
+    inserted after ``lost_in_transport_estimated`` (the node's key order). publishers:
+    publishers on the IMU topic seen in the ROS graph (live only; 0 offline).
     """
     c = counters
     rejected = sum(c["rejected"].values())
     est = c["estimator"]
+    second = c["rejected"].get("second_source", 0)
     if not has_data:
         level, message = WARN, "no data"
+    elif second or publishers > 1:
+        level = WARN
+        message = (f"second source: {publishers} publisher(s), " if publishers else "second source: ") + \
+            f"{second} sample(s) rejected as second_source"
     elif rejected or any(est.get(k, 0) for k in ("saturated_gyro", "saturated_accel",
                                                  "above_full_scale")):
         above = est.get("above_full_scale", 0)
@@ -69,6 +75,11 @@ def build_statuses(counters: dict, impacts, model_name: str, hardware_id: str,
           ("processed", c["processed"])]
     kv += [(f"rejected.{k}", v) for k, v in c["rejected"].items()]
     kv += [(f"events.{k}", v) for k, v in c["events"].items()]
+    src = c.get("sources")
+    if src is not None:
+        kv += [("locked_frame_id", src["locked_frame_id"] or "")]
+        kv += [(f"second_source.{o['kind']}.{o['frame_id']}", o["samples"])
+               for o in src["second_sources"]]
     kv += [("lost_in_transport_estimated", lost_in_transport)]
     kv += list(live_values)
     kv += [(f"estimator.{k}", v) for k, v in est.items()]

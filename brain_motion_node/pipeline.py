@@ -32,7 +32,19 @@ Rejection reasons (docs/reliability.md has the full rules):
   clock reset).
 - ``stamp_jump``: the stamp jumped forward by ``gap_s`` or more and the next sample went
   back before it (a glitch, not a new timeline).
+- ``implausible``: a finite value far beyond any sensor's range: ``|angular velocity|``
+  above :data:`IMPLAUSIBLE_GYRO_RAD_S` or ten times the configured gyro full scale
+  (whichever is larger), ``|specific force|`` above :data:`IMPLAUSIBLE_ACCEL_M_S2` or ten
+  times the accelerometer full scale. Such a value is a corrupted word, not a saturated
+  reading (saturation is at full scale, and is processed with the filter update skipped).
 - ``wrong_frame``: ``frame_id`` differs from the configured ``sensor_frame_id``.
+- ``second_source``: the sample comes from another sensor than the one this pipeline
+  locked onto: another ``frame_id`` than the first valid sample's (when no
+  ``sensor_frame_id`` is configured), or a second clock interleaved with the locked one
+  (rejected samples whose stamps form a steady timeline of their own,
+  :data:`SECOND_CLOCK_CONFIRM` in a row; the ones counted before the confirmation as
+  ``out_of_order`` / ``stamp_jump`` are moved to ``second_source``). Two sensors are
+  never merged into one brain: a second sensor belongs on its own topic.
 - ``malformed``: the message bytes could not be decoded (counted by the caller through
   :meth:`Pipeline.reject`).
 - ``overload``: the live node shed the sample because it was saturated and falling behind
@@ -52,6 +64,7 @@ from typing import NamedTuple
 
 import numpy as np
 
+from . import plausibility
 from .estimation import EstimatorConfig, SkullKinematicsEstimator
 from .impacts import ImpactEnded, ImpactSegmenter, ImpactStarted
 from .model import LinearBrainModel, load_params
@@ -59,8 +72,21 @@ from .model.planes import PlaneModels, plane_params, plane_weights
 from .uncertainty import PlanesThetaVariance
 from .risk import OnlineDamage, OnlineHic15, RiskFlag, THETA_THRESHOLD_RAD, bric, damage_risk, DAMAGE_BETA_1_M
 
-REJECT_REASONS = ("non_finite", "duplicate_stamp", "out_of_order", "stamp_jump", "wrong_frame",
-                  "malformed", "overload")
+REJECT_REASONS = ("non_finite", "implausible", "duplicate_stamp", "out_of_order", "stamp_jump",
+                  "wrong_frame", "second_source", "malformed", "overload")
+IMPLAUSIBLE_GYRO_RAD_S = plausibility.GYRO_RAD_S  # rad/s; docs in plausibility.py
+IMPLAUSIBLE_ACCEL_M_S2 = plausibility.ACCEL_M_S2  # m/s^2
+#: rejected samples on one steady timeline of their own that make a second clock
+SECOND_CLOCK_CONFIRM = 8
+#: the second sample of a timeline is held for confirmation if it is further ahead than
+#: this (no interval known yet; 20 ms is a 50 Hz period, slower than any impact sensor)
+FIRST_STEP_HOLD_NS = 20_000_000
+
+
+def implausible_limits(estimator_config) -> tuple[float, float]:
+    """(gyro rad/s, accel m/s^2) magnitudes per axis beyond which a value is implausible."""
+    return plausibility.limits(estimator_config.gyro_full_scale_rad_s,
+                               estimator_config.accel_full_scale_m_s2)
 G0 = 9.80665
 
 
@@ -325,6 +351,18 @@ class Pipeline:
                              plane_weights=self.plane_weights)
         self._risk_period_ns = int(c.risk_period_s * 1e9)
         self._frame = c.sensor_frame_id
+        self._gyro_limit, self._accel_limit = implausible_limits(c.estimator)
+        # second sources: the frame_id locked onto (first valid sample), frames seen besides
+        self._locked_frame = None
+        self.other_frames: dict[str, int] = {}
+        # a candidate second clock: the last rejected stamp of a steady chain, its members
+        # (reason each was counted as), and whether it is confirmed
+        self._alien_last = None
+        self._alien_members: list[str] = []
+        self._alien_at = 0
+        self.second_clock_samples = 0
+        #: samples rejected for their stamp, frame or source (off the locked timeline)
+        self.timeline_rejects = 0
         self.samples_in = 0
         self.processed = 0
         self.rejected = {r: 0 for r in REJECT_REASONS}
@@ -333,6 +371,9 @@ class Pipeline:
         self._pending = None
         self._gap_ns = int(round(c.segmenter.gap_s * 1e9))
         self._clock_reset_ns = int(round(c.clock_reset_s * 1e9))
+        # 4 x the locked stream's last sample interval (before the first interval: 20 ms,
+        # a 50 Hz period; a second sample further ahead is held until the third confirms it)
+        self._hold_ns = FIRST_STEP_HOLD_NS
         self.impacts: list[ImpactSummary] = []
         self._impact: _Impact | None = None
         # (t, omega head x, y, z, linear acceleration x, y, z) of the open impact and the
@@ -364,7 +405,29 @@ class Pipeline:
                "rejected": dict(self.rejected), "pending": 0 if self._pending is None else 1,
                "events": dict(self.events)}
         out["estimator"] = dict(self.estimator.counters)
+        out["sources"] = self.sources()
         return out
+
+    def sources(self) -> dict:
+        """The source this pipeline locked onto and the second sources it rejected."""
+        others = [{"kind": "frame_id", "frame_id": f, "samples": n}
+                  for f, n in self.other_frames.items()]
+        if self.second_clock_samples:
+            others.append({"kind": "clock", "frame_id": self._locked_frame,
+                           "samples": self.second_clock_samples})
+        return {"locked_frame_id": self._locked_frame, "second_sources": others}
+
+    def second_source_note(self) -> str:
+        """One line about second sources ('' if none)."""
+        s = self.sources()
+        if not s["second_sources"]:
+            return ""
+        parts = [f"{o['samples']} sample(s) of frame_id {o['frame_id']!r}" if o["kind"] == "frame_id"
+                 else f"{o['samples']} sample(s) on a second clock interleaved with it"
+                 for o in s["second_sources"]]
+        return (f"second source on the IMU topic: locked onto frame_id {s['locked_frame_id']!r}; "
+                f"rejected as second_source: {', '.join(parts)} (never merged into one brain; "
+                "give each sensor its own topic)")
 
     def reject(self, reason: str) -> None:
         """Count a sample the caller could not even decode (e.g. ``malformed``)."""
@@ -392,18 +455,45 @@ class Pipeline:
         self.samples_in += 1
         gx, gy, gz = gyro
         fx, fy, fz = accel
-        isfinite = math.isfinite
-        # a finite sum means every value is finite; otherwise look at each (a sum can overflow)
-        if not isfinite(gx + gy + gz + fx + fy + fz) and not (
-                isfinite(gx) and isfinite(gy) and isfinite(gz) and isfinite(fx) and isfinite(fy)
-                and isfinite(fz)) or type(stamp_ns) is not int:
-            self.rejected["non_finite"] += 1
+        lg = self._gyro_limit
+        la = self._accel_limit
+        # one chained comparison per value: NaN and inf fail it as well as huge values
+        if not (-lg <= gx <= lg and -lg <= gy <= lg and -lg <= gz <= lg and -la <= fx <= la
+                and -la <= fy <= la and -la <= fz <= la) or type(stamp_ns) is not int:
+            isfinite = math.isfinite
+            if type(stamp_ns) is not int or not (
+                    isfinite(gx) and isfinite(gy) and isfinite(gz) and isfinite(fx)
+                    and isfinite(fy) and isfinite(fz)):
+                self.rejected["non_finite"] += 1
+            else:
+                self.rejected["implausible"] += 1
             return (), ()
-        if self._frame and frame_id != self._frame:
-            self.rejected["wrong_frame"] += 1
-            return (), ()
+        if self._frame:
+            if frame_id != self._frame:
+                self.rejected["wrong_frame"] += 1
+                self.timeline_rejects += 1
+                return (), ()
+        elif frame_id != self._locked_frame:
+            if self._locked_frame is None:
+                self._locked_frame = frame_id
+            else:
+                self.rejected["second_source"] += 1
+                self.timeline_rejects += 1
+                self.other_frames[frame_id] = self.other_frames.get(frame_id, 0) + 1
+                return (), ()
         last = self._last_ns
         pend = self._pending
+        a = self._alien_last
+        if a is not None and last is not None and 0 < stamp_ns - a < self._gap_ns:
+            # closer to the candidate second clock than to this timeline (or behind it):
+            # a second source's sample neither joins this timeline nor confirms a held one
+            ref = pend[0] if pend is not None and pend[0] > last else last
+            if (stamp_ns <= ref or stamp_ns - a < stamp_ns - ref) and (
+                    len(self._alien_members) >= SECOND_CLOCK_CONFIRM
+                    or self.processed - self._alien_at <= 16):
+                self._off_timeline(stamp_ns, "duplicate_stamp" if stamp_ns == last else
+                                   "out_of_order" if stamp_ns < last else "stamp_jump")
+                return (), ()
         if pend is not None:
             self._pending = None
             p_stamp = pend[0]
@@ -420,21 +510,61 @@ class Pipeline:
                 s1, r1 = self._process_valid(*pend)
                 s2, r2 = self._process_valid(stamp_ns, gyro, accel, gyro_cov, accel_cov)
                 return (s1, s2), r0 + r1 + r2
-            self.rejected["stamp_jump" if p_stamp > last else "out_of_order"] += 1
+            self._off_timeline(p_stamp, "stamp_jump" if p_stamp > last else "out_of_order")
         if last is not None:
             if stamp_ns <= last:
                 if stamp_ns == last:
                     self.rejected["duplicate_stamp"] += 1
+                    self.timeline_rejects += 1
                 elif last - stamp_ns >= self._clock_reset_ns:
                     self._pending = (stamp_ns, gyro, accel, gyro_cov, accel_cov)
                 else:
-                    self.rejected["out_of_order"] += 1
+                    self._off_timeline(stamp_ns, "out_of_order")
                 return (), ()
-            if stamp_ns - last >= self._gap_ns:
+            d = stamp_ns - last
+            if d >= self._gap_ns or d > self._hold_ns:
+                # a jump forward (by gap_s, or by more than 4 of the last intervals: a second
+                # clock ahead of this one would take the stream over) waits for the next
+                # sample to confirm it
                 self._pending = (stamp_ns, gyro, accel, gyro_cov, accel_cov)
                 return (), ()
         s, r = self._process_valid(stamp_ns, gyro, accel, gyro_cov, accel_cov)
         return (s,), r
+
+    def _continues_alien(self, stamp_ns) -> bool:
+        """``stamp_ns`` goes on the candidate second clock: after its last stamp by less than
+        gap_s and, until confirmed, with few (<= 16) accepted samples since its last member
+        (a second sensor interleaves steadily; a stray late sample comes alone)."""
+        a = self._alien_last
+        if a is None or not 0 < stamp_ns - a < self._gap_ns:
+            return False
+        return len(self._alien_members) >= SECOND_CLOCK_CONFIRM or \
+            self.processed - self._alien_at <= 16
+
+    def _off_timeline(self, stamp_ns, reason) -> None:
+        """Count a sample off the locked timeline (not processed); a steady chain of them,
+        each following the last by less than gap_s, is a second clock: a second sensor."""
+        self.timeline_rejects += 1
+        if self._continues_alien(stamp_ns):
+            self._alien_last = stamp_ns
+            self._alien_at = self.processed
+            if len(self._alien_members) >= SECOND_CLOCK_CONFIRM:  # confirmed: a second source
+                self.rejected["second_source"] += 1
+                self.second_clock_samples += 1
+                return
+            self._alien_members.append(reason)
+            if len(self._alien_members) >= SECOND_CLOCK_CONFIRM:
+                # they were a second sensor all along: move them to second_source
+                for r in self._alien_members[:-1]:
+                    self.rejected[r] -= 1
+                self.rejected["second_source"] += len(self._alien_members)
+                self.second_clock_samples += len(self._alien_members)
+                return
+        elif len(self._alien_members) < SECOND_CLOCK_CONFIRM:
+            self._alien_members = [reason]  # a new candidate chain starts here
+            self._alien_last = stamp_ns
+            self._alien_at = self.processed
+        self.rejected[reason] += 1
 
     def _process_valid(self, stamp_ns, gyro, accel, gyro_cov, accel_cov):
         """One accepted sample (stamp after the last processed one): the actual pipeline."""
@@ -446,6 +576,8 @@ class Pipeline:
                 # the segmenter ends the impact (reason "gap"); the filters restart
                 self.events["stamp_gap"] += 1
                 self._reset_dynamics()
+        # the next forward step beyond 4 of this interval is held for confirmation
+        self._hold_ns = (stamp_ns - last) * 4 if last is not None else FIRST_STEP_HOLD_NS
         self._last_ns = stamp_ns
         self.processed += 1
         t = stamp_ns * 1e-9
