@@ -75,6 +75,8 @@ def build_statuses(counters: dict, impacts, model_name: str, hardware_id: str,
           ("processed", c["processed"])]
     kv += [(f"rejected.{k}", v) for k, v in c["rejected"].items()]
     kv += [(f"events.{k}", v) for k, v in c["events"].items()]
+    if publishers:
+        kv += [("publishers", publishers)]  # live only: the ROS graph
     src = c.get("sources")
     if src is not None:
         kv += [("locked_frame_id", src["locked_frame_id"] or "")]

@@ -51,6 +51,8 @@ from .node import BrainMotionShell, _use_fastdds_profile
 class BrainMotionLifecycleNode(BrainMotionShell, LifecycleNode):
     """The managed node; only the transitions differ from ``node.BrainMotionNode``."""
 
+    DEFER_PARAM_ERRORS = True
+
     def __init__(self, **kwargs):
         super().__init__("brain_motion", **kwargs)
         self._declare_parameters()

@@ -70,11 +70,22 @@ class BrainMotionShell:
     """The node's building blocks over any rclpy node class (``Node`` or ``LifecycleNode``):
     parameters, the pipeline and its outputs, the input subscription, diagnostics."""
 
+    #: a bad parameter: refused at construction (plain node), or at configure (managed node)
+    DEFER_PARAM_ERRORS = False
+
     def _declare_parameters(self) -> None:
         # one reader and validator for the node and evaluate (param_check): the values rcl
         # read from --params-file / -p are checked there (types from the defaults, ranges,
         # unknown names refused) and declared as checked, read-only
-        pipe, nodep = param_check.validate(parameter_overrides(self))
+        try:
+            pipe, nodep = param_check.validate(parameter_overrides(self))
+            self._param_error = None
+        except param_check.ParamError as exc:
+            if not self.DEFER_PARAM_ERRORS:
+                raise
+            # a managed node reports a bad parameter as a failed configure and stays up
+            self._param_error = exc
+            pipe, nodep = param_check.defaults()
         for name, (_value, desc) in NODE_PARAMS.items():
             self.declare_parameter(name, _ros_value(nodep[name]), _descriptor(desc),
                                    ignore_override=True)
@@ -90,6 +101,8 @@ class BrainMotionShell:
 
     def _configure(self) -> None:
         """Pipeline, counters, outputs and the restart state (no input yet)."""
+        if self._param_error is not None:
+            raise self._param_error
         defaults = PipelineConfig().flat()
         p = {n: self.get_parameter(n).value for n in defaults}
         self.config = PipelineConfig.from_flat(p)

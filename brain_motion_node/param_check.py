@@ -140,7 +140,8 @@ RANGES = {
     "risk_period_s": _gt0, "theta_threshold_rad": _gt0, "clock_reset_s": _gt0,
     "estimator.gyro_noise_rad_s": _gt0, "estimator.jerk_psd_rad2_s5": _gt0,
     "estimator.smoother_jerk_psd_rad2_s5": _gt0, "estimator.initial_alpha_std_rad_s2": _gt0,
-    "estimator.gyro_full_scale_rad_s": _gt0, "estimator.accel_full_scale_m_s2": _gt0,
+    "estimator.gyro_full_scale_rad_s": _ge0,  # 0: not declared (docs/estimation.md)
+     "estimator.accel_full_scale_m_s2": _gt0,
     "estimator.saturation_fraction": _fraction,
     "estimator.sensor_to_head_rotation": _finite_list, "estimator.lever_arm_m": _finite_list,
     "estimator.baseline_duration_s": _gt0, "estimator.baseline_quiet_gyro_rad_s": _gt0,

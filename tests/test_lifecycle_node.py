@@ -228,7 +228,7 @@ def test_bad_parameter_fails_configure_and_node_keeps_running(tmp_path):
             node.kill()
     out = node.communicate()[0]
     assert node.returncode == 0, out
-    assert "state_decimation must be >= 1" in out and "Traceback" not in out
+    assert "parameter state_decimation: must be >= 1" in out and "Traceback" not in out
 
 
 def test_launch_file_switch_names_installed_executables():

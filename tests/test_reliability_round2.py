@@ -91,7 +91,8 @@ def test_one_implausible_sample_in_a_quiet_stretch_is_rejected_and_changes_nothi
 
 def test_values_at_full_scale_are_saturation_not_implausible():
     """Saturated readings (at full scale, and up to 10x it) are still processed."""
-    cfg = PipelineConfig()
+    # a declared 2000 deg/s gyro (the default declares none: docs/estimation.md)
+    cfg = PipelineConfig.from_flat({"estimator.gyro_full_scale_rad_s": 34.9})
     fs_g = cfg.estimator.gyro_full_scale_rad_s
     fs_a = cfg.estimator.accel_full_scale_m_s2
     s = [(t, "imu", g, a) for t, g, a in _stream(impact=False)]
@@ -100,12 +101,15 @@ def test_values_at_full_scale_are_saturation_not_implausible():
     _states, p = _run(s, cfg)
     c = p.counters()
     assert c["rejected"]["implausible"] == 0 and c["processed"] == len(s)
-    assert c["estimator"]["saturated_gyro"] >= 2
+    # at full scale: saturated; beyond it (9x): a value no sensor of that range reads,
+    # used as data and counted (issue 13)
+    assert c["estimator"]["saturated_gyro"] >= 1 and c["estimator"]["above_full_scale"] >= 1
     # a configured wider range moves the limit with it (10x full scale)
     wide = PipelineConfig.from_flat({"estimator.gyro_full_scale_rad_s": 1000.0})
     s[700] = (s[700][0], "imu", (9000.0, 0.0, 0.0), s[700][3])
     _states, p = _run(s, wide)
     assert p.counters()["rejected"]["implausible"] == 0
+    s[700] = (s[700][0], "imu", (6000.0, 0.0, 0.0), s[700][3])
     _states, p = _run(s, cfg)
     assert p.counters()["rejected"]["implausible"] == 1
 
