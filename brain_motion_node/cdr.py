@@ -192,6 +192,24 @@ def decode_vector3_stamped(data: bytes | memoryview) -> tuple[int, str, tuple]:
 _BRAIN_STATE_BODY = struct.Struct("<7dI")
 
 
+def _put_brain_state(buf: bytearray, stamp_ns: int, frame_id: bytes, values, model: bytes) -> None:
+    """Append one BrainState at the end of ``buf`` (alignment relative to the CDR origin,
+    so it serves a single message and an element of ``BrainState[]`` alike).
+
+    ``frame_id`` and ``model``: UTF-8 bytes with the terminating NUL; ``values``: the
+    fields after the header in the order of BrainState.msg, up to ``model``.
+    """
+    _pad_to(buf, 4)
+    buf += _STAMP.pack(*divmod(int(stamp_ns), 1_000_000_000))
+    buf += _U32.pack(len(frame_id))
+    buf += frame_id
+    _pad_to(buf, 8)
+    buf += _BRAIN_STATE_BODY.pack(*values)
+    _pad_to(buf, 4)
+    buf += _U32.pack(len(model))
+    buf += model
+
+
 def encode_brain_state(
     stamp_ns: int,
     frame_id: str,
@@ -206,15 +224,51 @@ def encode_brain_state(
     model: str,
 ) -> bytes:
     """Encode a ``brain_motion_msgs/msg/BrainState`` (field order of BrainState.msg)."""
-    buf = _header(stamp_ns, frame_id)
-    _pad_to(buf, 8)
-    buf += _BRAIN_STATE_BODY.pack(
+    buf = bytearray(CDR_LE_HEADER)
+    _put_brain_state(buf, stamp_ns, frame_id.encode("utf-8") + b"\x00", (
         theta, theta_rate, theta_variance, skull_angular_velocity,
         skull_angular_acceleration, skull_specific_force_x, skull_specific_force_z,
-        impact_id,
-    )
-    _string(buf, model)
+        impact_id), model.encode("utf-8") + b"\x00")
     return bytes(buf)
+
+
+def encode_brain_state_batch(stamp_ns: int, frame_id: str, states, model: str) -> bytes:
+    """Encode a ``brain_motion_msgs/msg/BrainStateBatch``: header (``stamp_ns``,
+    ``frame_id``) and one BrainState per element of ``states``, each a
+    ``pipeline.StateRecord``-like tuple ``(stamp_ns, *fields up to impact_id)``; every
+    element has ``frame_id`` and ``model``, as the per-sample message would."""
+    fid = frame_id.encode("utf-8") + b"\x00"
+    mod = model.encode("utf-8") + b"\x00"
+    buf = _header(stamp_ns, frame_id)
+    _pad_to(buf, 4)
+    buf += _U32.pack(len(states))
+    put = _put_brain_state
+    for st in states:
+        put(buf, st[0], fid, st[1:], mod)
+    return bytes(buf)
+
+
+def _get_brain_state(data, off: int) -> tuple[dict, int]:
+    """Decode one BrainState starting at ``off`` (aligned as :func:`_put_brain_state`
+    writes it); returns its fields and the offset after it."""
+    off = 4 + _align(off - 4, 4)
+    sec, nsec = _STAMP.unpack_from(data, off)
+    (n,) = _U32.unpack_from(data, off + 8)
+    if n < 1 or off + 12 + n > len(data):
+        raise CdrError("bad frame_id length %d" % n)
+    frame_id = bytes(data[off + 12 : off + 12 + n - 1]).decode("utf-8", "replace")
+    off = 4 + _align(off + 12 + n - 4, 8)
+    vals = _BRAIN_STATE_BODY.unpack_from(data, off)
+    off = 4 + _align(off + _BRAIN_STATE_BODY.size - 4, 4)
+    (m,) = _U32.unpack_from(data, off)
+    if m < 1 or off + 4 + m > len(data):
+        raise CdrError("bad model length %d" % m)
+    model = bytes(data[off + 4 : off + 4 + m - 1]).decode("utf-8", "replace")
+    out = dict(zip(BRAIN_STATE_FIELDS, vals))
+    out["stamp_ns"] = sec * 1_000_000_000 + nsec
+    out["frame_id"] = frame_id
+    out["model"] = model
+    return out, off + 4 + m
 
 
 def encode_brain_states(stamp_ns, values, impact_id, frame_id: str, model: str):
@@ -263,21 +317,32 @@ BRAIN_STATE_FIELDS = (
 def decode_brain_state(data: bytes | memoryview) -> dict:
     """Decode a ``brain_motion_msgs/msg/BrainState`` into a dict of its fields."""
     try:
-        sec, nsec = _STAMP.unpack_from(data, 4)
-        (n,) = _U32.unpack_from(data, 12)
-        off = 4 + _align(12 + n, 8)
-        vals = _BRAIN_STATE_BODY.unpack_from(data, off)
-        off += _BRAIN_STATE_BODY.size
-        off = 4 + _align(off - 4, 4)
-        (m,) = _U32.unpack_from(data, off)
-        model = bytes(data[off + 4 : off + 4 + m - 1]).decode("utf-8", "replace")
+        return _get_brain_state(data, 4)[0]
     except struct.error as exc:
         raise CdrError("truncated BrainState message (%s)" % exc) from None
-    out = dict(zip(BRAIN_STATE_FIELDS, vals))
-    out["stamp_ns"] = sec * 1_000_000_000 + nsec
-    out["frame_id"] = bytes(data[16 : 16 + n - 1]).decode("utf-8", "replace")
-    out["model"] = model
-    return out
+
+
+def decode_brain_state_batch(data: bytes | memoryview) -> tuple[int, str, list[dict]]:
+    """Decode a ``brain_motion_msgs/msg/BrainStateBatch`` -> (stamp_ns, frame_id, states),
+    each state a dict as :func:`decode_brain_state` gives."""
+    try:
+        sec, nsec = _STAMP.unpack_from(data, 4)
+        (n,) = _U32.unpack_from(data, 12)
+        if n < 1 or 16 + n > len(data):
+            raise CdrError("bad frame_id length %d" % n)
+        frame_id = bytes(data[16 : 16 + n - 1]).decode("utf-8", "replace")
+        off = 4 + _align(12 + n, 4)
+        (k,) = _U32.unpack_from(data, off)
+        off += 4
+        if k > len(data):  # each element takes far more than a byte
+            raise CdrError("bad sequence length %d" % k)
+        states = []
+        for _ in range(k):
+            st, off = _get_brain_state(data, off)
+            states.append(st)
+    except struct.error as exc:
+        raise CdrError("truncated BrainStateBatch message (%s)" % exc) from None
+    return sec * 1_000_000_000 + nsec, frame_id, states
 
 
 _RISK_DOUBLES = struct.Struct("<8d")

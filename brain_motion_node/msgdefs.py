@@ -33,4 +33,7 @@ def schema_text(type_name: str) -> str:
     pkg, _, name = type_name.split("/")
     if pkg != "brain_motion_msgs":
         raise KeyError(type_name)
+    if name == "BrainStateBatch":  # BrainState[] inside: its definition follows
+        return (_project(name) + _HEADER_DEPS + SEPARATOR + "MSG: brain_motion_msgs/BrainState\n"
+                + _project("BrainState"))
     return _project(name) + _HEADER_DEPS

@@ -1,10 +1,12 @@
 """``brain_motion_node``: the live ROS 2 node (thin shell around ``pipeline.Pipeline``).
 
-Subscribes ``/head/imu`` (sensor_msgs/Imu, best effort, deep queue), publishes
-``/brain/state`` (brain_motion_msgs/BrainState, one per processed sample),
-``/brain/injury_risk`` (brain_motion_msgs/InjuryRisk, during and at the end of each
-impact) and ``/diagnostics`` (diagnostic_msgs/DiagnosticArray, every
-``diagnostics_period_s``).
+Subscribes every topic of ``imu_topics`` (sensor_msgs/Imu, best effort, deep queue; default
+``/head/imu``) and, per sensor ``/<ns>/head/imu`` (``brain_motion_node.sensors``),
+publishes ``/<ns>/brain/state`` (brain_motion_msgs/BrainState, one per processed sample),
+``/<ns>/brain/state_batch`` (BrainStateBatch, the states of one burst; with
+``state_batch``), ``/<ns>/brain/injury_risk`` (brain_motion_msgs/InjuryRisk, during and at
+the end of each impact); and ``/diagnostics`` (diagnostic_msgs/DiagnosticArray, two
+statuses per sensor, every ``diagnostics_period_s``).
 
 Messages are taken and given as serialized CDR (``raw=True`` subscription, publishing
 bytes) and converted with ``brain_motion_node.cdr``: the same decoder the offline
@@ -37,21 +39,300 @@ from rclpy.node import Node
 from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
-from brain_motion_msgs.msg import BrainState, InjuryRisk
+from brain_motion_msgs.msg import BrainState, BrainStateBatch, InjuryRisk
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from sensor_msgs.msg import Imu
 
 from . import cdr, kernels
-from .bags import DIAGNOSTICS_TOPIC, RISK_TOPIC, STATE_TOPIC
+from .bags import DIAGNOSTICS_TOPIC
 from .node_params import NODE_PARAMS
 from .pipeline import Pipeline, PipelineConfig
+from .sensors import SequenceLossCounter, StampGapEstimator, plan_sensors, state_file_suffix
 
 def _descriptor(desc: str) -> ParameterDescriptor:
     return ParameterDescriptor(description=desc, read_only=True)
 
 
+class SensorChannel:
+    """One sensor's live processing: its input subscription, pipeline, impact numbering,
+    state file, load guard, loss counting and output publishers. The node (or a lifecycle
+    variant of it) owns one per entry of ``imu_topics``; every per-sample decision is the
+    pipeline's.
+
+    Each callback takes the rest of the burst that is already queued (``take_message``,
+    at most ``MAX_DRAIN`` samples): a sensor FIFO read out at once is processed in one go,
+    its states published together on ``state_batch`` (one BrainStateBatch), and the
+    samples taken that way carry their DDS publication sequence numbers, from which losses
+    before the node are counted exactly (``lost_in_transport``).
+    """
+
+    MAX_DRAIN = 256  # samples per callback at most: the timers and other sensors get a turn
+
+    def __init__(self, node: Node, topics, config: PipelineConfig, *, depth: int, out_qos,
+                 publish_state: bool, state_every: int, state_batch: bool, max_lag_s: float,
+                 state_path: Path):
+        self.node = node
+        self.log = node.get_logger()
+        self.topics = topics
+        self.config = config
+        self.pipeline = Pipeline(config)
+        self.model_name = self.pipeline.model_name
+        self.out_frame = config.output_frame_id
+        self._fid = self.out_frame.encode("utf-8") + b"\x00"
+        self._model = self.model_name.encode("utf-8") + b"\x00"
+        self.publish_state = publish_state
+        self._state_every = state_every
+        self._state_count = state_every - 1  # the first state is published
+        self.pub_state = node.create_publisher(BrainState, topics.state, out_qos) \
+            if publish_state else None
+        self.pub_batch = node.create_publisher(BrainStateBatch, topics.state_batch, out_qos) \
+            if state_batch else None
+        self.pub_risk = node.create_publisher(InjuryRisk, topics.risk, out_qos)
+        in_qos = QoSProfile(reliability=ReliabilityPolicy.BEST_EFFORT,
+                            history=HistoryPolicy.KEEP_LAST, depth=depth,
+                            durability=DurabilityPolicy.VOLATILE)
+        self.sub = node.create_subscription(Imu, topics.imu, self._on_imu, in_qos, raw=True)
+        self._take = self.sub.handle.take_message
+        self._pending_resume = ()
+        self._state_warned = False
+        self._max_lag = max_lag_s
+        self._lag0 = 1 << 62
+        self._busy = 0.0
+        self._cb_start = 0.0
+        self._shedding = False
+        self._depth = depth
+        self.gaps = StampGapEstimator(int(config.segmenter.gap_s * 1e9))
+        self.seq = SequenceLossCounter()
+        self.bursts = 0
+        self.last_rx = None
+        self._diag_prev = (time.monotonic(), 0)
+        self.state_path = state_path
+        self._resume()
+
+    @property
+    def lost_in_transport(self) -> int:
+        return self.seq.lost
+
+    # -- restart state ------------------------------------------------------------
+    def _resume(self) -> None:
+        try:
+            snap = json.loads(self.state_path.read_text())
+        except FileNotFoundError:
+            return
+        except (OSError, ValueError) as exc:
+            self.log.warn(f"ignoring unreadable state file {self.state_path}: {exc}")
+            return
+        if not isinstance(snap, dict):
+            self.log.warn(f"ignoring state file {self.state_path}: not a JSON object")
+            return
+        try:
+            risks = self.pipeline.resume(snap)
+        except (TypeError, ValueError) as exc:
+            self.log.warn(f"ignoring state file {self.state_path}: {exc}")
+            return
+        self._pending_resume = risks
+        for r in risks:
+            self.log.warn(f"{self.topics.imu}: impact {r.impact_id} was open when the previous "
+                          "run stopped: closed as incomplete")
+
+    def save_state(self) -> None:
+        try:
+            self.state_path.parent.mkdir(parents=True, exist_ok=True)
+            tmp = self.state_path.with_name(self.state_path.name + ".partial")
+            tmp.write_text(json.dumps(self.pipeline.snapshot(), default=float))
+            os.replace(tmp, self.state_path)
+        except OSError as exc:
+            if not self._state_warned:
+                self._state_warned = True
+                self.log.warn(f"cannot write state file {self.state_path}: {exc}")
+
+    # -- per burst / per sample -----------------------------------------------------
+    def _on_imu(self, data: bytes) -> None:
+        now = time.monotonic()
+        self.last_rx = now
+        self.bursts += 1
+        states = []
+        risks = []
+        self._sample(data, None, states, risks)
+        take = self._take
+        for _ in range(self.MAX_DRAIN - 1):
+            got = take(Imu, True)  # the rest of the burst, if it is already queued
+            if got is None:
+                break
+            self._sample(got[0], got[1].get("publication_sequence_number"), states, risks)
+        self._publish(states, risks)
+        self._load(now)
+
+    def _sample(self, data, seq, states: list, risks: list) -> None:
+        self.seq.seen(seq)
+        try:
+            s = cdr.decode_imu(data)
+        except cdr.CdrError:
+            self.pipeline.reject("malformed")
+            return
+        self.gaps.seen(s.stamp_ns)
+        if self._overloaded(s.stamp_ns):
+            self.pipeline.reject("overload")
+            return
+        st, rk = self.pipeline.process(
+            s.stamp_ns, s.frame_id, s.angular_velocity, s.linear_acceleration,
+            s.angular_velocity_covariance, s.linear_acceleration_covariance)
+        if st:
+            states += st
+        if rk:
+            # a risk record goes out after the states up to its sample (the offline order)
+            risks.append((len(states), rk))
+
+    def _load(self, start: float) -> None:
+        """Utilization: the share of wall time spent in this callback (EWMA). Back-to-back
+        callbacks (a queue behind us) drive it up; a slow replay leaves it low."""
+        end = time.monotonic()
+        interval = start - self._cb_start if self._cb_start else 1.0
+        self._cb_start = start
+        if interval > 0.0:
+            u = (end - start) / interval
+            self._busy += 0.02 * ((u if u < 1.0 else 1.0) - self._busy)
+
+    def _overloaded(self, stamp_ns: int) -> bool:
+        """Load shedding: lag = wall clock - stamp, relative to the smallest lag seen (the
+        clock offset and transport delay); shed while saturated and behind (hysteresis).
+        The threshold is capped at half of what the input queue holds at the stream's rate:
+        beyond that the queue itself would drop, silently."""
+        lag = time.time_ns() - stamp_ns
+        if lag < self._lag0 or abs(lag - self._lag0) > 3_600_000_000_000:
+            self._lag0 = lag  # first sample, faster clock, or a new timeline
+        behind = (lag - self._lag0) * 1e-9
+        limit = self._max_lag
+        p = self.gaps.period_ns
+        if p is not None:
+            limit = min(limit, 0.5 * self._depth * p * 1e-9)
+        if self._shedding:
+            if behind < 0.5 * limit:
+                self._shedding = False
+                self.log.warn(f"{self.topics.imu}: overload over: "
+                              f"{self.pipeline.rejected['overload']} sample(s) dropped so far")
+        elif behind > limit and self._busy > 0.25:
+            self._shedding = True
+            self.log.warn(
+                f"{self.topics.imu}: overload: {behind * 1e3:.0f} ms behind the sensor and "
+                "saturated; dropping samples until caught up (counted as rejected.overload)")
+        return self._shedding
+
+    def _publish(self, states, risks) -> None:
+        """``states``: StateRecords in order; ``risks``: (number of states before it,
+        RiskRecords) in order."""
+        if self._pending_resume:
+            # published once the outputs exist and a first sample proves someone listens
+            pend, self._pending_resume = self._pending_resume, ()
+            for r in pend:
+                self._publish_risk(r)
+        if not risks:
+            self._publish_states(states)
+            return
+        done = 0
+        for upto, rk in risks:  # the offline order: a sample's states, then its risks
+            if upto > done:
+                self._publish_states(states[done:upto])
+                done = upto
+            for r in rk:
+                self._publish_risk(r)
+        if done < len(states):
+            self._publish_states(states[done:])
+        self.save_state()
+
+    def _publish_states(self, states) -> None:
+        if not states:
+            return
+        if self.pub_batch is not None:
+            self.pub_batch.publish(cdr.encode_brain_state_batch(
+                states[-1][0], self.out_frame, states, self.model_name))
+        pub = self.pub_state
+        if pub is None:
+            return
+        every = self._state_every
+        fid, model, put = self._fid, self._model, cdr._put_brain_state
+        for st in states:
+            self._state_count += 1
+            # every Nth state (the model still runs on every sample; risk is unaffected)
+            if self._state_count >= every:
+                self._state_count = 0
+                buf = bytearray(cdr.CDR_LE_HEADER)
+                put(buf, st[0], fid, st[1:], model)
+                pub.publish(bytes(buf))
+
+    def _publish_risk(self, r) -> None:
+        self.pub_risk.publish(cdr.encode_injury_risk(r.stamp_ns, self.out_frame, *r[1:]))
+        if r.impact_complete:
+            s = self.pipeline.impacts[-1] if self.pipeline.impacts else None
+            how = "incomplete" if r.impact_incomplete else "complete"
+            who = f"{self.topics.imu}: " if self.topics.ns else ""
+            self.log.info(
+                f"{who}impact {r.impact_id} {how}: peak theta {r.peak_theta:.4f} rad, "
+                f"at_risk={r.at_risk}, risk {r.risk:.2f}, BrIC {r.bric:.3f}, "
+                f"DAMAGE {r.damage:.3f}, HIC15 {r.hic15:.1f}"
+                + (f" ({s.end_reason})" if s is not None else ""))
+
+    # -- diagnostics -------------------------------------------------------------
+    def accounting(self) -> dict:
+        c = self.pipeline.counters()
+        c["lost_in_transport"] = self.seq.lost
+        c["lost_in_transport_estimated"] = self.gaps.lost
+        c["sequence_numbers_known"] = self.seq.known
+        c["bursts"] = self.bursts
+        return c
+
+    def statuses(self, now: float, extra: list) -> list:
+        """This sensor's two DiagnosticStatus: input accounting and impacts."""
+        c = self.pipeline.counters()
+        t0, n0 = self._diag_prev
+        rate = (c["samples_in"] - n0) / max(now - t0, 1e-9)
+        self._diag_prev = (now, c["samples_in"])
+        rejected = sum(c["rejected"].values())
+        ns = self.topics.ns
+        st = DiagnosticStatus()
+        st.name = f"brain_motion{' ' + ns if ns else ''}: input"
+        st.hardware_id = self.config.sensor_frame_id or (ns.strip("/") if ns else "imu")
+        if self.last_rx is None:
+            st.level, st.message = DiagnosticStatus.WARN, "no data"
+        elif rejected or self.seq.lost or any(
+                c["estimator"].get(k, 0) for k in ("saturated_gyro", "saturated_accel")):
+            st.level = DiagnosticStatus.WARN
+            st.message = f"{rejected} sample(s) rejected, {self.seq.lost} lost before the node"
+        else:
+            st.level, st.message = DiagnosticStatus.OK, "ok"
+        kv = [("imu_topic", self.topics.imu), ("rate_hz", f"{rate:.1f}"),
+              ("samples_in", c["samples_in"]), ("processed", c["processed"])]
+        kv += [(f"rejected.{k}", v) for k, v in c["rejected"].items()]
+        kv += [(f"events.{k}", v) for k, v in c["events"].items()]
+        kv += [("lost_in_transport", self.seq.lost),
+               ("lost_in_transport_estimated", self.gaps.lost),
+               ("sequence_numbers_known", self.seq.known),
+               ("samples_per_burst", f"{c['samples_in'] / max(self.bursts, 1):.2f}"),
+               ("load", f"{self._busy:.2f}")]
+        kv += extra
+        kv += [(f"estimator.{k}", v) for k, v in c["estimator"].items()]
+        st.values = [KeyValue(key=k, value=str(v)) for k, v in kv]
+        imp = DiagnosticStatus()
+        imp.name = f"brain_motion{' ' + ns if ns else ''}: impacts"
+        imp.hardware_id = st.hardware_id
+        impacts = self.pipeline.impacts
+        n_risk = sum(1 for s in impacts if s.at_risk)
+        imp.level = DiagnosticStatus.OK
+        imp.message = f"{len(impacts)} impact(s), {n_risk} at risk"
+        imp.values = [KeyValue(key="impacts", value=str(len(impacts))),
+                      KeyValue(key="at_risk", value=str(n_risk)),
+                      KeyValue(key="model", value=self.model_name)]
+        return [st, imp]
+
+    def finish(self) -> None:
+        """End of stream: close an open impact (incomplete), publish it, keep the state."""
+        states, risks = self.pipeline.finish()
+        self._publish(list(states), [(len(states), risks)] if risks else [])
+        self.save_state()
+
+
 class BrainMotionNode(Node):
-    """The node; every per-sample decision is the pipeline's."""
+    """The node: one :class:`SensorChannel` per entry of ``imu_topics``."""
 
     def __init__(self, **kwargs):
         super().__init__("brain_motion", **kwargs)
@@ -66,91 +347,50 @@ class BrainMotionNode(Node):
 
         p = {n: self.get_parameter(n).value for n in defaults}
         self.config = PipelineConfig.from_flat(p)
-        self.pipeline = Pipeline(self.config)
-        self.model_name = self.pipeline.model_name
-        self.out_frame = self.config.output_frame_id
-        self.publish_state = bool(self.get_parameter("publish_state").value)
-        self._state_every = int(self.get_parameter("state_decimation").value)
-        if self._state_every < 1:
+        state_every = int(self.get_parameter("state_decimation").value)
+        if state_every < 1:
             raise ValueError("state_decimation must be >= 1")
-        self._state_count = self._state_every - 1  # the first state is published
-
+        plan = plan_sensors(list(self.get_parameter("imu_topics").value or []))
         depth = int(self.get_parameter("qos_depth").value)
-        in_qos = QoSProfile(reliability=ReliabilityPolicy.BEST_EFFORT,
-                            history=HistoryPolicy.KEEP_LAST, depth=depth,
-                            durability=DurabilityPolicy.VOLATILE)
         out_qos = QoSProfile(reliability=ReliabilityPolicy.RELIABLE,
                              history=HistoryPolicy.KEEP_LAST,
                              depth=int(self.get_parameter("output_depth").value))
-        self.pub_state = self.create_publisher(BrainState, STATE_TOPIC, out_qos)
-        self.pub_risk = self.create_publisher(InjuryRisk, RISK_TOPIC, out_qos)
         self.pub_diag = self.create_publisher(DiagnosticArray, DIAGNOSTICS_TOPIC, 10)
-        topic = self.get_parameter("imu_topic").value
-        self.sub = self.create_subscription(Imu, topic, self._on_imu, in_qos, raw=True)
-        self._pending_resume = ()
-        self._state_warned = False
-        self._max_lag = float(self.get_parameter("overload_max_lag_s").value)
-        self._lag0 = 1 << 62
-        self._busy = 0.0
-        self._cb_start = 0.0
-        self._shedding = False
-        self._depth = depth
-        self._gap_ns = int(self.config.segmenter.gap_s * 1e9)
-        self._rx_last_stamp = None
-        self._rx_period = None
-        self.lost_in_transport = 0
-        self._last_rx = None
+        state_file = str(self.get_parameter("state_file").value)
+        self.channels = [SensorChannel(
+            self, t, self.config, depth=depth, out_qos=out_qos,
+            publish_state=bool(self.get_parameter("publish_state").value),
+            state_every=state_every,
+            state_batch=bool(self.get_parameter("state_batch").value),
+            max_lag_s=float(self.get_parameter("overload_max_lag_s").value),
+            state_path=self._state_path(state_file, state_file_suffix(t.ns)))
+            for t in plan]
+        self.model_name = self.channels[0].model_name
         self._start = time.monotonic()
         self._warned_no_data = False
-        self._diag_prev = (time.monotonic(), 0)
         self.create_timer(float(self.get_parameter("diagnostics_period_s").value),
                           self._publish_diagnostics)
-        self.state_path = self._state_path()
-        self._resume()
+        names = ", ".join(t.imu for t in plan)
         self.get_logger().info(
-            f"listening on {topic} (best effort, depth {depth}); model {self.model_name}; "
+            f"listening on {names} (best effort, depth {depth}); model {self.model_name}; "
             f"flag at peak |theta| > {self.config.theta_threshold_rad:.4g} rad; "
             f"kernels {kernels.describe()}")
 
-    # -- restart state ------------------------------------------------------------
-    def _state_path(self) -> Path:
-        p = str(self.get_parameter("state_file").value)
-        if p:
-            return Path(p).expanduser()
+    # single-sensor view, as before (tests and tools read these)
+    @property
+    def pipeline(self) -> Pipeline:
+        return self.channels[0].pipeline
+
+    @property
+    def state_path(self) -> Path:
+        return self.channels[0].state_path
+
+    def _state_path(self, configured: str, suffix: str) -> Path:
+        if configured:
+            p = Path(configured).expanduser()
+            return p.with_name(p.stem + suffix + p.suffix) if suffix else p
         home = Path(os.environ.get("ROS_HOME", "~/.ros")).expanduser()
-        return home / "brain_motion" / f"{self.get_name()}.state.json"
-
-    def _resume(self) -> None:
-        try:
-            snap = json.loads(self.state_path.read_text())
-        except FileNotFoundError:
-            return
-        except (OSError, ValueError) as exc:
-            self.get_logger().warn(f"ignoring unreadable state file {self.state_path}: {exc}")
-            return
-        if not isinstance(snap, dict):
-            self.get_logger().warn(f"ignoring state file {self.state_path}: not a JSON object")
-            return
-        try:
-            risks = self.pipeline.resume(snap)
-        except (TypeError, ValueError) as exc:
-            self.get_logger().warn(f"ignoring state file {self.state_path}: {exc}")
-            return
-        self._pending_resume = risks
-        for r in risks:
-            self.get_logger().warn(
-                f"impact {r.impact_id} was open when the previous run stopped: closed as incomplete")
-
-    def _save_state(self) -> None:
-        try:
-            self.state_path.parent.mkdir(parents=True, exist_ok=True)
-            tmp = self.state_path.with_name(self.state_path.name + ".partial")
-            tmp.write_text(json.dumps(self.pipeline.snapshot(), default=float))
-            os.replace(tmp, self.state_path)
-        except OSError as exc:
-            if not self._state_warned:
-                self._state_warned = True
-                self.get_logger().warn(f"cannot write state file {self.state_path}: {exc}")
+        return home / "brain_motion" / f"{self.get_name()}{suffix}.state.json"
 
     def _refuse_changes(self, params):
         names = ", ".join(p.name for p in params)
@@ -159,162 +399,31 @@ class BrainMotionNode(Node):
             reason=f"{names}: brain_motion parameters fix the set-up and are read-only; "
                    "restart the node with a new params file")
 
-    # -- per sample --------------------------------------------------------------
-    def _on_imu(self, data: bytes) -> None:
-        now = time.monotonic()
-        self._last_rx = now
-        try:
-            s = cdr.decode_imu(data)
-        except cdr.CdrError:
-            self.pipeline.reject("malformed")
-            self._load(now)
-            return
-        self._count_transport_gaps(s.stamp_ns)
-        if self._overloaded(s.stamp_ns):
-            self.pipeline.reject("overload")
-            self._load(now)
-            return
-        states, risks = self.pipeline.process(
-            s.stamp_ns, s.frame_id, s.angular_velocity, s.linear_acceleration,
-            s.angular_velocity_covariance, s.linear_acceleration_covariance)
-        self._publish(states, risks)
-        self._load(now)
-
-    def _load(self, start: float) -> None:
-        """Utilization: the share of wall time spent in this callback (EWMA). Back-to-back
-        callbacks (a queue behind us) drive it up; a slow replay leaves it low."""
-        end = time.monotonic()
-        interval = start - self._cb_start if self._cb_start else 1.0
-        self._cb_start = start
-        if interval > 0.0:
-            u = (end - start) / interval
-            self._busy += 0.02 * ((u if u < 1.0 else 1.0) - self._busy)
-
-    def _count_transport_gaps(self, stamp_ns: int) -> None:
-        """Samples that never reached us (the best-effort queue overflowed, the network lost
-        them) are invisible to rclpy; estimate them from stamp gaps of a steady stream:
-        a gap of n nominal periods (n >= 2, shorter than the impact gap) is n - 1 lost."""
-        last = self._rx_last_stamp
-        self._rx_last_stamp = stamp_ns
-        if last is None or stamp_ns <= last:
-            return
-        d = stamp_ns - last
-        p = self._rx_period
-        if p is None:
-            self._rx_period = float(d)
-            return
-        if d < 1.5 * p:
-            self._rx_period = p + 0.01 * (d - p)
-        elif d < self._gap_ns:
-            self.lost_in_transport += int(round(d / p)) - 1
-
-    def _overloaded(self, stamp_ns: int) -> bool:
-        """Load shedding: lag = wall clock - stamp, relative to the smallest lag seen (the
-        clock offset and transport delay); shed while saturated and behind (hysteresis).
-        The threshold is capped at half of what the input queue holds at the stream's rate:
-        beyond that the queue itself would drop, silently."""
-        lag = time.time_ns() - stamp_ns
-        if lag < self._lag0 or abs(lag - self._lag0) > 3_600_000_000_000:
-            self._lag0 = lag  # first sample, faster clock, or a new timeline
-        behind = (lag - self._lag0) * 1e-9
-        limit = self._max_lag
-        if self._rx_period is not None:
-            limit = min(limit, 0.5 * self._depth * self._rx_period * 1e-9)
-        if self._shedding:
-            if behind < 0.5 * limit:
-                self._shedding = False
-                self.get_logger().warn(
-                    f"overload over: {self.pipeline.rejected['overload']} sample(s) dropped so far")
-        elif behind > limit and self._busy > 0.25:
-            self._shedding = True
-            self.get_logger().warn(
-                f"overload: {behind * 1e3:.0f} ms behind the sensor and saturated; dropping "
-                "samples until caught up (counted as rejected.overload)")
-        return self._shedding
-
-    def _publish(self, states, risks) -> None:
-        if self._pending_resume:
-            # published once the outputs exist and a first sample proves someone listens
-            pend, self._pending_resume = self._pending_resume, ()
-            for r in pend:
-                self._publish_risk(r)
-        if self.publish_state:
-            for st in states:
-                self._state_count += 1
-                # every Nth state (the model still runs on every sample; risk is unaffected)
-                if self._state_count >= self._state_every:
-                    self._state_count = 0
-                    self.pub_state.publish(cdr.encode_brain_state(
-                        st.stamp_ns, self.out_frame, *st[1:], self.model_name))
-        for r in risks:
-            self._publish_risk(r)
-        if risks:
-            self._save_state()
-
-    def _publish_risk(self, r) -> None:
-        self.pub_risk.publish(cdr.encode_injury_risk(r.stamp_ns, self.out_frame, *r[1:]))
-        if r.impact_complete:
-            s = self.pipeline.impacts[-1] if self.pipeline.impacts else None
-            how = "incomplete" if r.impact_incomplete else "complete"
-            self.get_logger().info(
-                f"impact {r.impact_id} {how}: peak theta {r.peak_theta:.4f} rad, "
-                f"at_risk={r.at_risk}, risk {r.risk:.2f}, BrIC {r.bric:.3f}, "
-                f"DAMAGE {r.damage:.3f}, HIC15 {r.hic15:.1f}"
-                + (f" ({s.end_reason})" if s is not None else ""))
-
     # -- diagnostics -------------------------------------------------------------
     def _publish_diagnostics(self) -> None:
         now = time.monotonic()
-        c = self.pipeline.counters()
-        t0, n0 = self._diag_prev
-        rate = (c["samples_in"] - n0) / max(now - t0, 1e-9)
-        self._diag_prev = (now, c["samples_in"])
-        if self._last_rx is None and not self._warned_no_data and \
-                now - self._start > float(self.get_parameter("no_data_warning_s").value):
-            self._warned_no_data = True
-            self.get_logger().warn(f"still waiting for data on {self.sub.topic_name}")
-        rejected = sum(c["rejected"].values())
-        st = DiagnosticStatus()
-        st.name = "brain_motion: input"
-        st.hardware_id = self.config.sensor_frame_id or "imu"
-        if self._last_rx is None:
-            st.level, st.message = DiagnosticStatus.WARN, "no data"
-        elif rejected or any(c["estimator"].get(k, 0) for k in ("saturated_gyro", "saturated_accel")):
-            st.level, st.message = DiagnosticStatus.WARN, f"{rejected} sample(s) rejected"
-        else:
-            st.level, st.message = DiagnosticStatus.OK, "ok"
-        kv = [("rate_hz", f"{rate:.1f}"), ("samples_in", c["samples_in"]),
-              ("processed", c["processed"])]
-        kv += [(f"rejected.{k}", v) for k, v in c["rejected"].items()]
-        kv += [(f"events.{k}", v) for k, v in c["events"].items()]
-        kv += [("lost_in_transport_estimated", self.lost_in_transport), ("load", f"{self._busy:.2f}"),
-               ("gc_max_pause_ms", f"{self.gc_pauses.max_pause_s * 1e3:.2f}"),
-               ("gc_full_collections", self.gc_pauses.full_collections),
-               ("kernels", kernels.describe())]
-        kv += [(f"estimator.{k}", v) for k, v in c["estimator"].items()]
-        st.values = [KeyValue(key=k, value=str(v)) for k, v in kv]
-        imp = DiagnosticStatus()
-        imp.name = "brain_motion: impacts"
-        imp.hardware_id = st.hardware_id
-        n_risk = sum(1 for s in self.pipeline.impacts if s.at_risk)
-        imp.level = DiagnosticStatus.OK
-        imp.message = f"{len(self.pipeline.impacts)} impact(s), {n_risk} at risk"
-        imp.values = [KeyValue(key="impacts", value=str(len(self.pipeline.impacts))),
-                      KeyValue(key="at_risk", value=str(n_risk)),
-                      KeyValue(key="model", value=self.model_name)]
+        if not self._warned_no_data and now - self._start > \
+                float(self.get_parameter("no_data_warning_s").value):
+            silent = [c.topics.imu for c in self.channels if c.last_rx is None]
+            if silent:
+                self._warned_no_data = True
+                self.get_logger().warn(f"still waiting for data on {', '.join(silent)}")
+        extra = [("gc_max_pause_ms", f"{self.gc_pauses.max_pause_s * 1e3:.2f}"),
+                 ("gc_full_collections", self.gc_pauses.full_collections),
+                 ("kernels", kernels.describe())]
         msg = DiagnosticArray()
         msg.header.stamp = self.get_clock().now().to_msg()
-        msg.status = [st, imp]
+        msg.status = [s for c in self.channels for s in c.statuses(now, extra)]
         self.pub_diag.publish(msg)
 
     def shutdown(self) -> None:
-        """End of stream: close an open impact (incomplete) and report the accounting."""
-        self._publish(*self.pipeline.finish())
-        self._save_state()
+        """End of stream: close open impacts (incomplete) and report the accounting."""
+        for c in self.channels:
+            c.finish()
         self._publish_diagnostics()
-        c = self.pipeline.counters()
-        c["lost_in_transport_estimated"] = self.lost_in_transport
-        self.get_logger().info("accounting: " + json.dumps(c))
+        for c in self.channels:
+            who = f" {c.topics.imu}" if len(self.channels) > 1 else ""
+            self.get_logger().info(f"accounting{who}: " + json.dumps(c.accounting()))
         self.get_logger().info(f"longest garbage-collector pause {self.gc_pauses.max_pause_s * 1e3:.1f} ms, "
                                f"{self.gc_pauses.full_collections} full collection(s)")
         self.gc_pauses.close()

@@ -4,7 +4,8 @@ from .bags import IMU_TOPIC
 
 NODE_PARAMS = {
     # name: (default, description)
-    "imu_topic": (IMU_TOPIC, "IMU input topic (sensor_msgs/Imu)."),
+    "imu_topics": ([IMU_TOPIC], "IMU input topics (sensor_msgs/Imu), one per sensor; "
+                                "/<ns>/head/imu -> /<ns>/brain/state, /<ns>/brain/injury_risk."),
     "qos_depth": (4000, "Depth of the best-effort input queue; bursty sensors and a busy "
                         "host need it deep (docs/realtime.md: depth 5 lost 2% at 1 kHz here; "
                         "at 8 kHz beside a CPU hog 1000 shed 4-6%, 4000 0-3.3%)."),
@@ -12,6 +13,8 @@ NODE_PARAMS = {
     "diagnostics_period_s": (1.0, "Period of /diagnostics, s."),
     "no_data_warning_s": (5.0, "Warn once when no IMU sample arrived for this long, s."),
     "publish_state": (True, "Publish /brain/state for every processed sample."),
+    "state_batch": (False, "Also publish /<ns>/brain/state_batch (BrainStateBatch): the "
+                           "states of each burst of samples in one message."),
     "state_decimation": (1, "Publish every Nth /brain/state (1: every sample)."),
     "overload_max_lag_s": (0.25, "Shed load when the node is busy and this far behind the stream (s)."),
     "state_file": ("", "Where the node keeps its impact state across restarts (JSON); empty: "

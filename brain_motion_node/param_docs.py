@@ -9,7 +9,13 @@ from __future__ import annotations
 import sys
 
 DOCS = {
-    "imu_topic": "IMU input topic (sensor_msgs/Imu). Remap or set it here.",
+    "imu_topics": "IMU input topics (sensor_msgs/Imu), one per sensor: one node serves a team. "
+                  "For /<ns>/head/imu the node publishes /<ns>/brain/state, "
+                  "/<ns>/brain/state_batch and /<ns>/brain/injury_risk (another name "
+                  "/<ns>/<x>: the same under /<ns>), with its own pipeline, impact numbering, "
+                  "state file and /diagnostics statuses ('brain_motion /<ns>: input'). The "
+                  "default /head/imu keeps /brain/state. launch/team.launch.py makes the list "
+                  "from a YAML list of athletes.",
     "qos_depth": "Depth of the best-effort input queue. Mouthguards flush a FIFO every few ms; a "
                  "depth of 5 (qos_profile_sensor_data) lost 2% at 1 kHz on this kind of machine. "
                  "The node sheds load only when it is more than half the queue (and "
@@ -21,7 +27,14 @@ DOCS = {
     "diagnostics_period_s": "Period of /diagnostics (s): rates, samples in / processed / "
                             "rejected by reason, saturation, impacts.",
     "no_data_warning_s": "Warn once if no IMU sample arrived this long after start (s).",
-    "publish_state": "Publish /brain/state for every processed sample (false: risk only).",
+    "publish_state": "Publish /brain/state for every processed sample (false: risk, and the "
+                     "batch topic if state_batch is true).",
+    "state_batch": "Also publish /<ns>/brain/state_batch (brain_motion_msgs/BrainStateBatch): the "
+                   "states of one burst of IMU samples (what was queued when the node took "
+                   "the first of them, at most 256) in one message, each element the bytes "
+                   "of the per-sample BrainState. Every processed sample's state is in it "
+                   "(state_decimation does not apply); with publish_state false it replaces "
+                   "the per-sample topic at a fraction of the cost (docs/realtime.md).",
     "state_decimation": "Publish every Nth /brain/state (1: every sample). The model, the metrics "
                         "and the flag still run on every sample; at 8 kHz input, 2 halves the "
                         "output cost that dominates the node's time (docs/realtime.md).",

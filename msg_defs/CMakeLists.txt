@@ -10,6 +10,7 @@ include(cmake/fix_wheel_python_includes.cmake)
 rosidl_generate_interfaces(${PROJECT_NAME}
   "msg/BrainState.msg"
   "msg/InjuryRisk.msg"
+  "msg/BrainStateBatch.msg"
   DEPENDENCIES std_msgs
 )
 

@@ -91,3 +91,49 @@ def test_non_finite_values_survive_the_codec():
     data = cdr.encode_imu(1, "imu", (math.nan, math.inf, -math.inf), (0, 0, 0))
     s = cdr.decode_imu(data)
     assert math.isnan(s.angular_velocity[0]) and s.angular_velocity[1] == math.inf
+
+
+def _state_record(i: int):
+    """A StateRecord with distinct values (whatever fields BrainState has after the header)."""
+    from brain_motion_node.pipeline import StateRecord
+    vals = []
+    for k, name in enumerate(StateRecord._fields[1:]):
+        vals.append(7 * i + k if name == "impact_id" else (i + 1) * 0.1 * (k + 1) - 0.05 * k)
+    return StateRecord(1_000_000_000 * i + 17 * i, *vals)
+
+
+@pytest.mark.parametrize("frame", FRAMES)
+@pytest.mark.parametrize("k", [0, 1, 2, 5])
+def test_brain_state_batch_is_rclpy_bytes(frame, k):
+    """BrainStateBatch: rclpy reads our bytes as the message it would build, and we read
+    its bytes, for every alignment a frame_id / model length gives (elements of a sequence
+    are aligned relative to the message, not each to itself); each element equals the
+    per-sample BrainState of the same record. (Not byte for byte: rclpy leaves padding
+    bytes uninitialized.)"""
+    from brain_motion_msgs.msg import BrainStateBatch
+    from brain_motion_node.pipeline import StateRecord
+    model = "laksari/" + frame * 3
+    recs = [_state_record(i) for i in range(k)]
+    m = BrainStateBatch()
+    m.header.stamp.sec, m.header.stamp.nanosec = 9, 11
+    m.header.frame_id = frame
+    for r in recs:
+        e = deserialize_message(cdr.encode_brain_state(r.stamp_ns, frame, *r[1:], model), BrainState)
+        m.states.append(e)
+    mine = cdr.encode_brain_state_batch(9_000_000_011, frame, recs, model)
+    assert deserialize_message(mine, BrainStateBatch) == m
+    assert len(mine) == len(serialize_message(m))
+    stamp, fid, states = cdr.decode_brain_state_batch(serialize_message(m))
+    assert (stamp, fid, len(states)) == (9_000_000_011, frame, k)
+    for r, d in zip(recs, states):
+        assert d["stamp_ns"] == r.stamp_ns and d["frame_id"] == frame and d["model"] == model
+        for name in StateRecord._fields[1:]:
+            assert d[name] == getattr(r, name)
+
+
+def test_brain_state_batch_truncated_is_an_error():
+    recs = [_state_record(i) for i in range(3)]
+    data = cdr.encode_brain_state_batch(0, "head", recs, "m")
+    for cut in (5, 20, len(data) // 2, len(data) - 1):
+        with pytest.raises(cdr.CdrError):
+            cdr.decode_brain_state_batch(data[:cut])

@@ -1,0 +1,58 @@
+"""Launch one brain_motion_node for a team: one sensor per athlete of a YAML list.
+
+    ros2 launch brain_motion_node team.launch.py team_file:=config/team_example.yaml
+    ros2 launch brain_motion_node team.launch.py team_file:=team.yaml params_file:=my_params.yaml
+
+The team file (``brain_motion_node.sensors.load_team``)::
+
+    athletes:
+      - name: a07                      # imu_topic defaults to /a07/head/imu
+      - {name: a11, imu_topic: /mouthguards/a11/head/imu}
+
+gives ``imu_topics: [/a07/head/imu, /mouthguards/a11/head/imu]``: athlete a07's outputs are
+``/a07/brain/state``, ``/a07/brain/injury_risk`` (and ``/a07/brain/state_batch`` with
+``state_batch``), its statuses on ``/diagnostics`` are named ``brain_motion /a07: ...``.
+``state_batch`` (default true here) publishes every state of a burst in one message;
+``publish_state`` (default false here) adds the per-sample topic.
+"""
+
+import os
+
+from ament_index_python.packages import get_package_share_directory
+from launch import LaunchDescription
+from launch.actions import DeclareLaunchArgument, OpaqueFunction
+from launch.substitutions import LaunchConfiguration
+from launch_ros.actions import Node
+
+
+def _team_node(context):
+    from brain_motion_node.sensors import load_team
+
+    team = load_team(LaunchConfiguration("team_file").perform(context))
+    flag = {"true": True, "false": False}
+    return [Node(
+        package="brain_motion_node",
+        executable="brain_motion_node",
+        name=LaunchConfiguration("node_name").perform(context),
+        output="screen",
+        parameters=[LaunchConfiguration("params_file").perform(context), {
+            "imu_topics": [a["imu_topic"] for a in team],
+            "state_batch": flag[LaunchConfiguration("state_batch").perform(context).lower()],
+            "publish_state": flag[LaunchConfiguration("publish_state").perform(context).lower()],
+        }],
+    )]
+
+
+def generate_launch_description():
+    share = get_package_share_directory("brain_motion_node")
+    return LaunchDescription([
+        DeclareLaunchArgument("team_file", description="YAML list of athletes (see the docstring)"),
+        DeclareLaunchArgument("params_file", default_value=os.path.join(share, "config", "brain_motion.yaml"),
+                              description="ROS 2 params file for brain_motion_node"),
+        DeclareLaunchArgument("node_name", default_value="brain_motion"),
+        DeclareLaunchArgument("state_batch", default_value="true",
+                              description="publish /<ns>/brain/state_batch (true/false)"),
+        DeclareLaunchArgument("publish_state", default_value="false",
+                              description="publish the per-sample /<ns>/brain/state (true/false)"),
+        OpaqueFunction(function=_team_node),
+    ])

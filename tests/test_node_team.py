@@ -1,0 +1,238 @@
+"""One node, several sensors, over real DDS: outputs kept apart, per-sensor numbering and
+diagnostics, the batch topic equal to the per-sample one, losses counted exactly."""
+
+import json
+import re
+import signal
+import subprocess
+import time
+
+import numpy as np
+import pytest
+
+rclpy = pytest.importorskip("rclpy")
+from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy  # noqa: E402
+
+from brain_motion_msgs.msg import BrainState, BrainStateBatch, InjuryRisk  # noqa: E402
+from diagnostic_msgs.msg import DiagnosticArray  # noqa: E402
+from sensor_msgs.msg import Imu  # noqa: E402
+
+from brain_motion_node import cdr  # noqa: E402
+from brain_motion_node.bags import RawMessage  # noqa: E402
+from brain_motion_node.evaluate import run_pipeline  # noqa: E402
+from brain_motion_node.pipeline import PipelineConfig  # noqa: E402
+from brain_motion_node.sensors import (SequenceLossCounter, load_team, plan_sensors,  # noqa: E402
+                                       sensor_topics)
+from brain_motion_node.synth import ImpactSpec, StreamSpec, kinematics  # noqa: E402
+
+from rosenv import fresh_domain, ros_env, start, wait_until  # noqa: E402
+
+RELIABLE = QoSProfile(reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST,
+                      depth=5000)
+BEST_EFFORT = QoSProfile(reliability=ReliabilityPolicy.BEST_EFFORT, history=HistoryPolicy.KEEP_LAST,
+                         depth=1000)
+
+
+def test_topic_names():
+    assert sensor_topics("/head/imu").state == "/brain/state"
+    t = sensor_topics("/a7/head/imu")
+    assert (t.ns, t.state, t.risk, t.state_batch) == (
+        "/a7", "/a7/brain/state", "/a7/brain/injury_risk", "/a7/brain/state_batch")
+    assert sensor_topics("/team/b/imu").state == "/team/b/brain/state"
+    for bad in ("head/imu", "/a/", "/a b/imu", ""):
+        with pytest.raises(ValueError):
+            sensor_topics(bad)
+    with pytest.raises(ValueError, match="same"):
+        plan_sensors(["/a/head/imu", "/a/imu"])
+    with pytest.raises(ValueError, match="empty"):
+        plan_sensors([])
+
+
+def test_team_file(tmp_path):
+    f = tmp_path / "team.yaml"
+    f.write_text("athletes:\n  - name: a07\n  - {name: b, imu_topic: /x/b/head/imu}\n  - c\n")
+    assert load_team(f) == [{"name": "a07", "imu_topic": "/a07/head/imu"},
+                            {"name": "b", "imu_topic": "/x/b/head/imu"},
+                            {"name": "c", "imu_topic": "/c/head/imu"}]
+    f.write_text("athletes:\n  - {name: a, topic: /a/head/imu}\n")
+    with pytest.raises(ValueError, match="unknown key"):
+        load_team(f)
+    f.write_text("athletes:\n  - name: a\n  - name: a\n")
+    with pytest.raises(ValueError, match="same"):
+        load_team(f)
+
+
+def test_sequence_loss_counter():
+    """Exact counting from publication sequence numbers, with samples whose number is not
+    known (the executor's own take) in between, and a restarted writer."""
+    c = SequenceLossCounter()
+    for s in (None, 1, 2, None, 4, 5):   # 3 came without its number: nothing lost
+        c.seen(s)
+    assert c.lost == 0
+    for s in (None, 9, 10):              # 6, 7, 8: one came (None), two lost
+        c.seen(s)
+    assert c.lost == 2
+    for s in (1, 2, 5):                  # a new writer: 3 and 4 lost
+        c.seen(s)
+    assert (c.lost, c.restarts) == (4, 1)
+
+
+def _impact_stream(t0_ns, amp, n_impacts, rate=1000.0):
+    dur = 0.7 * n_impacts
+    spec = StreamSpec(rate_hz=rate, duration_s=dur,
+                      impacts=[ImpactSpec(0.1 + 0.7 * k, amp, 0.01, 40.0) for k in range(n_impacts)])
+    t, omega, _a, f = kinematics(spec)
+    return [cdr.encode_imu(t0_ns + int(round(ti * 1e9)), "mouthguard", omega[i], f[i])
+            for i, ti in enumerate(t)]
+
+
+def _stamp(m):
+    return m.header.stamp.sec * 10**9 + m.header.stamp.nanosec
+
+
+def test_two_sensors_outputs_kept_apart(tmp_path):
+    """Two sensors into one node: each sensor's states, batches, risks and diagnostics
+    come out on its own topics, equal to the pipeline run offline on that sensor alone,
+    with its own impact numbering (1 impact vs 2) and state file."""
+    d = fresh_domain()
+    env = ros_env(d)
+    topics = ["/a/head/imu", "/b/head/imu"]
+    node = start(["brain_motion_node", "--ros-args", "-p", f"imu_topics:=[{','.join(topics)}]",
+                  "-p", "state_batch:=true", "-p", "qos_depth:=20000",
+                  "-p", "overload_max_lag_s:=60.0", "-p", "diagnostics_period_s:=0.2"], env,
+                 stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    streams = {"/a": _impact_stream(3_000_000_000_000, 4000.0, 1),
+               "/b": _impact_stream(5_000_000_000_000, 6000.0, 2)}
+    got = {ns: {"state": [], "batch": [], "risk": []} for ns in streams}
+    diags = {}
+    rclpy.init(domain_id=d)
+    try:
+        n = rclpy.create_node("test_team_peer")
+        pubs = {}
+        for ns in streams:
+            n.create_subscription(BrainState, f"{ns}/brain/state", got[ns]["state"].append, RELIABLE)
+            n.create_subscription(BrainStateBatch, f"{ns}/brain/state_batch", got[ns]["batch"].append,
+                                  RELIABLE)
+            n.create_subscription(InjuryRisk, f"{ns}/brain/injury_risk", got[ns]["risk"].append, RELIABLE)
+            pubs[ns] = n.create_publisher(Imu, f"{ns}/head/imu", BEST_EFFORT)
+
+        def on_diag(msg):
+            for s in msg.status:
+                diags[s.name] = {k.key: k.value for k in s.values}
+        n.create_subscription(DiagnosticArray, "/diagnostics", on_diag, 50)
+        from rclpy.experimental import EventsExecutor
+        ex = EventsExecutor()
+        ex.add_node(n)
+        assert wait_until(lambda: (ex.spin_once(timeout_sec=0.05), all(
+            p.get_subscription_count() > 0 for p in pubs.values())
+            and n.count_publishers("/b/brain/state_batch") > 0)[1], 20), "node not discovered"
+        for _ in range(10):
+            ex.spin_once(timeout_sec=0.05)
+        # interleaved, in bursts of 5 per sensor (a FIFO read-out), about 1 kHz each
+        a, b = streams["/a"], streams["/b"]
+        due = time.perf_counter()
+        for k in range(0, max(len(a), len(b)), 5):
+            for data in a[k:k + 5]:
+                pubs["/a"].publish(data)
+            for data in b[k:k + 5]:
+                pubs["/b"].publish(data)
+            due += 0.005
+            while time.perf_counter() < due:
+                ex.spin_once(timeout_sec=0.001)
+        wait_until(lambda: (ex.spin_once(timeout_sec=0.05), all(
+            len(got[ns]["state"]) >= len(streams[ns]) for ns in streams))[1], 20)
+        wait_until(lambda: (ex.spin_once(timeout_sec=0.05),
+                            diags.get("brain_motion /b: input", {}).get("processed")
+                            == str(len(b)))[1], 5)
+        node.send_signal(signal.SIGINT)
+        wait_until(lambda: (ex.spin_once(timeout_sec=0.05), node.poll() is not None)[1], 15)
+        for _ in range(20):
+            ex.spin_once(timeout_sec=0.05)
+        n.destroy_node()
+    finally:
+        rclpy.shutdown()
+        if node.poll() is None:
+            node.kill()
+        out = node.communicate()[0]
+    assert node.returncode == 0, out[-2000:]
+    assert "Traceback" not in out
+    for ns, data in streams.items():
+        raw = [RawMessage(f"{ns}/head/imu", "sensor_msgs/msg/Imu", i, i, i, m) for i, m in enumerate(data)]
+        offline, off_risk = [], []
+        run_pipeline(raw, PipelineConfig(), on_state=lambda _t, s: offline.append(s),
+                     on_risk=lambda _t, r: off_risk.append(r))
+        g = got[ns]
+        assert len(g["state"]) == len(offline) == len(data), (ns, len(g["state"]), out[-1500:])
+        assert [_stamp(s) for s in g["state"]] == [s.stamp_ns for s in offline]
+        assert np.array_equal([s.theta for s in g["state"]], [s.theta for s in offline])
+        # the batch topic carries the same states, in the same order, in fewer messages
+        flat = [s for bm in g["batch"] for s in bm.states]
+        assert flat == g["state"]
+        assert len(g["batch"]) < len(flat)
+        assert all(_stamp(bm) == _stamp(bm.states[-1]) for bm in g["batch"])
+        # per-sensor impact numbering: each sensor's own 1..n
+        final = [r for r in g["risk"] if r.impact_complete]
+        off_final = [r for r in off_risk if r.impact_complete]
+        assert [r.impact_id for r in final] == [r.impact_id for r in off_final] == \
+            list(range(1, len(off_final) + 1))
+        assert [r.peak_theta for r in final] == [r.peak_theta for r in off_final]
+        dg = diags[f"brain_motion {ns}: input"]
+        assert dg["imu_topic"] == f"{ns}/head/imu"
+        assert dg["samples_in"] == dg["processed"] == str(len(data))
+        assert dg["lost_in_transport"] == "0"
+        acc = re.search(rf"accounting {ns}/head/imu: (\{{.*\}})", out)
+        assert acc, out[-1500:]
+        acc = json.loads(acc.group(1))
+        assert acc["processed"] == len(data) and acc["lost_in_transport"] == 0
+        # bursts were taken together, so sequence numbers were seen
+        assert acc["bursts"] < len(data) and acc["sequence_numbers_known"] > 0
+    assert len([r for r in got["/a"]["risk"] if r.impact_complete]) == 1
+    assert len([r for r in got["/b"]["risk"] if r.impact_complete]) == 2
+    assert not any(k.startswith("brain_motion: ") for k in diags)  # no default sensor here
+    home = env["ROS_HOME"]
+    import pathlib
+    files = sorted(p.name for p in (pathlib.Path(home) / "brain_motion").glob("*.state.json"))
+    assert files == ["brain_motion.a.state.json", "brain_motion.b.state.json"]
+
+
+def test_losses_before_the_node_are_counted_exactly():
+    """A node stopped (SIGSTOP) while a sensor streams loses samples in DDS; the node's
+    lost_in_transport (publication sequence numbers) equals sent - samples_in."""
+    d = fresh_domain()
+    env = ros_env(d)
+    # a small input queue, so that a short stop overflows it for sure
+    node = start(["brain_motion_node", "--ros-args", "-p", "qos_depth:=200",
+                  "-p", "overload_max_lag_s:=60.0"], env,
+                 stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    data = [cdr.encode_imu(7_000_000_000_000 + i * 500_000, "mouthguard", (0.0, 0.1, 0.0),
+                           (0.0, 0.0, 9.81)) for i in range(4000)]
+    rclpy.init(domain_id=d)
+    try:
+        n = rclpy.create_node("test_loss_peer")
+        pub = n.create_publisher(Imu, "/head/imu", BEST_EFFORT)
+        assert wait_until(lambda: pub.get_subscription_count() > 0, 20)
+        time.sleep(1.0)
+        due = time.perf_counter()
+        for k in range(0, len(data), 4):  # 2 kHz in bursts of 4
+            if k == 1000:
+                node.send_signal(signal.SIGSTOP)
+            if k == 2400:
+                node.send_signal(signal.SIGCONT)
+            for m in data[k:k + 4]:
+                pub.publish(m)
+            due += 0.002
+            time.sleep(max(0.0, due - time.perf_counter()))
+        time.sleep(1.5)
+        node.send_signal(signal.SIGINT)
+        node.wait(15)
+        n.destroy_node()
+    finally:
+        rclpy.shutdown()
+        if node.poll() is None:
+            node.send_signal(signal.SIGCONT)
+            node.kill()
+        out = node.communicate()[0]
+    acc = json.loads(re.search(r"accounting: (\{.*\})", out).group(1))
+    lost = len(data) - acc["samples_in"]
+    assert lost > 0, "the stop lost nothing: the test did not test"
+    assert acc["lost_in_transport"] == lost, acc
