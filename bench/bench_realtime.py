@@ -17,6 +17,10 @@ each rate, in the same run and one after the other:
 ``node``   publisher -> brain_motion_node -> receiver on /brain/state
 ``node_nostate``  publisher -> brain_motion_node with ``publish_state:=false`` (no receiver):
            separates the cost of publishing /brain/state from the rest of the node
+``node_batch``  publisher -> brain_motion_node with ``publish_state:=false state_batch:=true``
+           -> receiver on /brain/state_batch (every state, one message per burst; the
+           receiver counts and times each state inside)
+``node_both``  the same with the per-sample /brain/state too (receiver on the batch)
 
 Reported per rate and configuration: sent, received by the process under test (the node:
 its accounting, ``samples_in`` / ``processed`` / ``rejected``), messages at the receiver,
@@ -170,10 +174,14 @@ def run_one(kind: str, schedule: str, work: Path, monitor_period: float = 0.25,
                              *node_args], env, work / f"{tag}_dut.log")
             files.append(f)
         else:
-            dut, f = _start([str(BIN / "brain_motion_node"), "--ros-args", *node_args], env,
+            extra = {"node_batch": ["-p", "publish_state:=false", "-p", "state_batch:=true"],
+                     "node_both": ["-p", "state_batch:=true"]}.get(kind, [])
+            batch = bool(extra)
+            dut, f = _start([str(BIN / "brain_motion_node"), "--ros-args", *extra, *node_args], env,
                             work / f"{tag}_dut.log")
             files.append(f)
-            recv, f = _start([py, ROLES, "sink", "--topic", "/brain/state", "--type", "state",
+            recv, f = _start([py, ROLES, "sink", "--topic", "/brain/state_batch" if batch else "/brain/state",
+                              "--type", "batch" if batch else "state",
                               "--reliable", "--idle", "2", "--diagnostics", "--npz", str(work / f"{tag}_recv.npz"),
                               "--out", str(work / f"{tag}_recv.json")], env, work / f"{tag}_recv.log")
             files.append(f)
@@ -358,10 +366,12 @@ def plot_rates(results: list[dict], path: Path) -> None:
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    kinds = [k for k in ("null", "relay", "node", "node_nostate") if any(r["kind"] == k for r in results)]
+    kinds = [k for k in ("null", "relay", "node", "node_nostate", "node_batch", "node_both")
+             if any(r["kind"] == k for r in results)]
     rates = sorted({r["phases"][0]["rate_hz"] for r in results})
     label = {"null": "do-nothing subscriber", "relay": "relay (raw in -> raw out)",
-             "node": "brain_motion_node", "node_nostate": "node, publish_state:=false"}
+             "node": "brain_motion_node", "node_nostate": "node, publish_state:=false",
+             "node_batch": "node, batch only", "node_both": "node, per-sample + batch"}
     fig, axes = plt.subplots(1, 2, figsize=(10, 3.8))
     w = 0.8 / len(kinds)
     for j, k in enumerate(kinds):

@@ -16,6 +16,8 @@ Run as ``python bench/rt_roles.py ROLE ...``:
              node": the cheapest possible node with the same QoS as brain_motion_node).
              Ends after ``--idle`` s without a message (after the first), or on SIGINT.
              Writes a JSON summary and, with ``--npz``, the stamps and latencies.
+             ``--type batch``: brain_motion_msgs/BrainStateBatch, counted and timed per
+             state inside.
 
 Data: the publisher cycles through a seeded simulated stream (``brain_motion_node.synth``)
 with one impact every ``--cycle`` seconds, so the node does its real per-sample work,
@@ -145,9 +147,9 @@ def sink(a) -> int:
     from rclpy.experimental import EventsExecutor
     from rclpy.signals import SignalHandlerOptions
     from sensor_msgs.msg import Imu
-    from brain_motion_msgs.msg import BrainState
+    from brain_motion_msgs.msg import BrainState, BrainStateBatch
     from diagnostic_msgs.msg import DiagnosticArray
-    types = {"imu": Imu, "state": BrainState}
+    types = {"imu": Imu, "state": BrainState, "batch": BrainStateBatch}
     stop = {"flag": False}
     signal.signal(signal.SIGINT, lambda *_: stop.__setitem__("flag", True))
     signal.signal(signal.SIGTERM, lambda *_: stop.__setitem__("flag", True))
@@ -165,6 +167,17 @@ def sink(a) -> int:
         def cb(data):
             publish_(data)
             st["last"] = 1
+    elif a.type == "batch":
+        from brain_motion_node.cdr import decode_brain_state_batch
+        s_app, l_app = stamps.append, lats.append
+
+        def cb(data):  # one latency per state: the state's stamp, received with its batch
+            t = now_ns()
+            for d in decode_brain_state_batch(data)[2]:
+                s = d["stamp_ns"]
+                s_app(s)
+                l_app(t - s)
+            st["last"] = t
     elif a.npz:
         s_app, l_app = stamps.append, lats.append
 
@@ -262,7 +275,7 @@ def main(argv=None) -> int:
     p.add_argument("--out", required=True)
     s = sub.add_parser("sink")
     s.add_argument("--topic", default="/head/imu")
-    s.add_argument("--type", choices=("imu", "state"), default="imu")
+    s.add_argument("--type", choices=("imu", "state", "batch"), default="imu")
     s.add_argument("--reliable", action="store_true")
     s.add_argument("--depth", type=int, default=1000)
     s.add_argument("--relay-to", default="")

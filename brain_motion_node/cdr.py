@@ -75,6 +75,39 @@ def decode_imu(data: bytes | memoryview) -> ImuSample:
     )
 
 
+_IMU_LAYOUTS: dict = {}  # frame_id length (with NUL) -> Struct of the message from byte 4
+_FRAMES: dict = {}       # frame_id bytes -> str
+
+
+def decode_imu_fields(data: bytes | memoryview) -> tuple:
+    """:func:`decode_imu` for the live node's hot path: the same values as a tuple
+    ``(stamp_ns, frame_id, angular_velocity, linear_acceleration,
+    angular_velocity_covariance, linear_acceleration_covariance)``, with one ``struct``
+    call per message (one layout per frame_id length, cached). Raises CdrError."""
+    try:
+        if data[0] != 0 or data[1] != 1:
+            raise CdrError("not little-endian CDR (encapsulation %r)" % bytes(data[0:4]))
+        (n,) = _U32.unpack_from(data, 12)
+        layout = _IMU_LAYOUTS.get(n)
+        if layout is None:
+            if n < 1 or 16 + n > len(data):
+                raise CdrError("bad frame_id length %d" % n)
+            pad = _align(12 + n, 8) - (12 + n)
+            layout = struct.Struct(f"<iII{n}s{pad}x37d")
+            if len(_IMU_LAYOUTS) < 64:  # a stream has one frame_id; garbage does not grow it
+                _IMU_LAYOUTS[n] = layout
+        v = layout.unpack_from(data, 4)
+    except (struct.error, IndexError) as exc:
+        raise CdrError("truncated Imu message (%s)" % exc) from None
+    fb = v[3]
+    frame_id = _FRAMES.get(fb)
+    if frame_id is None:
+        frame_id = fb[:-1].decode("utf-8", "replace")
+        if len(_FRAMES) < 64:
+            _FRAMES[fb] = frame_id
+    return (v[0] * 1_000_000_000 + v[1], frame_id, v[17:20], v[29:32], v[20:29], v[32:41])
+
+
 def decode_imu_rows(rows):
     """Decode many ``sensor_msgs/msg/Imu`` of one layout at once (numpy).
 
@@ -232,19 +265,52 @@ def encode_brain_state(
     return bytes(buf)
 
 
+def _brain_state_layout(nf: int, nm: int, phase: int) -> tuple:
+    """One BrainState element as a single Struct, with the paddings of
+    :func:`_put_brain_state`: frame_id of ``nf`` bytes and model of ``nm`` bytes (NULs
+    included), appended where the distance from the CDR origin is ``phase`` modulo 8.
+    Returns (Struct, phase after it)."""
+    rel = phase
+    pad0 = _align(rel, 4) - rel
+    rel += pad0 + 12 + nf
+    pad1 = _align(rel, 8) - rel
+    rel += pad1 + _BRAIN_STATE_BODY.size
+    pad2 = _align(rel, 4) - rel
+    rel += pad2 + 4 + nm
+    body = _BRAIN_STATE_BODY.format.lstrip("<=!>@")
+    st = struct.Struct(f"<{pad0}xiII{nf}s{pad1}x{body}{pad2}xI{nm}s")
+    return st, rel % 8
+
+
+_BATCH_LAYOUTS: dict = {}
+
+
 def encode_brain_state_batch(stamp_ns: int, frame_id: str, states, model: str) -> bytes:
     """Encode a ``brain_motion_msgs/msg/BrainStateBatch``: header (``stamp_ns``,
     ``frame_id``) and one BrainState per element of ``states``, each a
     ``pipeline.StateRecord``-like tuple ``(stamp_ns, *fields up to impact_id)``; every
-    element has ``frame_id`` and ``model``, as the per-sample message would."""
+    element has ``frame_id`` and ``model``, as the per-sample message would (the bytes of
+    :func:`_put_brain_state`, one struct call per element)."""
     fid = frame_id.encode("utf-8") + b"\x00"
     mod = model.encode("utf-8") + b"\x00"
     buf = _header(stamp_ns, frame_id)
     _pad_to(buf, 4)
     buf += _U32.pack(len(states))
-    put = _put_brain_state
+    nf, nm = len(fid), len(mod)
+    layouts = _BATCH_LAYOUTS.get((nf, nm))
+    if layouts is None:
+        layouts = _BATCH_LAYOUTS[(nf, nm)] = {}
+    phase = (len(buf) - 4) % 8
+    parts = []
     for st in states:
-        put(buf, st[0], fid, st[1:], mod)
+        lay = layouts.get(phase)
+        if lay is None:
+            sx, nxt = _brain_state_layout(nf, nm, phase)
+            lay = layouts[phase] = (sx.pack, nxt)
+        sec, nsec = divmod(st[0], 1_000_000_000)
+        parts.append(lay[0](sec, nsec, nf, fid, *st[1:], nm, mod))
+        phase = lay[1]
+    buf += b"".join(parts)
     return bytes(buf)
 
 

@@ -166,17 +166,15 @@ class SensorChannel:
     def _sample(self, data, seq, states: list, risks: list) -> None:
         self.seq.seen(seq)
         try:
-            s = cdr.decode_imu(data)
+            stamp_ns, frame_id, gyro, accel, gyro_cov, accel_cov = cdr.decode_imu_fields(data)
         except cdr.CdrError:
             self.pipeline.reject("malformed")
             return
-        self.gaps.seen(s.stamp_ns)
-        if self._overloaded(s.stamp_ns):
+        self.gaps.seen(stamp_ns)
+        if self._overloaded(stamp_ns):
             self.pipeline.reject("overload")
             return
-        st, rk = self.pipeline.process(
-            s.stamp_ns, s.frame_id, s.angular_velocity, s.linear_acceleration,
-            s.angular_velocity_covariance, s.linear_acceleration_covariance)
+        st, rk = self.pipeline.process(stamp_ns, frame_id, gyro, accel, gyro_cov, accel_cov)
         if st:
             states += st
         if rk:
@@ -507,8 +505,15 @@ def main(args=None) -> int:
         gc.collect()
         gc.freeze()
         node.gc_pauses.reset()
-        while rclpy.ok() and not stop["flag"]:
-            executor.spin_once(timeout_sec=0.1)
+        # one spin_once per DDS event (also for the samples a callback already took with the
+        # rest of its burst: those find nothing); rclpy.ok() only every 64 of them, it
+        # showed at 4 % of the node's time in py-spy when called per event
+        spin_once, ok, n = executor.spin_once, rclpy.ok, 0
+        while not stop["flag"]:
+            spin_once(timeout_sec=0.1)
+            n += 1
+            if not n & 63 and not ok():
+                break
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:

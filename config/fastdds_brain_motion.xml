@@ -14,6 +14,18 @@
   this Fast DDS: `ss -uampn` showed rb212992), with shared memory kept for local peers.
   Linux caps it at net.core.rmem_max (raise that on the node's machine if it is lower:
   sysctl -w net.core.rmem_max=4194304).
+  Shared memory (local peers, such as a sensor driver on the same computer): every sample
+  sent to the node is a descriptor in the node's SHM port queue until the node's DDS
+  thread takes it. Fast DDS's default of 512 descriptors (128 ms at 4 kHz, 32 ms for a team
+  of 16 sensors at 1 kHz) overflowed whenever the node was descheduled that long, and the
+  overflow did far more damage than the stall: the node stopped (SIGSTOP) for 0.3 s in a
+  2 kHz stream lost 4204 and 4420 of 8000 samples, the sender's publish() blocked for the
+  0.3 s, and the stream took seconds to come back (bench/bench_dds_loss.py); with 16384
+  descriptors the same stop lost 92 and 108. What is left is on the sender's side: its SHM
+  segment (default 512 KiB, about 1000 IMU samples) recycles buffers the node has not read
+  yet, so a stop longer than that loses the stop's samples: raise segment_size in the
+  sensor driver's profile for longer stalls. The node's own segment (4 MiB) does the same
+  for its outputs towards a subscriber that stalls.
   The node uses this file unless FASTRTPS_DEFAULT_PROFILES_FILE is already set
   (parameter-free: it must be known before the DDS participant exists).
 -->
@@ -27,6 +39,8 @@
     <transport_descriptor>
       <transport_id>brain_motion_shm</transport_id>
       <type>SHM</type>
+      <port_queue_capacity>16384</port_queue_capacity>
+      <segment_size>4194304</segment_size>
     </transport_descriptor>
   </transport_descriptors>
   <participant profile_name="brain_motion_participant" is_default_profile="true">

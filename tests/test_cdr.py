@@ -137,3 +137,38 @@ def test_brain_state_batch_truncated_is_an_error():
     for cut in (5, 20, len(data) // 2, len(data) - 1):
         with pytest.raises(cdr.CdrError):
             cdr.decode_brain_state_batch(data[:cut])
+
+
+@pytest.mark.parametrize("frame", FRAMES)
+def test_batch_elements_are_the_per_sample_bytes(frame):
+    """Each element of a batch is byte for byte what _put_brain_state (the per-sample
+    message's body) writes at the same place: the one-struct fast path equals the plain
+    one for every start phase."""
+    for k in range(1, 6):
+        recs = [_state_record(i) for i in range(k)]
+        model = "m" * (len(frame) + 3)
+        fast = cdr.encode_brain_state_batch(123, frame, recs, model)
+        slow = cdr._header(123, frame)
+        cdr._pad_to(slow, 4)
+        slow += cdr._U32.pack(k)
+        for r in recs:
+            cdr._put_brain_state(slow, r.stamp_ns, frame.encode() + b"\x00", r[1:], model.encode() + b"\x00")
+        assert fast == bytes(slow)
+
+
+def test_decode_imu_fields_equals_decode_imu():
+    """The node's one-struct Imu decoder gives exactly decode_imu's values."""
+    for frame in FRAMES:
+        data = cdr.encode_imu(1_700_000_000_123_456_789, frame, (1.5, -2.25, float("nan")),
+                              (0.0, 3.0, 9.81), tuple(range(9)), tuple(range(9, 18)))
+        s = cdr.decode_imu(data)
+        f = cdr.decode_imu_fields(data)
+        assert f[0] == s.stamp_ns and f[1] == s.frame_id
+        assert f[3] == s.linear_acceleration and f[4] == s.angular_velocity_covariance
+        assert f[5] == s.linear_acceleration_covariance
+        assert math.isnan(f[2][2]) and f[2][:2] == s.angular_velocity[:2]
+        for bad in (data[:10], data[:-1], b"\x01\x00" + data[2:]):
+            with pytest.raises(cdr.CdrError):
+                cdr.decode_imu(bad)
+            with pytest.raises(cdr.CdrError):
+                cdr.decode_imu_fields(bad)
