@@ -76,9 +76,9 @@ def publish(a) -> int:
     cycles = {r: _cycle(r, a.cycle) for r, _d in schedule}
     rclpy.init()
     node = rclpy.create_node("rt_publisher")
-    pub = node.create_publisher(Imu, a.topic, _qos(False, 1000))
+    pubs = [node.create_publisher(Imu, t, _qos(False, 1000)) for t in a.topic.split(",")]
     t_wait = time.monotonic() + a.wait
-    while pub.get_subscription_count() < a.subscribers:
+    while min(p.get_subscription_count() for p in pubs) < a.subscribers:
         if time.monotonic() > t_wait:
             print(f"publish: no subscriber after {a.wait} s", file=sys.stderr, flush=True)
             rclpy.shutdown()
@@ -118,7 +118,9 @@ def publish(a) -> int:
                 if jit is not None:
                     stamp += jit[i & 0xFFFF]
                 _STAMP.pack_into(b, 4, *divmod(stamp, 1_000_000_000))
-                pub.publish(bytes(b))
+                b = bytes(b)
+                for pub in pubs:  # one sensor per topic (a team: the same data on each)
+                    pub.publish(b)
                 if first is None:
                     first = stamp
                 last = stamp
@@ -128,10 +130,11 @@ def publish(a) -> int:
             if dt > 0 and i < n:
                 time.sleep(dt)
         elapsed = time.perf_counter() - t0
-        phases.append({"rate_hz": rate, "duration_s": dur, "sent": n, "first_stamp_ns": first,
+        phases.append({"rate_hz": rate, "duration_s": dur, "sent": n * len(pubs), "topics": len(pubs),
+                       "first_stamp_ns": first,
                        "last_stamp_ns": last, "elapsed_s": elapsed, "max_late_s": max_late,
                        "end_wall_ns": time.time_ns()})
-        sent_total += n
+        sent_total += n * len(pubs)
         wall = wall0 + int(n * period_ns)
     cpu = time.process_time() - cpu0
     time.sleep(a.linger)  # let the best-effort queue drain before the writer goes away
@@ -203,7 +206,8 @@ def sink(a) -> int:
             cb(data)
         node.create_subscription(types[a.type], a.topic, counted, _qos(a.reliable, a.depth), raw=True)
     else:
-        node.create_subscription(types[a.type], a.topic, cb, _qos(a.reliable, a.depth), raw=True)
+        for t in a.topic.split(","):
+            node.create_subscription(types[a.type], t, cb, _qos(a.reliable, a.depth), raw=True)
     diags = []
     if a.diagnostics:
         def on_diag(msg):
@@ -225,7 +229,7 @@ def sink(a) -> int:
     cpu_first = cpu_last = None
     while not stop["flag"] and rclpy.ok():
         ex.spin_once(timeout_sec=0.05)
-        if not ready and node.count_publishers(a.topic) > 0:
+        if not ready and all(node.count_publishers(t) > 0 for t in a.topic.split(",")):
             ready = True
             print("ready", flush=True)
         n = count["n"] if a.relay_to else len(lats)
@@ -262,7 +266,7 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     sub = ap.add_subparsers(dest="role", required=True)
     p = sub.add_parser("publish")
-    p.add_argument("--topic", default="/head/imu")
+    p.add_argument("--topic", default="/head/imu", help="topic, or several separated by commas")
     p.add_argument("--schedule", default="4000:10", help="RATE:SECONDS[,RATE:SECONDS...]")
     p.add_argument("--tick", type=float, default=0.001, help="FIFO read period, s")
     p.add_argument("--cycle", type=float, default=2.0, help="one impact every CYCLE s")
@@ -274,7 +278,7 @@ def main(argv=None) -> int:
                    help="add a seeded uniform +-J ns to every stamp (a host-clock stamped sensor)")
     p.add_argument("--out", required=True)
     s = sub.add_parser("sink")
-    s.add_argument("--topic", default="/head/imu")
+    s.add_argument("--topic", default="/head/imu", help="topic, or several separated by commas")
     s.add_argument("--type", choices=("imu", "state", "batch"), default="imu")
     s.add_argument("--reliable", action="store_true")
     s.add_argument("--depth", type=int, default=1000)

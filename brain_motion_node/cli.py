@@ -90,7 +90,7 @@ def cmd_evaluate(a) -> int:
     try:
         summary = evaluate(a.bags, a.output, config, jobs=a.jobs, resume=not a.no_resume,
                            progress=None if a.quiet else progress_printer(),
-                           report=not a.no_report)
+                           report=not a.no_report, plot_impacts=a.plot_impacts)
     except BagError as exc:
         return _err("evaluate", str(exc))
     usable = [b for b in summary["bags"] if "error" not in b]
@@ -275,6 +275,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--no-resume", action="store_true", help="re-evaluate every bag")
     p.add_argument("--no-report", action="store_true",
                    help="only the output bags and summary.json/.csv (no report.md, no PNGs)")
+    p.add_argument("--plot-impacts", choices=("flagged", "all"), default="flagged",
+                   help="report figures: an overview per bag and the flagged impacts "
+                        "(default), or every impact (all)")
     p.add_argument("--quiet", action="store_true")
     p.set_defaults(func=cmd_evaluate)
 

@@ -43,7 +43,6 @@ from dataclasses import dataclass, field
 from typing import NamedTuple, Optional, Sequence
 
 import numpy as np
-from filterpy.common import Q_continuous_white_noise
 
 from .kernels import kalman_axis_step as _kalman_axis
 from .kernels import kalman_shared_update as _kalman_shared
@@ -73,6 +72,16 @@ COUNTER_REASONS = (
 def _identity3():
     return ((1.0, 0.0, 0.0), (0.0, 1.0, 0.0), (0.0, 0.0, 1.0))
 
+
+
+def white_jerk_q_unit(q: float) -> tuple:
+    """(q00, q01, q11) of the process noise Q(dt = 1 s) of a (rate, acceleration) state
+    driven by white jerk of spectral density ``q``: q * (1/3, 1/2, 1), the same numbers as
+    ``filterpy.common.Q_continuous_white_noise(dim=2, dt=1.0, spectral_density=q)``
+    (tests/test_estimation.py checks it), without importing filterpy (and with it scipy
+    and matplotlib: about a second of every command's start-up)."""
+    q = float(q)
+    return ((1.0 / 3.0) * q, 0.5 * q, q)  # filterpy's order: (dt**3 / 3) * q, rounding included
 
 @dataclass
 class EstimatorConfig:
@@ -227,8 +236,7 @@ class SkullKinematicsFilter:
         self._q_cache: dict = {}
         self._q_last_dt = None
         self._q_last = None
-        q1 = Q_continuous_white_noise(dim=2, dt=1.0, spectral_density=self.q)
-        self._q_unit = (float(q1[0, 0]), float(q1[0, 1]), float(q1[1, 1]))
+        self._q_unit = white_jerk_q_unit(self.q)
         self.n_gap_resets = 0
         self.reset()
 
@@ -745,6 +753,7 @@ def smooth_offline(
     step *into* sample k, while ``rts_smoother`` applies ``Fs[k]`` for the step
     *out of* sample k, so the smoother gets the lists shifted by one.
     """
+    from filterpy.common import Q_continuous_white_noise
     from filterpy.kalman import KalmanFilter, rts_smoother
 
     c = config if config is not None else EstimatorConfig()

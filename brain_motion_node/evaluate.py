@@ -121,10 +121,13 @@ def _emit(t, states, risks, on_state, on_risk):
 
 
 def evaluate_bag(bag: Path, outdir: Path, config: PipelineConfig,
-                 config_digest: str | None = None) -> dict:
+                 config_digest: str | None = None, figures: str = "none") -> dict:
     """Evaluate one bag; write ``outdir/<bag>.mcap``; return its summary entry.
 
     ``config_digest``: :func:`config_hash` of ``config`` if the caller has it already.
+    ``figures``: "none", or the report's figures of this bag drawn here, in the worker,
+    from the states in memory (no second read of the output bag): "flagged" (an overview
+    and the flagged impacts) or "all" (every impact); the entry's ``figures`` lists them.
     """
     name = bag_name(bag)
     report = ReadReport(str(bag))
@@ -132,14 +135,14 @@ def evaluate_bag(bag: Path, outdir: Path, config: PipelineConfig,
     gc.disable()  # read, run and write make many small objects and no cycles (run_columns)
     try:
         return _evaluate_bag(bag, outdir, config, name, report,
-                             config_digest or config_hash(config))
+                             config_digest or config_hash(config), figures)
     finally:
         if gc_was:
             gc.enable()
 
 
 def _evaluate_bag(bag: Path, outdir: Path, config: PipelineConfig, name: str,
-                  report: ReadReport, digest: str) -> dict:
+                  report: ReadReport, digest: str, figures: str = "none") -> dict:
     cols = fastread.read_imu(bag, report)  # arrival (log-time) order, as the node sees it
     notes = report.notes()
     if not len(cols):
@@ -161,7 +164,12 @@ def _evaluate_bag(bag: Path, outdir: Path, config: PipelineConfig, name: str,
             f"({', '.join(f'{k} {v}' for k, v in sorted(rejected.items()))})"
             + (f"; {'; '.join(notes)}" if notes else ""))
     fastwrite.write_evaluation(out_path, frame, p.model_name, states, state_log, risks)
-    return {
+    impacts = [asdict(s) for s in p.impacts]
+    figs = None
+    if figures != "none":
+        figs = plot_bag(states, risks, impacts, outdir / "figures", name,
+                        config.theta_threshold_rad, figures)
+    entry = {
         "bag": name,
         "path": str(bag),
         "input_id": _input_id(bag),
@@ -175,8 +183,35 @@ def _evaluate_bag(bag: Path, outdir: Path, config: PipelineConfig, name: str,
         "estimator": c["estimator"],
         "read_complete": report.complete,
         "notes": notes,
-        "impacts": [asdict(s) for s in p.impacts],
+        "impacts": impacts,
     }
+    if figs is not None:
+        entry["figures"] = figs
+    return entry
+
+
+def state_arrays(states) -> dict:
+    """StateRecords -> the arrays ``report.load_outputs`` gives (t in s, one per field)."""
+    from .pipeline import StateRecord
+    n = len(states)
+    k = len(StateRecord._fields)
+    flat = np.fromiter(chain.from_iterable(states), dtype=np.float64, count=k * n).reshape(n, k)
+    out = {name: flat[:, i] for i, name in enumerate(StateRecord._fields)}
+    # the int fields exactly (a float64 holds every impact id; stamps need int64)
+    out["stamp_ns"] = np.fromiter((s[0] for s in states), dtype=np.int64, count=n)
+    out["impact_id"] = out["impact_id"].astype(np.int64)
+    out["t"] = out["stamp_ns"] * 1e-9
+    return out
+
+
+def plot_bag(states, risks, impacts, fig_dir: Path, name: str, theta_threshold: float,
+             mode: str) -> dict:
+    """The report figures of one evaluated bag, from its output in memory."""
+    from .report import plot_bag_figures
+    arr = state_arrays(states)
+    rd = [{"stamp_ns": r.stamp_ns, "risk": r.risk, "at_risk": r.at_risk, "impact_id": r.impact_id}
+          for _a, _t, r in risks]
+    return plot_bag_figures(arr, rd, impacts, fig_dir, name, theta_threshold, mode)
 
 
 _CONFIGS: dict = {}  # per process: the flat parameters as JSON -> (PipelineConfig, hash)
@@ -193,10 +228,10 @@ def _config_for(flat: dict) -> tuple:
 
 
 def _worker(args):
-    bag, outdir, flat = args
+    bag, outdir, flat, figures = args
     config, digest = _config_for(flat)
     try:
-        return evaluate_bag(Path(bag), Path(outdir), config, digest)
+        return evaluate_bag(Path(bag), Path(outdir), config, digest, figures)
     except (EvaluationError, BagError) as exc:
         return {"bag": bag_name(Path(bag)), "path": str(bag), "error": str(exc)}
     except OSError as exc:
@@ -258,8 +293,15 @@ def _read_journal(out: Path) -> dict:
 
 
 def evaluate(path: str, outdir: str, config: PipelineConfig | None = None, jobs: int = 1,
-             resume: bool = True, progress=None, report: bool = True) -> dict:
-    """Evaluate every bag under ``path`` into ``outdir``. Returns the summary dict."""
+             resume: bool = True, progress=None, report: bool = True,
+             plot_impacts: str = "flagged") -> dict:
+    """Evaluate every bag under ``path`` into ``outdir``. Returns the summary dict.
+
+    ``report``: write report.md with figures drawn by the workers (an overview per bag,
+    the impacts of ``plot_impacts``: "flagged" (default) or "all")."""
+    if plot_impacts not in ("flagged", "all"):
+        raise ValueError(f"plot_impacts must be 'flagged' or 'all', got {plot_impacts!r}")
+    figures = plot_impacts if report else "none"
     config = config or PipelineConfig()
     bags = discover_bags(path)
     out = Path(outdir)
@@ -319,11 +361,11 @@ def evaluate(path: str, outdir: str, config: PipelineConfig | None = None, jobs:
     try:
         if jobs > 1 and len(todo) > 1:
             with ProcessPoolExecutor(max_workers=jobs) as ex:
-                for b, res in zip(todo, ex.map(_worker, [(str(b), str(out), flat) for b in todo])):
+                for b, res in zip(todo, ex.map(_worker, [(str(b), str(out), flat, figures) for b in todo])):
                     _store(resolved[b], res)
         else:
             for b in todo:
-                _store(resolved[b], _worker((str(b), str(out), flat)))
+                _store(resolved[b], _worker((str(b), str(out), flat, figures)))
     finally:
         journal.close()
     # compact the journal to one line per bag (resumed runs append to it)
@@ -341,6 +383,7 @@ def evaluate(path: str, outdir: str, config: PipelineConfig | None = None, jobs:
             for i, s in enumerate(r["impacts"])
         ],
         "skipped_already_evaluated": skipped,
+        "plot_impacts": plot_impacts if report else "none",
         # the numbers do not depend on it (the builds agree bit for bit); the speed does
         "kernels": kernels.describe(),
     }

@@ -64,58 +64,111 @@ def impacts_from_risks(risks: list[dict]) -> list[dict]:
     return [last[k] for k in sorted(last) if k]
 
 
-def plot_impact(out: dict, impact_id: int, png: Path, theta_threshold: float, t_window=None,
-                title: str = "") -> None:
-    """Skull kinematics, theta_b and risk of one impact (or the whole bag if impact_id == 0)."""
+def envelope(t, columns, max_points: int):
+    """Decimate traces for drawing: with more than ``max_points`` samples, each of
+    ``max_points // 2`` bins of consecutive samples becomes its minimum and its maximum
+    (in time order), so peaks survive (a plain stride would miss a 1-ms spike). Returns
+    ``(t, [column, ...])``; short traces are returned as they are."""
+    n = len(t)
+    if n <= max_points or max_points < 4:
+        return t, list(columns)
+    bins = max_points // 2
+    edges = np.linspace(0, n, bins + 1).astype(np.int64)
+    starts = edges[:-1]
+    t2 = np.repeat(t[starts], 2)
+    out = []
+    for y in columns:
+        lo = np.minimum.reduceat(y, starts)
+        hi = np.maximum.reduceat(y, starts)
+        pair = np.empty(2 * bins)
+        pair[0::2], pair[1::2] = lo, hi
+        out.append(pair)
+    return t2, out
+
+
+def plot_states(arr: dict, png: Path, theta_threshold: float, title: str, risks=(),
+                t_window=None, max_points: int = 3000) -> None:
+    """Skull kinematics, theta_b with its 2-sigma band and the flag threshold, and the risk
+    with the flag, over ``t_window`` (s) or everything in ``arr`` (arrays ``t`` in s,
+    ``theta``, ``theta_variance``, ``skull_angular_velocity``,
+    ``skull_angular_acceleration``). ``risks``: InjuryRisk dicts (``stamp_ns``, ``risk``,
+    ``at_risk``). Long traces are drawn decimated (:func:`envelope`)."""
     plt = _plt()
-    t = out["t"]
+    t = arr["t"]
     if len(t) == 0:
         return
-    if impact_id:
-        idx = np.flatnonzero(out["impact_id"] == impact_id)
-        if len(idx) == 0:
-            return
-        t0, t1 = t[idx[0]] - 0.03, t[idx[-1]] + 0.05
-    else:
-        t0, t1 = t[0], t[-1]
     if t_window is not None:
-        t0, t1 = t_window
-    sel = (t >= t0) & (t <= t1)
-    tt = (t[sel] - t[sel][0]) * 1e3 if sel.any() else t[sel]
-    tref = t[sel][0] if sel.any() else 0.0
+        sel = (t >= t_window[0]) & (t <= t_window[1])
+    else:
+        sel = slice(None)
+    ts = t[sel]
+    if len(ts) == 0:
+        return
+    tref = ts[0]
+    long = ts[-1] - tref > 5.0
+    scale, unit = (1.0, "s") if long else (1e3, "ms")
+    sd = np.sqrt(np.maximum(arr["theta_variance"][sel], 0.0))
+    th = arr["theta"][sel]
+    tt, (w, al, th_lo, th_hi, th_c) = envelope(
+        (ts - tref) * scale, [arr["skull_angular_velocity"][sel], arr["skull_angular_acceleration"][sel],
+                            th - 2 * sd, th + 2 * sd, th], max_points)
     fig, ax = plt.subplots(3, 1, figsize=(9, 8), sharex=True)
-    ax[0].plot(tt, out["skull_angular_velocity"][sel], color="C0", label="omega_y (rad/s)")
+    ax[0].plot(tt, w, color="C0", lw=0.9, label="omega_y (rad/s)")
     ax0b = ax[0].twinx()
-    ax0b.plot(tt, out["skull_angular_acceleration"][sel] / 1e3, color="C1", lw=0.8,
-              label="alpha_y (krad/s^2)")
+    ax0b.plot(tt, al / 1e3, color="C1", lw=0.7, label="alpha_y (krad/s^2)")
     ax[0].set_ylabel("skull omega_y [rad/s]", color="C0")
     ax0b.set_ylabel("skull alpha_y [krad/s^2]", color="C1")
-    ax[0].set_title(title or f"impact {impact_id}")
-    th = out["theta"][sel]
-    sd = np.sqrt(np.maximum(out["theta_variance"][sel], 0.0))
-    ax[1].plot(tt, th * 1e3, color="C2", label="theta_b")
-    ax[1].fill_between(tt, (th - 2 * sd) * 1e3, (th + 2 * sd) * 1e3, color="C2", alpha=0.25,
-                       label="±2 sigma")
+    ax[0].set_title(title)
+    ax[1].plot(tt, th_c * 1e3, color="C2", lw=0.9, label="theta_b")
+    ax[1].fill_between(tt, th_lo * 1e3, th_hi * 1e3, color="C2", alpha=0.25, label="±2 sigma")
     if math.isfinite(theta_threshold):
-        for s in (1, -1):
-            ax[1].axhline(s * theta_threshold * 1e3, color="r", ls="--", lw=0.8,
-                          label="flag threshold" if s == 1 else None)
+        for sgn in (1, -1):
+            ax[1].axhline(sgn * theta_threshold * 1e3, color="r", ls="--", lw=0.8,
+                          label="flag threshold" if sgn == 1 else None)
     ax[1].set_ylabel("theta_b [mrad]")
     ax[1].legend(loc="upper right", fontsize=8)
-    rs = [r for r in out["risks"] if (not impact_id or r["impact_id"] == impact_id)
-          and t0 <= r["stamp_ns"] * 1e-9 <= t1]
+    t0, t1 = ts[0], ts[-1]
+    rs = [r for r in risks if t0 <= r["stamp_ns"] * 1e-9 <= t1]
     if rs:
-        rt = (np.array([r["stamp_ns"] for r in rs]) * 1e-9 - tref) * 1e3
+        rt = (np.array([r["stamp_ns"] for r in rs]) * 1e-9 - tref) * scale
         ax[2].step(rt, [r["risk"] for r in rs], where="post", color="C3", label="risk")
         ax[2].step(rt, [1.0 if r["at_risk"] else 0.0 for r in rs], where="post", color="k",
                    lw=0.8, ls=":", label="at_risk")
         ax[2].legend(loc="upper left", fontsize=8)
     ax[2].set_ylim(-0.05, 1.05)
     ax[2].set_ylabel("risk / flag")
-    ax[2].set_xlabel("time [ms] from " + f"{tref:.3f} s")
-    fig.tight_layout()
+    ax[2].set_xlabel(f"time [{unit}] from {tref:.3f} s"
+                     + (" (traces drawn as min/max per bin)" if len(tt) < len(ts) else ""))
+    # fixed margins: tight_layout measured every tick label of every axis, ~1/3 of a figure
+    fig.subplots_adjust(left=0.09, right=0.9, top=0.95, bottom=0.07, hspace=0.12)
     save_png(fig, png)
     plt.close(fig)
+
+
+def impact_window(t, impact_id_col, impact_id: int):
+    """(t0, t1) in s around an impact's samples: 30 ms before, 50 ms after; None if none."""
+    idx = np.flatnonzero(impact_id_col == impact_id)
+    if len(idx) == 0:
+        return None
+    return t[idx[0]] - 0.03, t[idx[-1]] + 0.05
+
+
+def plot_impact(out: dict, impact_id: int, png: Path, theta_threshold: float, t_window=None,
+                title: str = "") -> None:
+    """Skull kinematics, theta_b and risk of one impact (or the whole bag if impact_id == 0)."""
+    t = out["t"]
+    if len(t) == 0:
+        return
+    if impact_id:
+        w = impact_window(t, out["impact_id"], impact_id)
+        if w is None:
+            return
+    else:
+        w = (t[0], t[-1])
+    if t_window is not None:
+        w = t_window
+    rs = [r for r in out["risks"] if not impact_id or r["impact_id"] == impact_id]
+    plot_states(out, png, theta_threshold, title or f"impact {impact_id}", rs, w)
 
 
 def plot_distributions(impacts: list[dict], png: Path, theta_threshold: float) -> None:
@@ -136,7 +189,7 @@ def plot_distributions(impacts: list[dict], png: Path, theta_threshold: float) -
     k = sum(1 for i in impacts if i["at_risk"])
     ax[3].bar(["not at risk", "at risk"], [n - k, k], color=["C7", "C3"])
     ax[3].set_title(f"flag rate {k}/{n}")
-    fig.tight_layout()
+    fig.subplots_adjust(left=0.05, right=0.98, bottom=0.17, top=0.9, wspace=0.25)
     save_png(fig, png)
     plt.close(fig)
 
@@ -154,6 +207,46 @@ def _impact_table(impacts: list[dict], with_bag: bool) -> list[str]:
             f"{i['peak_linear_acceleration_m_s2'] / 9.80665:.1f} |")
         lines.append(row)
     return lines
+
+
+def impacts_to_plot(impacts: list[dict], mode: str) -> list[dict]:
+    """The impacts a report draws: the flagged ones (``mode`` "flagged", the default) or
+    all (``"all"``), at most MAX_IMPACT_FIGURES, flagged first; none for ``"none"``."""
+    if mode == "none":
+        return []
+    chosen = [s for s in impacts if s["at_risk"]] + \
+        ([s for s in impacts if not s["at_risk"]] if mode == "all" else [])
+    return chosen[:MAX_IMPACT_FIGURES]
+
+
+def plot_bag_figures(arr: dict, risks: list[dict], impacts: list[dict], fig_dir: Path,
+                     name: str, theta_threshold: float, mode: str) -> dict:
+    """An evaluated bag's figures: the overview (decimated) and the chosen impacts.
+    ``arr``: state arrays as :func:`load_outputs` gives them. Returns the PNG paths:
+    ``{"overview": path, "impacts": {"<impact_id>": path}}``."""
+    fig_dir = Path(fig_dir)
+    out = {"mode": mode, "overview": "", "impacts": {}}
+    if len(arr["t"]) == 0:
+        return out
+    ov = fig_dir / f"{name}_overview.png"
+    plot_states(arr, ov, theta_threshold, f"{name}: whole bag", risks)
+    out["overview"] = str(ov)
+    for s in impacts_to_plot(impacts, mode):
+        w = impact_window(arr["t"], arr["impact_id"], s["impact_id"])
+        if w is None:
+            continue
+        png = fig_dir / f"{name}_impact{s['impact_id']}.png"
+        plot_states(arr, png, theta_threshold, f"{name}: impact {s['impact_id']}"
+                    + (" (flagged)" if s["at_risk"] else ""),
+                    [r for r in risks if r["impact_id"] == s["impact_id"]], w)
+        out["impacts"][str(s["impact_id"])] = str(png)
+    return out
+
+
+def plot_bag_from_output(b: dict, fig_dir: Path, theta_threshold: float, mode: str) -> dict:
+    """:func:`plot_bag_figures` from an output bag (for summary entries without figures)."""
+    out = load_outputs(b["output"])
+    return plot_bag_figures(out, out["risks"], b["impacts"], fig_dir, b["bag"], theta_threshold, mode)
 
 
 def write_evaluation_report(summary: dict, outdir: Path) -> Path:
@@ -185,22 +278,36 @@ def write_evaluation_report(summary: dict, outdir: Path) -> Path:
         plot_distributions(impacts, fig_dir / "distributions.png", thr)
         lines += ["## Across impacts", "", "![distributions](figures/distributions.png)", ""]
         lines += ["## Impacts", ""] + _impact_table(impacts, True) + [""]
+    # the figures were drawn by the worker that evaluated each bag (evaluate.plot_bag):
+    # an overview of the whole bag, and the flagged impacts (or all, on request)
+    mode = summary.get("plot_impacts", "flagged")
     shown = 0
     for b in summary["bags"]:
-        if "error" in b or not b["impacts"]:
+        if "error" in b:
             continue
-        out = load_outputs(b["output"])
+        figs = b.get("figures")
+        if figs is None or (mode == "all" and figs.get("mode") != "all") or not all(
+                Path(f).exists() for f in [figs.get("overview") or "", *figs.get("impacts", {}).values()]
+                if f):
+            # evaluated (resumed) without these figures: draw them from its output bag
+            figs = plot_bag_from_output(b, fig_dir, thr, mode)
+        if figs.get("overview"):
+            lines += [f"### {b['bag']}: whole bag", "",
+                      f"![{b['bag']} overview](figures/{Path(figs['overview']).name})", ""]
         for s in b["impacts"]:
-            if shown >= MAX_IMPACT_FIGURES:
-                break
-            png = fig_dir / f"{b['bag']}_impact{s['impact_id']}.png"
-            plot_impact(out, s["impact_id"], png, thr,
-                        title=f"{b['bag']}: impact {s['impact_id']}")
-            lines += [f"### {b['bag']}, impact {s['impact_id']}", "",
-                      f"![{b['bag']} impact {s['impact_id']}](figures/{png.name})", ""]
+            png = figs.get("impacts", {}).get(str(s["impact_id"]))
+            if not png:
+                continue
+            lines += [f"### {b['bag']}, impact {s['impact_id']}"
+                      + (" (flagged)" if s["at_risk"] else ""), "",
+                      f"![{b['bag']} impact {s['impact_id']}](figures/{Path(png).name})", ""]
             shown += 1
     if len(impacts) > shown:
-        lines.append(f"({len(impacts) - shown} more impacts not plotted; see summary.csv)")
+        lines.append(f"({len(impacts) - shown} impact(s) not plotted: "
+                     + ("only flagged impacts are plotted by default; `brain-motion evaluate "
+                        "--plot-impacts all` plots every one" if mode == "flagged" else
+                        f"at most {MAX_IMPACT_FIGURES} per bag")
+                     + "; see summary.csv)")
     path = outdir / "report.md"
     tmp = path.with_name("report.md.partial")
     tmp.write_text("\n".join(lines) + "\n")

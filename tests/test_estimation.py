@@ -314,3 +314,12 @@ def test_q_cache_is_bounded_and_matches_filterpy():
 def test_config_validation(kwargs):
     with pytest.raises(ValueError):
         EstimatorConfig(**kwargs)
+
+
+def test_white_jerk_q_unit_is_filterpys():
+    """The closed form used at filter construction equals filterpy's Q_continuous_white_noise."""
+    from filterpy.common import Q_continuous_white_noise
+    from brain_motion_node.estimation import white_jerk_q_unit
+    for q in (1.0, 3.7e7, 1e-3):
+        ref = Q_continuous_white_noise(dim=2, dt=1.0, spectral_density=q)
+        assert white_jerk_q_unit(q) == (float(ref[0, 0]), float(ref[0, 1]), float(ref[1, 1]))

@@ -1,0 +1,50 @@
+"""The evaluation report's figures: drawn by the worker from the states in memory, an
+overview per bag, the flagged impacts by default and every impact on request."""
+
+import json
+
+import numpy as np
+
+from brain_motion_node.evaluate import evaluate
+from brain_motion_node.pipeline import PipelineConfig
+from brain_motion_node.report import envelope
+
+from rosenv import REPO
+
+
+def test_envelope_keeps_every_peak():
+    t = np.arange(200_000) * 2.5e-4
+    y = np.sin(t)
+    y[123_457] = 50.0     # a one-sample spike
+    y[7] = -40.0
+    t2, (y2,) = envelope(t, [y], 3000)
+    assert len(t2) == len(y2) == 3000
+    assert y2.max() == 50.0 and y2.min() == -40.0
+    assert np.all(np.diff(t2) >= 0)
+    t3, (y3,) = envelope(t[:100], [y[:100]], 3000)  # short: unchanged
+    assert np.array_equal(y3, y[:100])
+
+
+def test_flagged_impacts_by_default_all_on_request(tmp_path):
+    demo = str(REPO / "bags" / "demo.mcap")
+    s = evaluate(demo, str(tmp_path / "d"), PipelineConfig(), resume=False)
+    b = s["bags"][0]
+    flagged = {str(i["impact_id"]) for i in b["impacts"] if i["at_risk"]}
+    assert flagged and len(flagged) < len(b["impacts"]), "demo should have flagged and unflagged impacts"
+    assert set(b["figures"]["impacts"]) == flagged
+    assert (tmp_path / "d" / "figures" / "demo_overview.png").stat().st_size > 10_000
+    report = (tmp_path / "d" / "report.md").read_text()
+    assert "demo_overview.png" in report and "--plot-impacts all" in report
+    a = evaluate(demo, str(tmp_path / "a"), PipelineConfig(), resume=False, plot_impacts="all")
+    figs = a["bags"][0]["figures"]["impacts"]
+    assert set(figs) == {str(i["impact_id"]) for i in b["impacts"]}
+    for png in figs.values():
+        assert (tmp_path / "a" / "figures" / png.rsplit("/", 1)[-1]).stat().st_size > 10_000
+    # evaluated without a report, then resumed with one: the figures are drawn then
+    evaluate(demo, str(tmp_path / "r"), PipelineConfig(), report=False)
+    r = evaluate(demo, str(tmp_path / "r"), PipelineConfig(), plot_impacts="all")
+    assert r["skipped_already_evaluated"] == 1
+    text = (tmp_path / "r" / "report.md").read_text()
+    for k in figs:
+        assert f"demo_impact{k}.png" in text and (tmp_path / "r" / "figures" / f"demo_impact{k}.png").exists()
+    assert json.loads((tmp_path / "d" / "summary.json").read_text())["plot_impacts"] == "flagged"
