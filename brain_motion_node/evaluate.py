@@ -72,6 +72,14 @@ def run_columns(cols, config: PipelineConfig):
     order ``run_pipeline``'s callbacks see: a sample's states, then its risks).
     """
     p = Pipeline(config)
+    return (p, *run_piece(p, cols, finish=True))
+
+
+def run_piece(p: Pipeline, cols, finish: bool, last_log_ns: int = 0):
+    """:func:`run_columns` for one piece of a bag read in pieces (streaming): the pipeline
+    ``p`` goes on from the piece before; with ``finish`` the end of the stream follows
+    the piece (an open impact is closed, at the log time of the piece's last sample, or
+    ``last_log_ns`` for an empty piece). ``after`` counts within the piece."""
     process = p.process
     reject = p.reject
     out = []  # per input sample: its states
@@ -94,21 +102,24 @@ def run_columns(cols, config: PipelineConfig):
             app(ss)
             if rr:
                 risk_at.append((len(out) - 1, rr))
-        ss, rr = p.finish()
-        app(ss)
-        if rr:
-            risk_at.append((len(out) - 1, rr))
+        lt = cols.log_time_ns
+        if finish:
+            ss, rr = p.finish()
+            app(ss)
+            if rr:
+                risk_at.append((len(out) - 1, rr))
+            log_in = np.append(lt, lt[-1] if len(lt) else last_log_ns).astype(np.int64)
+        else:
+            log_in = np.asarray(lt, dtype=np.int64)
     finally:
         if gc_was:
             gc.enable()
-    lt = cols.log_time_ns
-    log_in = np.append(lt, lt[-1] if len(lt) else 0).astype(np.int64)
     counts = np.fromiter(map(len, out), dtype=np.int64, count=len(out))
     state_log = np.repeat(log_in, counts)
     states = list(chain.from_iterable(out))
     cum = np.cumsum(counts)
     risks = [(int(cum[k]), int(log_in[k]), r) for k, rr in risk_at for r in rr]
-    return p, states, state_log, risks
+    return states, state_log, risks
 
 
 def _emit(t, states, risks, on_state, on_risk):
@@ -121,13 +132,16 @@ def _emit(t, states, risks, on_state, on_risk):
 
 
 def evaluate_bag(bag: Path, outdir: Path, config: PipelineConfig,
-                 config_digest: str | None = None, figures: str = "none") -> dict:
+                 config_digest: str | None = None, figures: str = "none",
+                 piece: int | None = None) -> dict:
     """Evaluate one bag; write ``outdir/<bag>.mcap``; return its summary entry.
 
     ``config_digest``: :func:`config_hash` of ``config`` if the caller has it already.
     ``figures``: "none", or the report's figures of this bag drawn here, in the worker,
     from the states in memory (no second read of the output bag): "flagged" (an overview
     and the flagged impacts) or "all" (every impact); the entry's ``figures`` lists them.
+    ``piece``: samples per piece when streaming (default STREAM_PIECE); 0 reads the bag
+    whole (the same results; tests/test_streaming.py).
     """
     name = bag_name(bag)
     report = ReadReport(str(bag))
@@ -135,14 +149,26 @@ def evaluate_bag(bag: Path, outdir: Path, config: PipelineConfig,
     gc.disable()  # read, run and write make many small objects and no cycles (run_columns)
     try:
         return _evaluate_bag(bag, outdir, config, name, report,
-                             config_digest or config_hash(config), figures)
+                             config_digest or config_hash(config), figures, piece)
     finally:
         if gc_was:
             gc.enable()
 
 
+#: samples per piece when a bag is evaluated as it is read (streaming); memory holds
+#: about one piece (input columns, states, encoded output) whatever the bag's length
+STREAM_PIECE = 65536
+
+
 def _evaluate_bag(bag: Path, outdir: Path, config: PipelineConfig, name: str,
-                  report: ReadReport, digest: str, figures: str = "none") -> dict:
+                  report: ReadReport, digest: str, figures: str = "none",
+                  piece: int | None = None) -> dict:
+    piece = STREAM_PIECE if piece is None else piece
+    if piece > 0:
+        try:
+            return _evaluate_streaming(bag, outdir, config, name, report, digest, figures, piece)
+        except fastread.NotStreamable:
+            report.__init__(report.path)  # start again: the whole-bag reader fills it
     cols = fastread.read_imu(bag, report)  # arrival (log-time) order, as the node sees it
     notes = report.notes()
     if not len(cols):
@@ -190,18 +216,84 @@ def _evaluate_bag(bag: Path, outdir: Path, config: PipelineConfig, name: str,
     return entry
 
 
-def state_arrays(states) -> dict:
-    """StateRecords -> the arrays ``report.load_outputs`` gives (t in s, one per field)."""
-    from .pipeline import StateRecord
-    n = len(states)
-    k = len(StateRecord._fields)
-    flat = np.fromiter(chain.from_iterable(states), dtype=np.float64, count=k * n).reshape(n, k)
-    out = {name: flat[:, i] for i, name in enumerate(StateRecord._fields)}
-    # the int fields exactly (a float64 holds every impact id; stamps need int64)
-    out["stamp_ns"] = np.fromiter((s[0] for s in states), dtype=np.int64, count=n)
-    out["impact_id"] = out["impact_id"].astype(np.int64)
-    out["t"] = out["stamp_ns"] * 1e-9
-    return out
+def _evaluate_streaming(bag: Path, outdir: Path, config: PipelineConfig, name: str,
+                        report: ReadReport, digest: str, figures: str, piece: int) -> dict:
+    """:func:`_evaluate_bag` reading, running and writing piece by piece (the same
+    numbers and the same output file as the whole-bag path; tests/test_streaming.py).
+    Raises fastread.NotStreamable before anything is kept when the bag needs the
+    whole-bag reader."""
+    from .report import FigureData
+    out_path = outdir / f"{name}.mcap"
+    p = Pipeline(config)
+    writer = None
+    figs_data = FigureData() if figures != "none" else None
+    n_in = 0
+    last_log = 0
+    try:
+        pieces = fastread.iter_imu(bag, report, piece=piece)
+        cols = next(pieces, None)
+        while cols is not None:
+            nxt = next(pieces, None)  # to know whether this piece is the last
+            n_in += len(cols)
+            states, state_log, risks = run_piece(p, cols, finish=nxt is None)
+            if len(cols):
+                last_log = int(cols.log_time_ns[-1])
+            if writer is None and (states or risks):
+                writer = fastwrite.EvaluationWriter(out_path, config.output_frame_id, p.model_name)
+            if writer is not None:
+                writer.add(states, state_log, risks)
+            if figs_data is not None:
+                figs_data.add(states, risks)
+            cols = nxt
+        if n_in == 0:  # no message: the whole-bag path says why, in its words
+            raise fastread.NotStreamable("no message on the topic")
+        c = p.counters()
+        notes = report.notes()
+        if c["processed"] == 0:
+            raise EvaluationError(
+                f"{bag}: no usable sample on {IMU_TOPIC}: {c['samples_in']} read, all rejected "
+                f"({', '.join(f'{k} {v}' for k, v in sorted({k: v for k, v in c['rejected'].items() if v}.items()))})"
+                + (f"; {'; '.join(notes)}" if notes else ""))
+        if writer is None:
+            writer = fastwrite.EvaluationWriter(out_path, config.output_frame_id, p.model_name)
+        writer.close()
+    except BaseException:
+        if writer is not None:
+            writer.abort()
+        raise
+    del last_log
+    impacts = [asdict(s) for s in p.impacts]
+    entry = _entry(bag, name, out_path, digest, p, report)
+    if figs_data is not None:
+        from .report import plot_bag_figures
+        arr, rd = figs_data.arrays()
+        entry["figures"] = plot_bag_figures(arr, rd, impacts, outdir / "figures", name,
+                                            config.theta_threshold_rad, figures,
+                                            overview=figs_data.overview())
+    return entry
+
+
+def _entry(bag, name, out_path, digest, p, report) -> dict:
+    c = p.counters()
+    return {
+        "bag": name,
+        "path": str(bag),
+        "input_id": _input_id(bag),
+        "output": str(out_path),
+        "config_hash": digest,
+        "model": p.model_name,
+        "samples_in": c["samples_in"],
+        "processed": c["processed"],
+        "samples_rejected": {k: v for k, v in c["rejected"].items() if v},
+        "events": c["events"],
+        "estimator": c["estimator"],
+        "read_complete": report.complete,
+        "notes": report.notes(),
+        "impacts": [asdict(s) for s in p.impacts],
+    }
+
+
+from .report import state_arrays  # noqa: E402 (re-exported: the figures' arrays)
 
 
 def plot_bag(states, risks, impacts, fig_dir: Path, name: str, theta_threshold: float,

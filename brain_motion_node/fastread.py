@@ -141,6 +141,14 @@ def _read_file(f: Path, topic, schema, report, segments) -> None:
 
 
 def _walk(buf, state) -> None:
+    for _ in _walk_iter(buf, state):
+        pass
+
+
+def _walk_iter(buf, state):
+    """:func:`_walk` one record at a time: yields after each top-level record (a chunk
+    appends its messages to ``state.segments``), so that a caller can take them as they
+    come (streaming); raises _Unusual where :func:`_walk` would."""
     n = len(buf)
     if n < 16 or buf[n - 8:n] != bags.MCAP_MAGIC:
         raise _Unusual("no end magic (truncated or appended to)")
@@ -165,8 +173,74 @@ def _walk(buf, state) -> None:
             pos = end
             break
         pos = end
+        yield
     if not footer or pos != end_of_records:
         raise _Unusual("no footer right before the end magic")
+
+
+class NotStreamable(Exception):
+    """The bag cannot be read piece by piece in arrival order (damage the fast reader does
+    not handle, or messages out of log-time order across pieces): read it whole."""
+
+
+def iter_imu(path, report: bags.ReadReport, topic: str = bags.IMU_TOPIC,
+             schema: str = bags.IMU_TYPE, piece: int = 65536):
+    """:func:`read_imu` in pieces of about ``piece`` messages, in file order (streaming:
+    memory holds one piece and one chunk, not the bag). Each piece is sorted by log time;
+    raises NotStreamable (possibly after some pieces) when a piece starts before the end
+    of the one before it, or the file needs the tolerant reader: the caller then starts
+    again with :func:`read_imu`. ``report`` is filled once the last piece is out."""
+    files = bags.resolve_bag_files(path)
+    trial = bags.ReadReport(report.path)
+    last = None
+    for f in files:
+        try:
+            size = f.stat().st_size
+            with open(f, "rb") as fh:
+                head = fh.read(8)
+        except OSError as exc:
+            raise bags.BagError(f"{f}: cannot read ({exc.strerror})") from None
+        if size == 0:
+            raise bags.BagError(f"{f}: empty file (0 bytes), not an MCAP bag")
+        if head != bags.MCAP_MAGIC:
+            raise bags.BagError(f"{f}: not an MCAP file (bad magic bytes)")
+        with open(f, "rb") as fh:
+            buf = mmap.mmap(fh.fileno(), 0, access=mmap.ACCESS_READ)
+        try:
+            segments: list = []
+            state = _State(topic, schema, trial, segments)
+            pending = 0
+            walk = _walk_iter(buf, state)
+            while True:
+                try:
+                    done = next(walk, StopIteration) is StopIteration
+                except _Unusual as exc:
+                    raise NotStreamable(str(exc)) from None
+                except Exception as exc:  # noqa: BLE001 - malformed bytes: the tolerant reader
+                    raise NotStreamable(f"{type(exc).__name__}: {exc}") from None
+                pending = sum(len(x[0]) for x in segments)
+                if pending and (pending >= piece or done):
+                    cols = _piece(segments, last)
+                    segments.clear()
+                    last = int(cols.log_time_ns[-1])
+                    yield cols
+                if done:
+                    break
+        finally:
+            buf.close()
+    _merge(report, trial)
+
+
+def _piece(segments, last) -> "ImuColumns":
+    lt, rest = _decode_segments(segments)
+    if len(lt) > 1 and not bool(np.all(lt[1:] >= lt[:-1])):
+        order = np.argsort(lt, kind="stable")
+        lt = lt[order]
+        idx = order.tolist()
+        rest = [[col[i] for i in idx] for col in rest]
+    if last is not None and len(lt) and int(lt[0]) < last:
+        raise NotStreamable("messages out of log-time order across pieces")
+    return ImuColumns(lt, *rest, fast=True)
 
 
 class _State:

@@ -43,213 +43,296 @@ def write_evaluation(path, frame_id: str, model: str, states, state_log_ns, risk
 
     compression: chunk compression, "lz4" (default: about 10x faster to write than zstd
     for these records, files about 15 % larger), "zstd" (as ``BagWriter``) or "none".
+    The same as one :meth:`EvaluationWriter.add` of everything.
     """
-    if compression == "lz4":
-        import lz4.frame
-        compress, comp_name = lz4.frame.compress, "lz4"
-    elif compression == "zstd":
-        import zstandard
-        compress, comp_name = zstandard.compress, "zstd"
-    elif compression == "none":
-        compress, comp_name = bytes, ""
-    else:
-        raise ValueError(f"compression must be lz4, zstd or none, got {compression!r}")
-    from mcap.data_stream import RecordBuilder
-    from mcap.opcode import Opcode
-    from mcap.records import (Channel, Chunk, ChunkIndex, DataEnd, Footer, Header, Schema,
-                              Statistics, SummaryOffset)
-
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    n_s = len(states)
-    n_r = len(risks)
-
-    # -- channels, in order of first use (as BagWriter registers them) -----------------
-    order = []
-    if n_s and (not n_r or risks[0][0] > 0):
-        order = [STATE_TOPIC] + ([RISK_TOPIC] if n_r else [])
-    elif n_r:
-        order = [RISK_TOPIC] + ([STATE_TOPIC] if n_s else [])
-    types = {STATE_TOPIC: STATE_TYPE, RISK_TOPIC: RISK_TYPE}
-    schemas, channels, cid = [], [], {}
-    for i, topic in enumerate(order, start=1):
-        schemas.append(Schema(id=i, name=types[topic], encoding="ros2msg",
-                              data=msgdefs.schema_text(types[topic]).encode("utf-8")))
-        channels.append(Channel(id=i, topic=topic, message_encoding="cdr", schema_id=i,
-                                metadata={"offered_qos_profiles": ""}))
-        cid[topic] = i
-
-    # -- the message records, in output order ------------------------------------------
-    if n_s:
-        # columns without a Python object per state (fields 1..7 are floats; the int
-        # fields are taken exactly, apart)
-        flat = np.fromiter(chain.from_iterable(states), dtype=np.float64, count=9 * n_s)
-        body = cdr.encode_brain_states(
-            np.fromiter(map(itemgetter(0), states), dtype=np.int64, count=n_s),
-            flat.reshape(n_s, 9)[:, 1:8],
-            np.fromiter(map(itemgetter(8), states), dtype=np.int64, count=n_s), frame_id, model)
-        data_len = body.shape[1]
-        size = _MSG_HEAD.size + data_len
-        recs = np.empty((n_s, size), np.uint8)
-        dt = np.dtype({"names": ["op", "len", "ch", "seq", "log", "pub"],
-                       "formats": ["u1", "<u8", "<u2", "<u4", "<u8", "<u8"],
-                       "offsets": [0, 1, 9, 11, 15, 23], "itemsize": size})
-        head = recs.reshape(-1).view(dt)
-        lt = np.asarray(state_log_ns, dtype=np.int64)
-        head["op"] = _OP_MESSAGE
-        head["len"] = size - 9
-        head["ch"] = cid[STATE_TOPIC]
-        head["seq"] = np.arange(n_s, dtype=np.uint32)
-        head["log"] = lt
-        head["pub"] = lt
-        recs[:, _MSG_HEAD.size:] = body
-        stream = recs.reshape(-1)
-    else:
-        size = 0
-        lt = np.zeros(0, np.int64)
-        stream = np.zeros(0, np.uint8)
-    risk_bytes = []
-    for seq, (_after, t, r) in enumerate(risks):
-        d = cdr.encode_injury_risk(r.stamp_ns, frame_id, *r[1:])
-        risk_bytes.append(_MSG_HEAD.pack(_OP_MESSAGE, _MSG_HEAD.size - 9 + len(d),
-                                         cid[RISK_TOPIC], seq, int(t), int(t)) + d)
-    after = np.array([a for a, _t, _r in risks], dtype=np.int64)
-    rsize = np.array([len(b) for b in risk_bytes], dtype=np.int64)
-    # offsets in the whole record stream
-    before = np.concatenate([[0], np.cumsum(rsize)])  # risk bytes before risk j
-    s_idx = np.arange(n_s, dtype=np.int64)
-    s_off = s_idx * size + before[np.searchsorted(after, s_idx, side="right")]
-    r_off = after * size + before[:-1]
-    if n_r:
-        pieces, prev = [], 0
-        raw = memoryview(stream) if n_s else b""  # no copy before the join
-        for j in range(n_r):
-            a = int(after[j])
-            pieces.append(raw[prev * size:a * size])
-            pieces.append(risk_bytes[j])
-            prev = a
-        pieces.append(raw[prev * size:])
-        data = b"".join(pieces)
-    else:
-        data = stream.tobytes()
-    total = len(data)
-    # all records by offset: (offset, end, log time, channel, record index)
-    rec_off = np.concatenate([s_off, r_off])
-    rec_end = np.concatenate([s_off + size, r_off + rsize])
-    rec_log = np.concatenate([lt, np.array([int(t) for _a, t, _r in risks], dtype=np.int64)])
-    rec_ch = np.concatenate([np.full(n_s, cid.get(STATE_TOPIC, 0), np.int64),
-                             np.full(n_r, cid.get(RISK_TOPIC, 0), np.int64)])
-    srt = np.argsort(rec_off, kind="stable")
-    rec_off, rec_end, rec_log, rec_ch = rec_off[srt], rec_end[srt], rec_log[srt], rec_ch[srt]
-
-    # -- the file ------------------------------------------------------------------------
-    tmp = path.with_name(path.name + ".partial")
-    fh = open(tmp, "wb")
+    w = EvaluationWriter(path, frame_id, model, compression)
     try:
-        rb = RecordBuilder()
-        fh.write(_MAGIC)
-        Header(profile="ros2", library="brain_motion").write(rb)
-        fh.write(rb.end())
-        prefix = RecordBuilder()
-        for s in schemas:
-            s.write(prefix)
-        for c in channels:
-            c.write(prefix)
-        prefix_bytes = prefix.end()
-        chunk_indexes = []
-        n_rec = len(rec_off)
-        i = 0
-        first = True
-        while i < n_rec:
-            start = int(rec_off[i])
-            pre = prefix_bytes if first else b""
-            # like mcap's Writer: a chunk ends after the record that takes it past CHUNK_SIZE
-            j = int(np.searchsorted(rec_end, start + CHUNK_SIZE - len(pre), side="right"))
-            j = min(max(j + 1, i + 1), n_rec)
-            stop = int(rec_end[j - 1])
-            chunk_data = pre + data[start:stop]
-            offs = rec_off[i:j] - start + len(pre)
-            logs = rec_log[i:j]
-            chs = rec_ch[i:j]
-            compressed = compress(chunk_data)
-            chunk = Chunk(compression=comp_name, data=compressed,
-                          message_start_time=int(logs.min()), message_end_time=int(logs.max()),
-                          uncompressed_crc=zlib.crc32(chunk_data),
-                          uncompressed_size=len(chunk_data))
-            chunk_start = fh.tell()
-            chunk.write(rb)
-            fh.write(rb.end())
-            chunk_length = fh.tell() - chunk_start
-            index_start = fh.tell()
-            index_offsets = {}
-            for topic in order:
-                c = cid[topic]
-                m = chs == c
-                if not m.any():
-                    continue
-                pairs = np.empty((int(m.sum()), 2), dtype="<u8")
-                pairs[:, 0] = logs[m]
-                pairs[:, 1] = offs[m]
-                entries = pairs.tobytes()
-                index_offsets[c] = fh.tell()
-                fh.write(struct.pack("<BQHI", _OP_MESSAGE_INDEX, 2 + 4 + len(entries), c,
-                                     len(entries)))
-                fh.write(entries)
-            chunk_indexes.append(ChunkIndex(
-                message_start_time=chunk.message_start_time,
-                message_end_time=chunk.message_end_time, chunk_start_offset=chunk_start,
-                chunk_length=chunk_length, message_index_offsets=index_offsets,
-                message_index_length=fh.tell() - index_start, compression=comp_name,
-                compressed_size=len(compressed), uncompressed_size=len(chunk_data)))
-            first = False
-            i = j
-        assert i == n_rec and (n_rec == 0 or int(rec_end[-1]) == total)
-        DataEnd(0).write(rb)
-        fh.write(rb.end())
-
-        # -- summary, as mcap's Writer.finish() lays it out -------------------------------
-        summary_start = fh.tell()
-        sb = RecordBuilder()
-        offsets = []
-
-        def group(opcode, items):
-            g0 = sb.count
-            for it in items:
-                it.write(sb)
-            offsets.append(SummaryOffset(group_opcode=opcode, group_start=summary_start + g0,
-                                         group_length=sb.count - g0))
-
-        counts = {cid[t]: int((rec_ch == cid[t]).sum()) for t in order}
-        stats = Statistics(
-            message_count=n_rec, schema_count=len(schemas), channel_count=len(channels),
-            attachment_count=0, metadata_count=0, chunk_count=len(chunk_indexes),
-            message_start_time=int(rec_log.min()) if n_rec else 0,
-            message_end_time=int(rec_log.max()) if n_rec else 0,
-            channel_message_counts=counts)
-        group(Opcode.SCHEMA, schemas)
-        group(Opcode.CHANNEL, channels)
-        group(Opcode.STATISTICS, [stats])
-        group(Opcode.CHUNK_INDEX, chunk_indexes)
-        group(Opcode.ATTACHMENT_INDEX, [])
-        group(Opcode.METADATA_INDEX, [])
-        summary_offset_start = summary_start + sb.count
-        for o in offsets:
-            o.write(sb)
-        summary = sb.end()
-        crc = zlib.crc32(summary)
-        crc = zlib.crc32(struct.pack("<BQQQ", Opcode.FOOTER, 8 + 8 + 4, summary_start,
-                                     summary_offset_start), crc)
-        fh.write(summary)
-        Footer(summary_start=summary_start, summary_offset_start=summary_offset_start,
-               summary_crc=crc).write(rb)
-        fh.write(rb.end())
-        fh.write(_MAGIC)
-        fh.flush()
-        os.fsync(fh.fileno())
-        fh.close()
-        os.replace(tmp, path)
+        w.add(states, state_log_ns, risks)
+        return w.close()
     except BaseException:
-        fh.close()
-        tmp.unlink(missing_ok=True)
+        w.abort()
         raise
-    return n_rec
+
+
+class EvaluationWriter:
+    """The evaluation's output bag written as it goes (streaming): :meth:`add` the output
+    of each piece of the input, :meth:`close` at the end. Full chunks (about CHUNK_SIZE,
+    cut where mcap's Writer cuts them) are compressed and written as soon as the records
+    after them exist, so memory holds at most about one chunk of records; the file is the
+    same whatever the pieces are (tests/test_streaming.py). Both channels, /brain/state
+    and /brain/injury_risk, are declared in the first chunk (in the order of the first
+    record), also when one of them never gets a message. Atomic, as ``BagWriter``: data go
+    to ``<name>.partial``, renamed over the target by :meth:`close`.
+    """
+
+    def __init__(self, path, frame_id: str, model: str, compression: str = "lz4"):
+        if compression == "lz4":
+            import lz4.frame
+            self._compress, self._comp = lz4.frame.compress, "lz4"
+        elif compression == "zstd":
+            import zstandard
+            self._compress, self._comp = zstandard.compress, "zstd"
+        elif compression == "none":
+            self._compress, self._comp = bytes, ""
+        else:
+            raise ValueError(f"compression must be lz4, zstd or none, got {compression!r}")
+        from mcap.data_stream import RecordBuilder
+        from mcap.records import Header
+        self.path = Path(path)
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self.frame_id, self.model = frame_id, model
+        self._tmp = self.path.with_name(self.path.name + ".partial")
+        self._fh = open(self._tmp, "wb")
+        self._rb = RecordBuilder()
+        self._fh.write(_MAGIC)
+        Header(profile="ros2", library="brain_motion").write(self._rb)
+        self._fh.write(self._rb.end())
+        self._cid = None  # topic -> channel id, fixed by the first record
+        self._schemas, self._channels, self._order = [], [], []
+        self._prefix = b""
+        self._first_chunk = True
+        # records written to the pending buffer but not yet to a chunk
+        self._data = bytearray()
+        self._off = np.zeros(0, np.int64)   # offsets in self._data
+        self._end = np.zeros(0, np.int64)
+        self._log = np.zeros(0, np.int64)
+        self._ch = np.zeros(0, np.int64)
+        self._n_state = 0
+        self._n_risk = 0
+        self._counts: dict = {}
+        self._t_min = None
+        self._t_max = None
+        self._chunk_indexes = []
+        self._n_rec = 0
+
+    def _declare(self, first_topic: str) -> None:
+        from mcap.data_stream import RecordBuilder
+        from mcap.records import Channel, Schema
+        other = RISK_TOPIC if first_topic == STATE_TOPIC else STATE_TOPIC
+        self._order = [first_topic, other]
+        types = {STATE_TOPIC: STATE_TYPE, RISK_TOPIC: RISK_TYPE}
+        self._cid = {}
+        for i, topic in enumerate(self._order, start=1):
+            self._schemas.append(Schema(id=i, name=types[topic], encoding="ros2msg",
+                                        data=msgdefs.schema_text(types[topic]).encode("utf-8")))
+            self._channels.append(Channel(id=i, topic=topic, message_encoding="cdr", schema_id=i,
+                                          metadata={"offered_qos_profiles": ""}))
+            self._cid[topic] = i
+        prefix = RecordBuilder()
+        for x in self._schemas:
+            x.write(prefix)
+        for x in self._channels:
+            x.write(prefix)
+        self._prefix = prefix.end()
+
+    def add(self, states, state_log_ns, risks) -> None:
+        """The output of one piece: StateRecords in output order with their log times, and
+        ``(after, log_ns, RiskRecord)`` with ``after`` counted within this piece."""
+        n_s = len(states)
+        n_r = len(risks)
+        if not n_s and not n_r:
+            return
+        if self._cid is None:
+            self._declare(STATE_TOPIC if n_s and (not n_r or risks[0][0] > 0) else RISK_TOPIC)
+        cid = self._cid
+        frame_id, model = self.frame_id, self.model
+        if n_s:
+            # columns without a Python object per state (fields 1..7 are floats; the int
+            # fields are taken exactly, apart)
+            flat = np.fromiter(chain.from_iterable(states), dtype=np.float64, count=9 * n_s)
+            body = cdr.encode_brain_states(
+                np.fromiter(map(itemgetter(0), states), dtype=np.int64, count=n_s),
+                flat.reshape(n_s, 9)[:, 1:8],
+                np.fromiter(map(itemgetter(8), states), dtype=np.int64, count=n_s), frame_id, model)
+            data_len = body.shape[1]
+            size = _MSG_HEAD.size + data_len
+            recs = np.empty((n_s, size), np.uint8)
+            dt = np.dtype({"names": ["op", "len", "ch", "seq", "log", "pub"],
+                           "formats": ["u1", "<u8", "<u2", "<u4", "<u8", "<u8"],
+                           "offsets": [0, 1, 9, 11, 15, 23], "itemsize": size})
+            head = recs.reshape(-1).view(dt)
+            lt = np.asarray(state_log_ns, dtype=np.int64)
+            head["op"] = _OP_MESSAGE
+            head["len"] = size - 9
+            head["ch"] = cid[STATE_TOPIC]
+            head["seq"] = (np.arange(n_s, dtype=np.int64) + self._n_state).astype(np.uint32)
+            head["log"] = lt
+            head["pub"] = lt
+            recs[:, _MSG_HEAD.size:] = body
+            stream = recs.reshape(-1)
+        else:
+            size = 0
+            lt = np.zeros(0, np.int64)
+            stream = np.zeros(0, np.uint8)
+        risk_bytes = []
+        for k, (_after, t, r) in enumerate(risks):
+            d = cdr.encode_injury_risk(r.stamp_ns, frame_id, *r[1:])
+            risk_bytes.append(_MSG_HEAD.pack(_OP_MESSAGE, _MSG_HEAD.size - 9 + len(d),
+                                             cid[RISK_TOPIC], self._n_risk + k, int(t), int(t)) + d)
+        after = np.array([a for a, _t, _r in risks], dtype=np.int64)
+        rsize = np.array([len(b) for b in risk_bytes], dtype=np.int64)
+        # offsets in this piece's record stream
+        before = np.concatenate([[0], np.cumsum(rsize)])  # risk bytes before risk j
+        s_idx = np.arange(n_s, dtype=np.int64)
+        s_off = s_idx * size + before[np.searchsorted(after, s_idx, side="right")]
+        r_off = after * size + before[:-1]
+        if n_r:
+            pieces, prev = [], 0
+            raw = memoryview(stream) if n_s else b""  # no copy before the join
+            for j in range(n_r):
+                a = int(after[j])
+                pieces.append(raw[prev * size:a * size])
+                pieces.append(risk_bytes[j])
+                prev = a
+            pieces.append(raw[prev * size:])
+            data = b"".join(pieces)
+        else:
+            data = stream.tobytes()
+        rec_off = np.concatenate([s_off, r_off])
+        rec_end = np.concatenate([s_off + size, r_off + rsize])
+        rec_log = np.concatenate([lt, np.array([int(t) for _a, t, _r in risks], dtype=np.int64)])
+        rec_ch = np.concatenate([np.full(n_s, cid[STATE_TOPIC], np.int64),
+                                 np.full(n_r, cid[RISK_TOPIC], np.int64)])
+        srt = np.argsort(rec_off, kind="stable")
+        base = len(self._data)
+        self._data += data
+        self._off = np.concatenate([self._off, rec_off[srt] + base])
+        self._end = np.concatenate([self._end, rec_end[srt] + base])
+        self._log = np.concatenate([self._log, rec_log[srt]])
+        self._ch = np.concatenate([self._ch, rec_ch[srt]])
+        self._n_state += n_s
+        self._n_risk += n_r
+        for topic, n in ((STATE_TOPIC, n_s), (RISK_TOPIC, n_r)):
+            if n:
+                self._counts[cid[topic]] = self._counts.get(cid[topic], 0) + n
+        if len(rec_log):
+            lo, hi = int(rec_log.min()), int(rec_log.max())
+            self._t_min = lo if self._t_min is None else min(self._t_min, lo)
+            self._t_max = hi if self._t_max is None else max(self._t_max, hi)
+        self._flush(final=False)
+
+    def _flush(self, final: bool) -> None:
+        """Write the pending records as chunks; unless ``final``, only chunks whose end is
+        known (the record that takes a chunk past CHUNK_SIZE is there)."""
+        n = len(self._off)
+        i = 0
+        while i < n:
+            start = int(self._off[i])
+            pre = self._prefix if self._first_chunk else b""
+            # like mcap's Writer: a chunk ends after the record that takes it past CHUNK_SIZE
+            j = int(np.searchsorted(self._end, start + CHUNK_SIZE - len(pre), side="right"))
+            if j >= n and not final:
+                break  # the chunk's last record may still come
+            j = min(max(j + 1, i + 1), n)
+            self._chunk(i, j, pre)
+            self._first_chunk = False
+            i = j
+        if i:
+            cut = int(self._off[i]) if i < n else len(self._data)
+            del self._data[:cut]
+            self._off = self._off[i:] - cut
+            self._end = self._end[i:] - cut
+            self._log = self._log[i:]
+            self._ch = self._ch[i:]
+
+    def _chunk(self, i: int, j: int, pre: bytes) -> None:
+        from mcap.records import Chunk, ChunkIndex
+        fh, rb = self._fh, self._rb
+        start = int(self._off[i])
+        stop = int(self._end[j - 1])
+        chunk_data = pre + bytes(self._data[start:stop])
+        offs = self._off[i:j] - start + len(pre)
+        logs = self._log[i:j]
+        chs = self._ch[i:j]
+        compressed = self._compress(chunk_data)
+        chunk = Chunk(compression=self._comp, data=compressed,
+                      message_start_time=int(logs.min()), message_end_time=int(logs.max()),
+                      uncompressed_crc=zlib.crc32(chunk_data),
+                      uncompressed_size=len(chunk_data))
+        chunk_start = fh.tell()
+        chunk.write(rb)
+        fh.write(rb.end())
+        chunk_length = fh.tell() - chunk_start
+        index_start = fh.tell()
+        index_offsets = {}
+        for topic in self._order:
+            c = self._cid[topic]
+            m = chs == c
+            if not m.any():
+                continue
+            pairs = np.empty((int(m.sum()), 2), dtype="<u8")
+            pairs[:, 0] = logs[m]
+            pairs[:, 1] = offs[m]
+            entries = pairs.tobytes()
+            index_offsets[c] = fh.tell()
+            fh.write(struct.pack("<BQHI", _OP_MESSAGE_INDEX, 2 + 4 + len(entries), c,
+                                 len(entries)))
+            fh.write(entries)
+        self._chunk_indexes.append(ChunkIndex(
+            message_start_time=chunk.message_start_time,
+            message_end_time=chunk.message_end_time, chunk_start_offset=chunk_start,
+            chunk_length=chunk_length, message_index_offsets=index_offsets,
+            message_index_length=fh.tell() - index_start, compression=self._comp,
+            compressed_size=len(compressed), uncompressed_size=len(chunk_data)))
+        self._n_rec += j - i
+
+    def close(self) -> int:
+        """Write the last chunk and the summary; rename into place. Returns messages written."""
+        from mcap.data_stream import RecordBuilder
+        from mcap.opcode import Opcode
+        from mcap.records import DataEnd, Footer, Statistics, SummaryOffset
+        self._flush(final=True)
+        fh, rb = self._fh, self._rb
+        try:
+            DataEnd(0).write(rb)
+            fh.write(rb.end())
+            # -- summary, as mcap's Writer.finish() lays it out -----------------------------
+            summary_start = fh.tell()
+            sb = RecordBuilder()
+            offsets = []
+
+            def group(opcode, items):
+                g0 = sb.count
+                for it in items:
+                    it.write(sb)
+                offsets.append(SummaryOffset(group_opcode=opcode, group_start=summary_start + g0,
+                                             group_length=sb.count - g0))
+
+            stats = Statistics(
+                message_count=self._n_rec, schema_count=len(self._schemas),
+                channel_count=len(self._channels), attachment_count=0, metadata_count=0,
+                chunk_count=len(self._chunk_indexes),
+                message_start_time=self._t_min or 0, message_end_time=self._t_max or 0,
+                channel_message_counts=dict(sorted(self._counts.items())))
+            group(Opcode.SCHEMA, self._schemas)
+            group(Opcode.CHANNEL, self._channels)
+            group(Opcode.STATISTICS, [stats])
+            group(Opcode.CHUNK_INDEX, self._chunk_indexes)
+            group(Opcode.ATTACHMENT_INDEX, [])
+            group(Opcode.METADATA_INDEX, [])
+            summary_offset_start = summary_start + sb.count
+            for o in offsets:
+                o.write(sb)
+            summary = sb.end()
+            crc = zlib.crc32(summary)
+            crc = zlib.crc32(struct.pack("<BQQQ", Opcode.FOOTER, 8 + 8 + 4, summary_start,
+                                         summary_offset_start), crc)
+            fh.write(summary)
+            Footer(summary_start=summary_start, summary_offset_start=summary_offset_start,
+                   summary_crc=crc).write(rb)
+            fh.write(rb.end())
+            fh.write(_MAGIC)
+            fh.flush()
+            os.fsync(fh.fileno())
+            fh.close()
+            os.replace(self._tmp, self.path)
+        except BaseException:
+            self.abort()
+            raise
+        return self._n_rec
+
+    def abort(self) -> None:
+        """Drop the partial file (an error, or the caller starts again)."""
+        if not self._fh.closed:
+            self._fh.close()
+        self._tmp.unlink(missing_ok=True)

@@ -107,11 +107,15 @@ def plot_states(arr: dict, png: Path, theta_threshold: float, title: str, risks=
     tref = ts[0]
     long = ts[-1] - tref > 5.0
     scale, unit = (1.0, "s") if long else (1e3, "ms")
-    sd = np.sqrt(np.maximum(arr["theta_variance"][sel], 0.0))
     th = arr["theta"][sel]
+    if "theta_lo" in arr:  # an overview already reduced (FigureData): the band is kept as such
+        lo, hi = arr["theta_lo"][sel], arr["theta_hi"][sel]
+    else:
+        sd = np.sqrt(np.maximum(arr["theta_variance"][sel], 0.0))
+        lo, hi = th - 2 * sd, th + 2 * sd
     tt, (w, al, th_lo, th_hi, th_c) = envelope(
         (ts - tref) * scale, [arr["skull_angular_velocity"][sel], arr["skull_angular_acceleration"][sel],
-                            th - 2 * sd, th + 2 * sd, th], max_points)
+                            lo, hi, th], max_points)
     fig, ax = plt.subplots(3, 1, figsize=(9, 8), sharex=True)
     ax[0].plot(tt, w, color="C0", lw=0.9, label="omega_y (rad/s)")
     ax0b = ax[0].twinx()
@@ -209,6 +213,161 @@ def _impact_table(impacts: list[dict], with_bag: bool) -> list[str]:
     return lines
 
 
+def state_arrays(states) -> dict:
+    """StateRecords -> the arrays :func:`load_outputs` gives (t in s, one per field)."""
+    from itertools import chain
+
+    from .pipeline import StateRecord
+    n = len(states)
+    k = len(StateRecord._fields)
+    flat = np.fromiter(chain.from_iterable(states), dtype=np.float64, count=k * n).reshape(n, k)
+    out = {name: flat[:, i] for i, name in enumerate(StateRecord._fields)}
+    # the int fields exactly (a float64 holds every impact id; stamps need int64)
+    out["stamp_ns"] = np.fromiter((s[0] for s in states), dtype=np.int64, count=n)
+    out["impact_id"] = out["impact_id"].astype(np.int64)
+    out["t"] = out["stamp_ns"] * 1e-9
+    return out
+
+
+_FIG_KEYS = ("t", "theta", "theta_variance", "skull_angular_velocity",
+             "skull_angular_acceleration", "impact_id")
+
+
+class FigureData:
+    """What the report's figures need of a bag evaluated piece by piece, in bounded
+    memory: the samples around impacts (from 30 ms before an impact's first sample to
+    50 ms after its last, as :func:`impact_window` draws them) and a min/max overview
+    of the whole bag (at most ``2 * max_bins`` points per trace), plus the risk records."""
+
+    BEFORE_S, AFTER_S = 0.03, 0.05
+
+    def __init__(self, max_bins: int = 4096, bin_samples: int = 16):
+        self.max_bins = max_bins
+        self._b = bin_samples
+        self._kept: list[dict] = []
+        self._carry = None
+        self._last_imp_t = -np.inf
+        self._ov: list[dict] = []   # per piece: reduced bins
+        self._ov_rest = None        # samples of an unfinished bin
+        self._n_bins = 0
+        self.risks: list[dict] = []
+
+    def add(self, states, risks) -> None:
+        self.risks += [{"stamp_ns": r.stamp_ns, "risk": r.risk, "at_risk": r.at_risk,
+                        "impact_id": r.impact_id} for _a, _t, r in risks]
+        if not states:
+            return
+        a = state_arrays(states)
+        a = {k: a[k] for k in _FIG_KEYS}
+        self._add_overview(a)
+        self._add_windows(a, final=False)
+
+    @staticmethod
+    def _cat(x, y):
+        if x is None:
+            return y
+        return {k: np.concatenate([x[k], y[k]]) for k in y}
+
+    def _add_windows(self, a, final: bool) -> None:
+        b = self._cat(self._carry, a) if a is not None else self._carry
+        self._carry = None
+        if b is None or len(b["t"]) == 0:
+            return
+        t = b["t"]
+        imp = b["impact_id"] != 0
+        it = np.sort(t[imp])
+        keep = imp.copy()
+        if len(it):
+            # an impact sample at most AFTER_S before, or BEFORE_S after, each sample
+            j = np.searchsorted(it, t, side="right")
+            prev_t = np.where(j > 0, it[np.maximum(j - 1, 0)], -np.inf)
+            k = np.searchsorted(it, t, side="left")
+            next_t = np.where(k < len(it), it[np.minimum(k, len(it) - 1)], np.inf)
+            keep |= (t - prev_t <= self.AFTER_S) | (next_t - t <= self.BEFORE_S)
+        keep |= t - self._last_imp_t <= self.AFTER_S
+        if len(it):
+            self._last_imp_t = max(self._last_imp_t, float(it[-1]))
+        if not final:  # the last BEFORE_S may still get an impact after it
+            undecided = t > t[-1] - self.BEFORE_S
+            self._carry = {k: v[undecided] for k, v in b.items()}
+            keep &= ~undecided
+        if keep.any():
+            self._kept.append({k: v[keep] for k, v in b.items()})
+
+    def _add_overview(self, a) -> None:
+        a = self._cat(self._ov_rest, a)
+        n = len(a["t"])
+        m = n // self._b * self._b
+        self._ov_rest = {k: v[m:] for k, v in a.items()} if m < n else None
+        if m:
+            self._ov.append(self._reduce({k: v[:m] for k, v in a.items()}, self._b))
+            self._n_bins += m // self._b
+        while self._n_bins > self.max_bins:  # twice as coarse: pairs of bins become one
+            merged = self._merge_pairs(self._cat_all(self._ov))
+            self._ov = [merged]
+            self._n_bins = len(merged["t"])
+            self._b *= 2
+
+    @staticmethod
+    def _reduce(a, b) -> dict:
+        n = len(a["t"]) // b
+        sd = np.sqrt(np.maximum(a["theta_variance"], 0.0))
+        cols = {"theta": a["theta"], "skull_angular_velocity": a["skull_angular_velocity"],
+                "skull_angular_acceleration": a["skull_angular_acceleration"]}
+        out = {"t": a["t"][::b][:n]}
+        for k, v in cols.items():
+            r = v[: n * b].reshape(n, b)
+            out[k + "_min"], out[k + "_max"] = r.min(axis=1), r.max(axis=1)
+        out["theta_lo"] = (a["theta"] - 2 * sd)[: n * b].reshape(n, b).min(axis=1)
+        out["theta_hi"] = (a["theta"] + 2 * sd)[: n * b].reshape(n, b).max(axis=1)
+        return out
+
+    @staticmethod
+    def _merge_pairs(o) -> dict:
+        n = len(o["t"]) // 2 * 2
+        out = {"t": o["t"][:n:2]}
+        for k, v in o.items():
+            if k == "t":
+                continue
+            pair = v[:n].reshape(-1, 2)
+            out[k] = pair.min(axis=1) if k.endswith("_min") or k == "theta_lo" else pair.max(axis=1)
+        if len(o["t"]) > n:  # an odd last bin stays as it is
+            out = {k: np.append(out[k], o[k][-1]) for k in out}
+        return out
+
+    def _cat_all(self, parts) -> dict:
+        return {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
+
+    def arrays(self) -> tuple:
+        """(arrays of the samples around impacts, risk dicts), after the last piece."""
+        self._add_windows(None, final=True)
+        if not self._kept:
+            empty = {k: np.zeros(0, np.int64 if k == "impact_id" else float) for k in _FIG_KEYS}
+            return empty, self.risks
+        return self._cat_all(self._kept), self.risks
+
+    def overview(self) -> dict:
+        """The whole bag for the overview figure: per bin its min and max (in that order)
+        of each trace, the theta band's outer edges, as :func:`plot_states` draws them."""
+        parts = list(self._ov)
+        if self._ov_rest is not None and len(self._ov_rest["t"]):
+            r = self._ov_rest
+            parts.append(self._reduce(r, len(r["t"])))
+        if not parts:
+            return {k: np.zeros(0) for k in ("t", "theta", "theta_variance", "theta_lo", "theta_hi",
+                                              "skull_angular_velocity", "skull_angular_acceleration")}
+        o = self._cat_all(parts)
+        out = {"t": np.repeat(o["t"], 2)}
+        for k in ("theta", "skull_angular_velocity", "skull_angular_acceleration"):
+            v = np.empty(2 * len(o["t"]))
+            v[0::2], v[1::2] = o[k + "_min"], o[k + "_max"]
+            out[k] = v
+        out["theta_lo"] = np.repeat(o["theta_lo"], 2)
+        out["theta_hi"] = np.repeat(o["theta_hi"], 2)
+        out["theta_variance"] = np.zeros(len(out["t"]))
+        return out
+
+
 def impacts_to_plot(impacts: list[dict], mode: str) -> list[dict]:
     """The impacts a report draws: the flagged ones (``mode`` "flagged", the default) or
     all (``"all"``), at most MAX_IMPACT_FIGURES, flagged first; none for ``"none"``."""
@@ -220,16 +379,17 @@ def impacts_to_plot(impacts: list[dict], mode: str) -> list[dict]:
 
 
 def plot_bag_figures(arr: dict, risks: list[dict], impacts: list[dict], fig_dir: Path,
-                     name: str, theta_threshold: float, mode: str) -> dict:
+                     name: str, theta_threshold: float, mode: str, overview: dict | None = None) -> dict:
     """An evaluated bag's figures: the overview (decimated) and the chosen impacts.
     ``arr``: state arrays as :func:`load_outputs` gives them. Returns the PNG paths:
     ``{"overview": path, "impacts": {"<impact_id>": path}}``."""
     fig_dir = Path(fig_dir)
     out = {"mode": mode, "overview": "", "impacts": {}}
-    if len(arr["t"]) == 0:
+    if len(arr["t"]) == 0 and (overview is None or len(overview["t"]) == 0):
         return out
     ov = fig_dir / f"{name}_overview.png"
-    plot_states(arr, ov, theta_threshold, f"{name}: whole bag", risks)
+    plot_states(overview if overview is not None else arr, ov, theta_threshold,
+                f"{name}: whole bag", risks)
     out["overview"] = str(ov)
     for s in impacts_to_plot(impacts, mode):
         w = impact_window(arr["t"], arr["impact_id"], s["impact_id"])
