@@ -156,8 +156,10 @@ def evaluate_bag(bag: Path, outdir: Path, config: PipelineConfig,
 
 
 #: samples per piece when a bag is evaluated as it is read (streaming); memory holds
-#: about one piece (input columns, states, encoded output) whatever the bag's length
-STREAM_PIECE = 65536
+#: about one piece (input columns, states, encoded output: ~10 MB) whatever the bag's
+#: length
+STREAM_PIECE = 16384
+_NO_COLUMNS = fastread.ImuColumns(np.zeros(0, np.int64), [], [], [], [], [], [], fast=True)
 
 
 def _evaluate_bag(bag: Path, outdir: Path, config: PipelineConfig, name: str,
@@ -230,23 +232,25 @@ def _evaluate_streaming(bag: Path, outdir: Path, config: PipelineConfig, name: s
     n_in = 0
     last_log = 0
     try:
-        pieces = fastread.iter_imu(bag, report, piece=piece)
-        cols = next(pieces, None)
-        while cols is not None:
-            nxt = next(pieces, None)  # to know whether this piece is the last
-            n_in += len(cols)
-            states, state_log, risks = run_piece(p, cols, finish=nxt is None)
-            if len(cols):
-                last_log = int(cols.log_time_ns[-1])
+        def out(states, state_log, risks):
+            nonlocal writer
             if writer is None and (states or risks):
                 writer = fastwrite.EvaluationWriter(out_path, config.output_frame_id, p.model_name)
             if writer is not None:
                 writer.add(states, state_log, risks)
             if figs_data is not None:
                 figs_data.add(states, risks)
-            cols = nxt
+
+        # one piece in memory at a time (no look-ahead): the end of the stream is its own
+        # step after the last piece, at the last sample's log time, as run_columns does it
+        for cols in fastread.iter_imu(bag, report, piece=piece):
+            n_in += len(cols)
+            out(*run_piece(p, cols, finish=False))
+            last_log = int(cols.log_time_ns[-1])
+            del cols
         if n_in == 0:  # no message: the whole-bag path says why, in its words
             raise fastread.NotStreamable("no message on the topic")
+        out(*run_piece(p, _NO_COLUMNS, finish=True, last_log_ns=last_log))
         c = p.counters()
         notes = report.notes()
         if c["processed"] == 0:
@@ -261,7 +265,6 @@ def _evaluate_streaming(bag: Path, outdir: Path, config: PipelineConfig, name: s
         if writer is not None:
             writer.abort()
         raise
-    del last_log
     impacts = [asdict(s) for s in p.impacts]
     entry = _entry(bag, name, out_path, digest, p, report)
     if figs_data is not None:

@@ -173,7 +173,7 @@ def _walk_iter(buf, state):
             pos = end
             break
         pos = end
-        yield
+        yield pos
     if not footer or pos != end_of_records:
         raise _Unusual("no footer right before the end magic")
 
@@ -184,7 +184,7 @@ class NotStreamable(Exception):
 
 
 def iter_imu(path, report: bags.ReadReport, topic: str = bags.IMU_TOPIC,
-             schema: str = bags.IMU_TYPE, piece: int = 65536):
+             schema: str = bags.IMU_TYPE, piece: int = 16384):
     """:func:`read_imu` in pieces of about ``piece`` messages, in file order (streaming:
     memory holds one piece and one chunk, not the bag). Each piece is sorted by log time;
     raises NotStreamable (possibly after some pieces) when a piece starts before the end
@@ -211,9 +211,11 @@ def iter_imu(path, report: bags.ReadReport, topic: str = bags.IMU_TOPIC,
             state = _State(topic, schema, trial, segments)
             pending = 0
             walk = _walk_iter(buf, state)
+            released = 0
             while True:
                 try:
-                    done = next(walk, StopIteration) is StopIteration
+                    at = next(walk, StopIteration)
+                    done = at is StopIteration
                 except _Unusual as exc:
                     raise NotStreamable(str(exc)) from None
                 except Exception as exc:  # noqa: BLE001 - malformed bytes: the tolerant reader
@@ -226,9 +228,20 @@ def iter_imu(path, report: bags.ReadReport, topic: str = bags.IMU_TOPIC,
                     yield cols
                 if done:
                     break
+                # the file's pages already read leave this process (they stay in the page
+                # cache): a mapping's touched pages count in its resident memory, which
+                # would otherwise grow with the bag
+                if at - released >= _RELEASE_BYTES and hasattr(buf, "madvise"):
+                    upto = at // mmap.PAGESIZE * mmap.PAGESIZE
+                    if upto > released:
+                        buf.madvise(mmap.MADV_DONTNEED, released, upto - released)
+                        released = upto
         finally:
             buf.close()
     _merge(report, trial)
+
+
+_RELEASE_BYTES = 4 << 20
 
 
 def _piece(segments, last) -> "ImuColumns":

@@ -41,26 +41,45 @@ def play(bag: str, rate: float = 1.0, wait_for_subscribers_s: float = 10.0,
         log("brain-motion play: error: --rate must be > 0")
         return 2
     report = ReadReport(bag)
+    wanted = topics or INPUT_TOPICS
+    # streaming: a first pass finds the topics and checks that the bag is in log-time
+    # order (memory: nothing per message); the second publishes as it reads. A bag out of
+    # order is read whole and sorted, as before.
     try:
-        msgs = list(read_messages(bag, topics or INPUT_TOPICS, report))
+        kinds: dict = {}
+        in_order = True
+        last = None
+        t0_bag = None
+        for m in read_messages(bag, wanted, report):
+            kinds.setdefault(m.topic, m.schema_name)
+            if last is not None and m.log_time_ns < last:
+                in_order = False
+            last = m.log_time_ns if last is None else max(last, m.log_time_ns)
+            t0_bag = m.log_time_ns if t0_bag is None else min(t0_bag, m.log_time_ns)
     except BagError as exc:
         log(f"brain-motion play: error: {exc}")
         return 2
     for note in report.notes():
         log(f"brain-motion play: note: {note}")
-    if not msgs:
+    if not kinds:
         log(f"brain-motion play: error: {bag}: no message on the contract input topics "
             f"({', '.join(INPUT_TOPICS)})")
         return 2
-    msgs.sort(key=lambda m: m.log_time_ns)
+    if in_order:
+        def messages():
+            return read_messages(bag, wanted, ReadReport(bag))
+    else:
+        log("brain-motion play: note: messages are not in log-time order in the file: "
+            "reading the whole bag to sort them")
+        msgs = sorted(read_messages(bag, wanted, ReadReport(bag)), key=lambda m: m.log_time_ns)
+
+        def messages():
+            return iter(msgs)
     rclpy.init()
     node = Node("brain_motion_player")
     try:
-        pubs = {}
-        for m in msgs:
-            if m.topic not in pubs:
-                pubs[m.topic] = node.create_publisher(_msg_class(m.schema_name), m.topic,
-                                                      _sensor_qos(1000))
+        pubs = {t: node.create_publisher(_msg_class(k), t, _sensor_qos(1000))
+                for t, k in kinds.items()}
         # wait until every publisher has a subscriber, and a little more for discovery
         # of the reverse direction to settle, so the first samples are not lost
         deadline = time.monotonic() + wait_for_subscribers_s
@@ -73,10 +92,9 @@ def play(bag: str, rate: float = 1.0, wait_for_subscribers_s: float = 10.0,
             log(f"brain-motion play: note: no subscriber on {', '.join(missing)} after "
                 f"{wait_for_subscribers_s:.0f} s; playing anyway")
         time.sleep(0.5)
-        t0_bag = msgs[0].log_time_ns
         t0 = time.perf_counter()
         sent = 0
-        for m in msgs:
+        for m in messages():
             due = t0 + (m.log_time_ns - t0_bag) * 1e-9 / rate
             while True:
                 ahead = due - time.perf_counter()
