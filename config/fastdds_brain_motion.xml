@@ -17,15 +17,14 @@
   Shared memory (local peers, such as a sensor driver on the same computer): every sample
   sent to the node is a descriptor in the node's SHM port queue until the node's DDS
   thread takes it. Fast DDS's default of 512 descriptors (128 ms at 4 kHz, 32 ms for a team
-  of 16 sensors at 1 kHz) overflowed whenever the node was descheduled that long, and the
-  overflow did far more damage than the stall: the node stopped (SIGSTOP) for 0.3 s in a
-  2 kHz stream lost 4204 and 4420 of 8000 samples, the sender's publish() blocked for the
-  0.3 s, and the stream took seconds to come back (bench/bench_dds_loss.py); with 16384
-  descriptors the same stop lost 92 and 108. What is left is on the sender's side: its SHM
-  segment (default 512 KiB, about 1000 IMU samples) recycles buffers the node has not read
-  yet, so a stop longer than that loses the stop's samples: raise segment_size in the
-  sensor driver's profile for longer stalls. The node's own segment (4 MiB) does the same
-  for its outputs towards a subscriber that stalls.
+  of 16 sensors at 1 kHz) overflowed whenever the node was descheduled longer: the node
+  stopped (SIGSTOP) for 0.3 s in a 2 kHz stream lost 88-92 samples (= 600 - 512), for
+  1.0 s 1488-1496 (= 2000 - 512), bench/bench_dds_loss.py, docs/realtime.md. Here: 16384.
+  The second limit is the sender's: its SHM segment (default 512 KiB, about 512 IMU
+  samples) recycles buffers the node has not read yet, so a longer stall still loses the
+  excess unless the sensor driver's own profile raises segment_size (16 MiB: no loss for
+  stops of 0.3 and 1.0 s). The node's own segment (4 MiB) does the same for its outputs
+  towards a subscriber that stalls.
   The node uses this file unless FASTRTPS_DEFAULT_PROFILES_FILE is already set
   (parameter-free: it must be known before the DDS participant exists).
 -->
