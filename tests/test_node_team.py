@@ -197,7 +197,10 @@ def test_two_sensors_outputs_kept_apart(tmp_path):
 
 def test_losses_before_the_node_are_counted_exactly():
     """A node stopped (SIGSTOP) while a sensor streams loses samples in DDS; the node's
-    lost_in_transport (publication sequence numbers) equals sent - samples_in."""
+    lost_in_transport (publication sequence numbers) equals sent - samples_in. The stream
+    goes on for 3.3 s after the stop: a stop can catch the node holding the shared-memory
+    port's lock, and the sender then needs a while to reach it again (docs/realtime.md);
+    losses are counted when later samples arrive."""
     d = fresh_domain()
     env = ros_env(d)
     # a small input queue, so that a short stop overflows it for sure
@@ -205,7 +208,7 @@ def test_losses_before_the_node_are_counted_exactly():
                   "-p", "overload_max_lag_s:=60.0"], env,
                  stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     data = [cdr.encode_imu(7_000_000_000_000 + i * 500_000, "mouthguard", (0.0, 0.1, 0.0),
-                           (0.0, 0.0, 9.81)) for i in range(4000)]
+                           (0.0, 0.0, 9.81)) for i in range(9000)]
     rclpy.init(domain_id=d)
     try:
         n = rclpy.create_node("test_loss_peer")
