@@ -333,7 +333,7 @@ def _bag_dir(d: Path, n: int = 10) -> list[str]:
 def _comparable(summary: dict) -> list:
     keep = []
     for b in summary["bags"]:
-        keep.append({k: v for k, v in b.items() if k not in ("path", "output", "input_id")})
+        keep.append({k: v for k, v in b.items() if k not in ("path", "output", "input_id", "figures")})
     return keep
 
 
