@@ -75,6 +75,39 @@ def decode_imu(data: bytes | memoryview) -> ImuSample:
     )
 
 
+_IMU_LAYOUTS: dict = {}  # frame_id length (with NUL) -> Struct of the message from byte 4
+_FRAMES: dict = {}       # frame_id bytes -> str
+
+
+def decode_imu_fields(data: bytes | memoryview) -> tuple:
+    """:func:`decode_imu` for the live node's hot path: the same values as a tuple
+    ``(stamp_ns, frame_id, angular_velocity, linear_acceleration,
+    angular_velocity_covariance, linear_acceleration_covariance)``, with one ``struct``
+    call per message (one layout per frame_id length, cached). Raises CdrError."""
+    try:
+        if data[0] != 0 or data[1] != 1:
+            raise CdrError("not little-endian CDR (encapsulation %r)" % bytes(data[0:4]))
+        (n,) = _U32.unpack_from(data, 12)
+        layout = _IMU_LAYOUTS.get(n)
+        if layout is None:
+            if n < 1 or 16 + n > len(data):
+                raise CdrError("bad frame_id length %d" % n)
+            pad = _align(12 + n, 8) - (12 + n)
+            layout = struct.Struct(f"<iII{n}s{pad}x37d")
+            if len(_IMU_LAYOUTS) < 64:  # a stream has one frame_id; garbage does not grow it
+                _IMU_LAYOUTS[n] = layout
+        v = layout.unpack_from(data, 4)
+    except (struct.error, IndexError) as exc:
+        raise CdrError("truncated Imu message (%s)" % exc) from None
+    fb = v[3]
+    frame_id = _FRAMES.get(fb)
+    if frame_id is None:
+        frame_id = fb[:-1].decode("utf-8", "replace")
+        if len(_FRAMES) < 64:
+            _FRAMES[fb] = frame_id
+    return (v[0] * 1_000_000_000 + v[1], frame_id, v[17:20], v[29:32], v[20:29], v[32:41])
+
+
 def decode_imu_rows(rows):
     """Decode many ``sensor_msgs/msg/Imu`` of one layout at once (numpy).
 
@@ -236,6 +269,83 @@ def encode_brain_state(stamp_ns: int, frame_id: str, *fields, **planes) -> bytes
     return bytes(buf)
 
 
+def _brain_state_layout(nf: int, nm: int, phase: int) -> tuple:
+    """One BrainState element as a single Struct, with the paddings of
+    :func:`write_brain_state`: frame_id of ``nf`` bytes and model of ``nm`` bytes (NULs
+    included), appended where the distance from the CDR origin is ``phase`` modulo 8.
+    Fields: sec, nanosec, len(frame_id), frame_id, the 7 doubles and impact_id of the
+    body, len(model), model, the 6 per-plane doubles. Returns (Struct, phase after it)."""
+    rel = phase
+    pad0 = _align(rel, 4) - rel
+    rel += pad0 + 12 + nf
+    pad1 = _align(rel, 8) - rel
+    rel += pad1 + _BRAIN_STATE_BODY.size
+    pad2 = _align(rel, 4) - rel
+    rel += pad2 + 4 + nm
+    pad3 = _align(rel, 8) - rel
+    rel += pad3 + _BRAIN_STATE_PLANES.size
+    body = _BRAIN_STATE_BODY.format.lstrip("<=!>@")
+    planes = _BRAIN_STATE_PLANES.format.lstrip("<=!>@")
+    st = struct.Struct(f"<{pad0}xiII{nf}s{pad1}x{body}{pad2}xI{nm}s{pad3}x{planes}")
+    return st, rel % 8
+
+
+_BATCH_LAYOUTS: dict = {}
+
+
+def brain_state_packer(frame_id: str, model: str):
+    """``put(buf, state)``: append one BrainState of a ``pipeline.StateRecord`` (all 15
+    fields) to ``buf`` with one struct call, the bytes of :func:`write_brain_state` at the
+    same place (tests/test_cdr.py checks every start phase). For the node's hot path."""
+    fid = frame_id.encode("utf-8") + b"\x00"
+    mod = model.encode("utf-8") + b"\x00"
+    nf, nm = len(fid), len(mod)
+    layouts = _BATCH_LAYOUTS.get((nf, nm))
+    if layouts is None:
+        layouts = _BATCH_LAYOUTS[(nf, nm)] = {}
+
+    def put(buf: bytearray, st) -> None:
+        phase = (len(buf) - 4) % 8
+        lay = layouts.get(phase)
+        if lay is None:
+            sx, nxt = _brain_state_layout(nf, nm, phase)
+            lay = layouts[phase] = (sx.pack, nxt)
+        sec, nsec = divmod(st[0], 1_000_000_000)
+        buf += lay[0](sec, nsec, nf, fid, *st[1:9], nm, mod, *st[9:15])
+
+    return put
+
+
+def encode_brain_state_batch(stamp_ns: int, frame_id: str, states, model: str) -> bytes:
+    """Encode a ``brain_motion_msgs/msg/BrainStateBatch``: header (``stamp_ns``,
+    ``frame_id``) and one BrainState per element of ``states``, each a
+    ``pipeline.StateRecord`` (``(stamp_ns, theta ... impact_id, theta_coronal ...
+    theta_variance_axial)``); every element has ``frame_id`` and ``model``, as the
+    per-sample message would (the bytes of :func:`write_brain_state`, one struct call per
+    element)."""
+    fid = frame_id.encode("utf-8") + b"\x00"
+    mod = model.encode("utf-8") + b"\x00"
+    buf = _header(stamp_ns, frame_id)
+    _pad_to(buf, 4)
+    buf += _U32.pack(len(states))
+    nf, nm = len(fid), len(mod)
+    layouts = _BATCH_LAYOUTS.get((nf, nm))
+    if layouts is None:
+        layouts = _BATCH_LAYOUTS[(nf, nm)] = {}
+    phase = (len(buf) - 4) % 8
+    parts = []
+    for st in states:
+        lay = layouts.get(phase)
+        if lay is None:
+            sx, nxt = _brain_state_layout(nf, nm, phase)
+            lay = layouts[phase] = (sx.pack, nxt)
+        sec, nsec = divmod(st[0], 1_000_000_000)
+        parts.append(lay[0](sec, nsec, nf, fid, *st[1:9], nm, mod, *st[9:15]))
+        phase = lay[1]
+    buf += b"".join(parts)
+    return bytes(buf)
+
+
 def encode_brain_states(stamp_ns, values, impact_id, frame_id: str, model: str, planes=None):
     """Encode many ``BrainState`` at once (numpy): row i has exactly the bytes of
     ``encode_brain_state(stamp_ns[i], frame_id, *values[i], impact_id[i], model, *planes[i])``.
@@ -323,6 +433,33 @@ def read_brain_state(data, off: int = 4) -> tuple[dict, int]:
 def decode_brain_state(data: bytes | memoryview) -> dict:
     """Decode a ``brain_motion_msgs/msg/BrainState`` into a dict of its fields."""
     return read_brain_state(data, 4)[0]
+
+
+def decode_brain_state_batch(data: bytes | memoryview) -> tuple[int, str, list[dict]]:
+    """Decode a ``brain_motion_msgs/msg/BrainStateBatch`` -> (stamp_ns, frame_id, states),
+    each state a dict as :func:`decode_brain_state` gives (read with
+    :func:`read_brain_state` at its offset in the sequence)."""
+    try:
+        sec, nsec = _STAMP.unpack_from(data, 4)
+        (n,) = _U32.unpack_from(data, 12)
+        if n < 1 or 16 + n > len(data):
+            raise CdrError("bad frame_id length %d" % n)
+        frame_id = bytes(data[16: 16 + n - 1]).decode("utf-8", "replace")
+        off = 4 + _align(12 + n, 4)
+        (k,) = _U32.unpack_from(data, off)
+        off += 4
+        if k > len(data):  # each element takes far more than a byte
+            raise CdrError("bad sequence length %d" % k)
+    except struct.error as exc:
+        raise CdrError("truncated BrainStateBatch message (%s)" % exc) from None
+    states = []
+    for _ in range(k):
+        try:
+            st, off = read_brain_state(data, off)
+        except CdrError as exc:
+            raise CdrError("truncated BrainStateBatch message (%s)" % exc) from None
+        states.append(st)
+    return sec * 1_000_000_000 + nsec, frame_id, states
 
 
 _RISK_DOUBLES = struct.Struct("<8d")

@@ -116,7 +116,8 @@ def cmd_evaluate(a) -> int:
     try:
         summary = evaluate(a.bags, a.output, config, jobs=a.jobs, resume=not a.no_resume,
                            progress=None if a.quiet else progress_printer(),
-                           report=not a.no_report, diagnostics_period_s=period)
+                           report=not a.no_report, diagnostics_period_s=period,
+                           plot_impacts=a.plot_impacts)
     except BagError as exc:
         return _err("evaluate", str(exc))
     except OSError as exc:
@@ -415,6 +416,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--no-resume", action="store_true", help="re-evaluate every bag")
     p.add_argument("--no-report", action="store_true",
                    help="only the output bags and summary.json/.csv (no report.md, no PNGs)")
+    p.add_argument("--plot-impacts", choices=("flagged", "all"), default="flagged",
+                   help="report figures: an overview per bag and the flagged impacts "
+                        "(default), or every impact (all)")
     p.add_argument("--quiet", action="store_true")
     p.set_defaults(func=cmd_evaluate)
 

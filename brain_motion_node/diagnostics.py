@@ -3,7 +3,7 @@
 ``build_statuses`` turns the pipeline's accounting (``Pipeline.counters()``), its
 impacts and a rate into the two ``diagnostic_msgs/DiagnosticStatus`` entries the node
 publishes every ``diagnostics_period_s`` (``brain_motion: input`` and ``brain_motion:
-impacts``); ``node.py`` converts them to rclpy messages, ``evaluate`` encodes them with
+impacts``; per sensor ``brain_motion /<ns>: input`` ... when a node serves several); ``node.py`` converts them to rclpy messages, ``evaluate`` encodes them with
 :func:`encode_diagnostic_array` into its output bags. No rclpy import: the offline tools
 use it without ROS.
 
@@ -12,9 +12,11 @@ best-effort queue overflowed, the network lost them); the node runs it on every 
 sample, ``evaluate`` on the decoded samples of a bag (gaps there are what the recorder
 never got).
 
-Keys that describe the live process only -- ``load`` (the callback's share of wall
-time), ``gc_max_pause_ms``, ``gc_full_collections`` and ``kernels`` (which build of the
-per-sample kernels runs: the numbers do not depend on it) -- are given by the node as
+Keys that describe the live process only -- ``imu_topic``, ``lost_in_transport`` (exact,
+from DDS publication sequence numbers), ``sequence_numbers_known``, ``samples_per_burst``,
+``load`` (the callback's share of wall time), ``gc_max_pause_ms``, ``gc_full_collections``
+and ``kernels`` (which build of the per-sample kernels runs: the numbers do not depend on
+it) -- are given by the node as
 ``live_values``; offline they are absent, so that an output bag is the same bytes with
 either build (summary.json says which build ran). The rate is samples in per second of wall time
 (node) or of bag log time (evaluate).
@@ -32,6 +34,15 @@ INPUT_STATUS = "brain_motion: input"
 IMPACTS_STATUS = "brain_motion: impacts"
 
 
+def status_names(namespace: str = "") -> tuple[str, str]:
+    """The two status names of a sensor: ``brain_motion: input`` / ``... impacts`` for the
+    default sensor (``/head/imu``, and every offline run), ``brain_motion /<ns>: input``
+    for a sensor ``/<ns>/head/imu`` of a node serving several (``imu_topics``)."""
+    if not namespace:
+        return INPUT_STATUS, IMPACTS_STATUS
+    return f"brain_motion {namespace}: input", f"brain_motion {namespace}: impacts"
+
+
 @dataclass
 class Status:
     """One ``diagnostic_msgs/msg/DiagnosticStatus``: values are (key, str) pairs."""
@@ -45,14 +56,19 @@ class Status:
 
 def build_statuses(counters: dict, impacts, model_name: str, hardware_id: str,
                    rate_hz: float, has_data: bool, lost_in_transport: int,
-                   live_values=(), publishers: int = 0) -> list[Status]:
-    """The node's two statuses.
+                   live_values=(), publishers: int = 0, namespace: str = "",
+                   lost_before_node: int = 0) -> list[Status]:
+    """The two statuses of one sensor.
 
     counters: ``Pipeline.counters()``. impacts: the pipeline's ImpactSummary list
     (``at_risk`` attribute). rate_hz: samples in per second since the previous status.
-    has_data: a sample has arrived. live_values: (key, value) pairs of the live process,
+    has_data: a sample has arrived. lost_in_transport: the stamp-gap estimate
+    (:class:`TransportGaps`). live_values: (key, value) pairs of the live process,
     inserted after ``lost_in_transport_estimated`` (the node's key order). publishers:
     publishers on the IMU topic seen in the ROS graph (live only; 0 offline).
+    namespace: the sensor's (:func:`status_names`; '' offline). lost_before_node: samples
+    lost in DDS counted exactly from publication sequence numbers (live only; a count
+    above 0 makes the input status WARN).
     """
     c = counters
     rejected = sum(c["rejected"].values())
@@ -71,6 +87,9 @@ def build_statuses(counters: dict, impacts, model_name: str, hardware_id: str,
             f", {above} above the gyro full scale" if above else "")
     else:
         level, message = OK, "ok"
+    if lost_before_node > 0:
+        lost = f"{lost_before_node} lost before the node"
+        level, message = WARN, lost if level == OK else f"{message}, {lost}"
     kv = [("rate_hz", f"{rate_hz:.1f}"), ("samples_in", c["samples_in"]),
           ("processed", c["processed"])]
     kv += [(f"rejected.{k}", v) for k, v in c["rejected"].items()]
@@ -85,10 +104,11 @@ def build_statuses(counters: dict, impacts, model_name: str, hardware_id: str,
     kv += [("lost_in_transport_estimated", lost_in_transport)]
     kv += list(live_values)
     kv += [(f"estimator.{k}", v) for k, v in est.items()]
-    inp = Status(level, INPUT_STATUS, message, hardware_id, [(k, str(v)) for k, v in kv])
+    input_name, impacts_name = status_names(namespace)
+    inp = Status(level, input_name, message, hardware_id, [(k, str(v)) for k, v in kv])
     n_imp = len(impacts)
     n_risk = sum(1 for s in impacts if s.at_risk)
-    imp = Status(OK, IMPACTS_STATUS, f"{n_imp} impact(s), {n_risk} at risk", hardware_id,
+    imp = Status(OK, impacts_name, f"{n_imp} impact(s), {n_risk} at risk", hardware_id,
                  [("impacts", str(n_imp)), ("at_risk", str(n_risk)), ("model", model_name)])
     return [inp, imp]
 

@@ -5,8 +5,11 @@
 ``/brain/state`` and ``/brain/injury_risk`` holding the bytes of the same ``cdr``
 functions, and ``/diagnostics`` with the node's statuses (``diagnostics.build_statuses``)
 every ``diagnostics_period_s`` of bag time; the records' log times are the input
-sample's log time (the time the sample arrived). Input and output go in bulk (``fastread``, ``fastwrite``: same values, same
-bytes, docs/performance.md); ``run_pipeline`` is the per-message form of the same loop.
+sample's log time (the time the sample arrived). Input and output go in bulk, piece by
+piece (streaming: ``fastread.iter_imu``, :func:`run_piece`, ``fastwrite.EvaluationWriter``;
+memory does not grow with the bag's length; same values, same bytes as the whole-bag path,
+docs/performance.md); ``run_pipeline`` is the per-message form of the same loop. The
+report's figures are drawn in the worker that evaluated the bag.
 ``evaluate`` does it for a file, a rosbag2 directory or a directory of bags, with
 ``jobs`` processes, resumable (a bag whose output exists with the same parameter hash is
 skipped), and writes ``summary.json`` / ``summary.csv`` / ``report.md``.
@@ -112,50 +115,84 @@ def run_columns(cols, config: PipelineConfig, diagnostics: list | None = None,
     their definitions (offline_metrics.py; the states and risks do not change).
     """
     p = Pipeline(config, record_series=record_series)
+    diag = _offline_diagnostics(p, config, diagnostics_period_s)
+    return (p, *run_piece(p, cols, finish=True, diag=diag, diagnostics=diagnostics))
+
+
+def run_piece(p: Pipeline, cols, finish: bool, last_log_ns: int | None = None,
+              diag: OfflineDiagnostics | None = None, diagnostics: list | None = None):
+    """:func:`run_columns` for one piece of a bag read in pieces (streaming): the pipeline
+    ``p`` and the ``/diagnostics`` schedule ``diag`` go on from the piece before; with
+    ``finish`` the end of the stream follows the piece (an open impact is closed, and a
+    last status written, at the log time of the piece's last sample, or ``last_log_ns``
+    (the stream's last sample) for an empty piece). ``after`` and ``risks_before`` count
+    within the piece. Returns ``(states, state_log_ns, risks)``; ``diagnostics`` (a list)
+    gets this piece's ``/diagnostics`` records (``diag`` None: none are made)."""
     process = p.process
     reject = p.reject
     out = []  # per input sample: its states
     app = out.append
     risk_at = []
-    diag = _offline_diagnostics(p, config, diagnostics_period_s)
-    due, gap = diag.due, diag.gaps.add
+    if diag is None:
+        due = gap = None
+    else:
+        due, gap = diag.due, diag.gaps.add
     diag_at = []  # (input index, log ns, bytes, risks before)
     n_risk = 0
+    lt = cols.log_time_ns
     # nothing in the loop makes reference cycles; the collector would only walk the
     # growing list of kept records again and again
     gc_was = gc.isenabled()
     gc.disable()
     try:
-        for lt_i, st, fr, g, a, gcov, acov in zip(cols.log_time_ns.tolist(), cols.stamp_ns,
-                                                  cols.frame_id, cols.angular_velocity,
-                                                  cols.linear_acceleration,
-                                                  cols.angular_velocity_covariance,
-                                                  cols.linear_acceleration_covariance):
-            if due(lt_i):
-                diag_at.append((len(out), lt_i, diag.emit(lt_i, p), n_risk))
-            if st is None:
-                reject("malformed")
-                app(())
-                continue
-            gap(st)
-            ss, rr = process(st, fr, g, a, gcov, acov)
+        if due is None:
+            for st, fr, g, a, gcov, acov in zip(cols.stamp_ns, cols.frame_id,
+                                                cols.angular_velocity, cols.linear_acceleration,
+                                                cols.angular_velocity_covariance,
+                                                cols.linear_acceleration_covariance):
+                if st is None:
+                    reject("malformed")
+                    app(())
+                    continue
+                ss, rr = process(st, fr, g, a, gcov, acov)
+                app(ss)
+                if rr:
+                    risk_at.append((len(out) - 1, rr))
+                    n_risk += len(rr)
+        else:
+            for lt_i, st, fr, g, a, gcov, acov in zip(lt.tolist(), cols.stamp_ns,
+                                                      cols.frame_id, cols.angular_velocity,
+                                                      cols.linear_acceleration,
+                                                      cols.angular_velocity_covariance,
+                                                      cols.linear_acceleration_covariance):
+                if due(lt_i):
+                    diag_at.append((len(out), lt_i, diag.emit(lt_i, p), n_risk))
+                if st is None:
+                    reject("malformed")
+                    app(())
+                    continue
+                gap(st)
+                ss, rr = process(st, fr, g, a, gcov, acov)
+                app(ss)
+                if rr:
+                    risk_at.append((len(out) - 1, rr))
+                    n_risk += len(rr)
+        if finish:
+            ss, rr = p.finish()
             app(ss)
             if rr:
                 risk_at.append((len(out) - 1, rr))
                 n_risk += len(rr)
-        ss, rr = p.finish()
-        app(ss)
-        if rr:
-            risk_at.append((len(out) - 1, rr))
-            n_risk += len(rr)
-        if len(cols):
-            t_end = int(cols.log_time_ns[-1])
-            diag_at.append((len(out), t_end, diag.emit(t_end, p), n_risk))
+            t_end = int(lt[-1]) if len(lt) else last_log_ns
+            if diag is not None and t_end is not None:
+                # the node's shutdown status (not for a stream without any sample)
+                diag_at.append((len(out), t_end, diag.emit(t_end, p), n_risk))
+            log_in = np.append(lt, t_end if t_end is not None else 0).astype(np.int64)
+        else:
+            log_in = np.asarray(lt, dtype=np.int64)
     finally:
         if gc_was:
             gc.enable()
-    lt = cols.log_time_ns
-    log_in = np.append(lt, lt[-1] if len(lt) else 0).astype(np.int64)
     counts = np.fromiter(map(len, out), dtype=np.int64, count=len(out))
     state_log = np.repeat(log_in, counts)
     states = list(chain.from_iterable(out))
@@ -164,7 +201,7 @@ def run_columns(cols, config: PipelineConfig, diagnostics: list | None = None,
     if diagnostics is not None:
         # a status before input sample k follows the states of the samples before it
         diagnostics.extend((int(cum[k - 1]) if k else 0, t, b, nr) for k, t, b, nr in diag_at)
-    return p, states, state_log, risks
+    return states, state_log, risks
 
 
 def _emit(t, states, risks, on_state, on_risk):
@@ -178,11 +215,17 @@ def _emit(t, states, risks, on_state, on_risk):
 
 def evaluate_bag(bag: Path, outdir: Path, config: PipelineConfig,
                  config_digest: str | None = None,
-                 diagnostics_period_s: float = DIAGNOSTICS_PERIOD_S, name: str | None = None) -> dict:
+                 diagnostics_period_s: float = DIAGNOSTICS_PERIOD_S, name: str | None = None,
+                 figures: str = "none", piece: int | None = None) -> dict:
     """Evaluate one bag; write ``outdir/<name>.mcap``; return its summary entry.
 
     ``config_digest``: :func:`config_hash` of ``config`` if the caller has it already.
     ``name``: the output name (:func:`output_names`; default the bag's own name).
+    ``figures``: "none", or the report's figures of this bag drawn here, in the worker,
+    from the states in memory (no second read of the output bag): "flagged" (an overview
+    and the flagged impacts) or "all" (every impact); the entry's ``figures`` lists them.
+    ``piece``: samples per piece when streaming (default STREAM_PIECE); 0 reads the bag
+    whole (the same results and output bytes; tests/test_streaming.py).
     """
     name = name or bag_name(bag)
     report = ReadReport(str(bag))
@@ -191,14 +234,37 @@ def evaluate_bag(bag: Path, outdir: Path, config: PipelineConfig,
     try:
         return _evaluate_bag(bag, outdir, config, name, report,
                              config_digest or config_hash(config, diagnostics_period_s),
-                             diagnostics_period_s)
+                             diagnostics_period_s, figures, piece)
     finally:
         if gc_was:
             gc.enable()
 
 
+#: samples per piece when a bag is evaluated as it is read (streaming); memory holds
+#: about one piece (input columns, states, encoded output: ~10 MB) whatever the bag's
+#: length
+STREAM_PIECE = 16384
+_NO_COLUMNS = fastread.ImuColumns(np.zeros(0, np.int64), [], [], [], [], [], [], fast=True)
+
+
+def _no_usable(bag, c: dict, notes: list) -> EvaluationError:
+    rejected = {k: v for k, v in c["rejected"].items() if v}
+    return EvaluationError(
+        f"{bag}: no usable sample on {IMU_TOPIC}: {c['samples_in']} read, all rejected "
+        f"({', '.join(f'{k} {v}' for k, v in sorted(rejected.items()))})"
+        + (f"; {'; '.join(notes)}" if notes else ""))
+
+
 def _evaluate_bag(bag: Path, outdir: Path, config: PipelineConfig, name: str,
-                  report: ReadReport, digest: str, diagnostics_period_s: float) -> dict:
+                  report: ReadReport, digest: str, diagnostics_period_s: float,
+                  figures: str = "none", piece: int | None = None) -> dict:
+    piece = STREAM_PIECE if piece is None else piece
+    if piece > 0:
+        try:
+            return _evaluate_streaming(bag, outdir, config, name, report, digest,
+                                       diagnostics_period_s, figures, piece)
+        except fastread.NotStreamable:
+            report.__init__(report.path)  # start again: the whole-bag reader fills it
     cols = fastread.read_imu(bag, report)  # arrival (log-time) order, as the node sees it
     notes = report.notes()
     if not len(cols):
@@ -213,15 +279,77 @@ def _evaluate_bag(bag: Path, outdir: Path, config: PipelineConfig, name: str,
     diags: list = []
     p, states, state_log, risks = run_columns(cols, config, diags, diagnostics_period_s)
     c = p.counters()
-    rejected = {k: v for k, v in c["rejected"].items() if v}
     if c["processed"] == 0:
-        # nothing usable: no output bag
-        raise EvaluationError(
-            f"{bag}: no usable sample on {IMU_TOPIC}: {c['samples_in']} read, all rejected "
-            f"({', '.join(f'{k} {v}' for k, v in sorted(rejected.items()))})"
-            + (f"; {'; '.join(notes)}" if notes else ""))
+        raise _no_usable(bag, c, notes)  # nothing usable: no output bag
     n_written = fastwrite.write_evaluation(out_path, frame, p.model_name, states, state_log, risks,
                                            diagnostics=diags)
+    entry = _entry(bag, name, out_path, n_written, digest, p, report)
+    if figures != "none":
+        entry["figures"] = plot_bag(states, risks, entry["impacts"], outdir / "figures", name,
+                                    config.theta_threshold_rad, figures)
+    return entry
+
+
+def _evaluate_streaming(bag: Path, outdir: Path, config: PipelineConfig, name: str,
+                        report: ReadReport, digest: str, diagnostics_period_s: float,
+                        figures: str, piece: int) -> dict:
+    """:func:`_evaluate_bag` reading, running and writing piece by piece (the same
+    numbers, offline metrics and /diagnostics, and the same output file as the whole-bag
+    path; tests/test_streaming.py). Raises fastread.NotStreamable before anything is kept
+    when the bag needs the whole-bag reader."""
+    from .report import FigureData
+    out_path = outdir / f"{name}.mcap"
+    p = Pipeline(config, record_series=True)
+    diag = _offline_diagnostics(p, config, diagnostics_period_s)
+    writer = None
+    figs_data = FigureData() if figures != "none" else None
+    n_in = 0
+    last_log = None
+    try:
+        def out(states, state_log, risks, diags):
+            nonlocal writer
+            if writer is None and (states or risks or diags):
+                writer = fastwrite.EvaluationWriter(out_path, config.output_frame_id, p.model_name)
+            if writer is not None:
+                writer.add(states, state_log, risks, diags)
+            if figs_data is not None:
+                figs_data.add(states, risks)
+
+        # one piece in memory at a time (no look-ahead): the end of the stream is its own
+        # step after the last piece, at the last sample's log time, as run_columns does it
+        for cols in fastread.iter_imu(bag, report, piece=piece):
+            n_in += len(cols)
+            diags: list = []
+            out(*run_piece(p, cols, finish=False, diag=diag, diagnostics=diags), diags)
+            last_log = int(cols.log_time_ns[-1])
+            del cols
+        if n_in == 0:  # no message: the whole-bag path says why, in its words
+            raise fastread.NotStreamable("no message on the topic")
+        diags = []
+        out(*run_piece(p, _NO_COLUMNS, finish=True, last_log_ns=last_log, diag=diag,
+                       diagnostics=diags), diags)
+        c = p.counters()
+        if c["processed"] == 0:
+            raise _no_usable(bag, c, report.notes())
+        n_written = writer.close()
+    except BaseException:
+        if writer is not None:
+            writer.abort()
+        raise
+    entry = _entry(bag, name, out_path, n_written, digest, p, report)
+    if figs_data is not None:
+        from .report import plot_bag_figures
+        arr, rd = figs_data.arrays()
+        entry["figures"] = plot_bag_figures(arr, rd, entry["impacts"], outdir / "figures", name,
+                                            config.theta_threshold_rad, figures,
+                                            overview=figs_data.overview())
+    return entry
+
+
+def _entry(bag, name, out_path, n_written, digest, p, report) -> dict:
+    """A bag's summary entry (the same from the whole-bag and the streaming path)."""
+    c = p.counters()
+    notes = report.notes()
     note = p.second_source_note()
     if note:
         notes = notes + [note]
@@ -236,7 +364,7 @@ def _evaluate_bag(bag: Path, outdir: Path, config: PipelineConfig, name: str,
         "model": p.model_name,
         "samples_in": c["samples_in"],
         "processed": c["processed"],
-        "samples_rejected": rejected,
+        "samples_rejected": {k: v for k, v in c["rejected"].items() if v},
         "events": c["events"],
         "estimator": c["estimator"],
         "sources": c["sources"],
@@ -244,6 +372,19 @@ def _evaluate_bag(bag: Path, outdir: Path, config: PipelineConfig, name: str,
         "notes": notes,
         "impacts": [asdict(s) for s in p.impacts],
     }
+
+
+from .report import state_arrays  # noqa: E402 (re-exported: the figures' arrays)
+
+
+def plot_bag(states, risks, impacts, fig_dir: Path, name: str, theta_threshold: float,
+             mode: str) -> dict:
+    """The report figures of one evaluated bag, from its output in memory."""
+    from .report import plot_bag_figures
+    arr = state_arrays(states)
+    rd = [{"stamp_ns": r.stamp_ns, "risk": r.risk, "at_risk": r.at_risk, "impact_id": r.impact_id}
+          for _a, _t, r in risks]
+    return plot_bag_figures(arr, rd, impacts, fig_dir, name, theta_threshold, mode)
 
 
 _CONFIGS: dict = {}  # per process: the flat parameters as JSON -> (PipelineConfig, hash)
@@ -260,10 +401,10 @@ def _config_for(flat: dict, period_s: float) -> tuple:
 
 
 def _worker(args):
-    bag, outdir, flat, period_s, name = args
+    bag, outdir, flat, period_s, name, figures = args
     config, digest = _config_for(flat, period_s)
     try:
-        return evaluate_bag(Path(bag), Path(outdir), config, digest, period_s, name)
+        return evaluate_bag(Path(bag), Path(outdir), config, digest, period_s, name, figures)
     except (EvaluationError, BagError) as exc:
         return {"bag": name, "path": str(bag), "error": str(exc)}
     except OSError as exc:
@@ -389,11 +530,17 @@ def _read_journal(out: Path) -> dict:
 
 def evaluate(path: str, outdir: str, config: PipelineConfig | None = None, jobs: int = 1,
              resume: bool = True, progress=None, report: bool = True,
-             diagnostics_period_s: float = DIAGNOSTICS_PERIOD_S) -> dict:
+             diagnostics_period_s: float = DIAGNOSTICS_PERIOD_S,
+             plot_impacts: str = "flagged") -> dict:
     """Evaluate every bag under ``path`` into ``outdir``. Returns the summary dict.
 
     ``diagnostics_period_s``: the node parameter of that name; ``/diagnostics`` is
-    written into each output bag at this period of bag time."""
+    written into each output bag at this period of bag time.
+    ``report``: write report.md with figures drawn by the workers (an overview per bag,
+    the impacts of ``plot_impacts``: "flagged" (default) or "all")."""
+    if plot_impacts not in ("flagged", "all"):
+        raise ValueError(f"plot_impacts must be 'flagged' or 'all', got {plot_impacts!r}")
+    figures = plot_impacts if report else "none"
     config = config or PipelineConfig()
     bags = discover_bags(path)
     out = Path(outdir)
@@ -466,7 +613,7 @@ def evaluate(path: str, outdir: str, config: PipelineConfig | None = None, jobs:
             ex = ProcessPoolExecutor(max_workers=jobs, initializer=_worker_signals)
             try:
                 for b, res in zip(todo, ex.map(_worker, [(str(b), str(out), flat, diagnostics_period_s,
-                                                          names[b])
+                                                          names[b], figures)
                                                          for b in todo])):
                     _store(resolved[b], res)
             except BaseException:
@@ -478,7 +625,8 @@ def evaluate(path: str, outdir: str, config: PipelineConfig | None = None, jobs:
             ex.shutdown()
         else:
             for b in todo:
-                _store(resolved[b], _worker((str(b), str(out), flat, diagnostics_period_s, names[b])))
+                _store(resolved[b], _worker((str(b), str(out), flat, diagnostics_period_s, names[b],
+                                             figures)))
     finally:
         journal.close()
     # compact the journal to one line per bag (resumed runs append to it)
@@ -503,6 +651,7 @@ def evaluate(path: str, outdir: str, config: PipelineConfig | None = None, jobs:
             "online": "causal Kalman filter of the gyro (docs/estimation.md), as the node",
             "offline": dict(FILTER_CLASSES),
         },
+        "plot_impacts": plot_impacts if report else "none",
         # the numbers do not depend on it (the builds agree bit for bit); the speed does
         "kernels": kernels.describe(),
     }

@@ -148,6 +148,14 @@ def _read_file(f: Path, topic, schema, report, segments) -> None:
 
 
 def _walk(buf, state) -> None:
+    for _ in _walk_iter(buf, state):
+        pass
+
+
+def _walk_iter(buf, state):
+    """:func:`_walk` one record at a time: yields after each top-level record (a chunk
+    appends its messages to ``state.segments``), so that a caller can take them as they
+    come (streaming); raises _Unusual where :func:`_walk` would."""
     n = len(buf)
     if n < 16 or buf[n - 8:n] != bags.MCAP_MAGIC:
         raise _Unusual("no end magic (truncated or appended to)")
@@ -172,8 +180,99 @@ def _walk(buf, state) -> None:
             pos = end
             break
         pos = end
+        yield pos
     if not footer or pos != end_of_records:
         raise _Unusual("no footer right before the end magic")
+
+
+class NotStreamable(Exception):
+    """The bag cannot be read piece by piece in arrival order (damage the fast reader does
+    not handle, or messages out of log-time order across pieces): read it whole."""
+
+
+def iter_imu(path, report: bags.ReadReport, topic: str = bags.IMU_TOPIC,
+             schema: str = bags.IMU_TYPE, piece: int = 16384):
+    """:func:`read_imu` in pieces of about ``piece`` messages, in file order (streaming:
+    memory holds one piece and one chunk, not the bag). Each piece is sorted by log time;
+    raises NotStreamable (possibly after some pieces) when a piece starts before the end
+    of the one before it, or the file needs the tolerant reader: the caller then starts
+    again with :func:`read_imu`. ``report`` is filled once the last piece is out."""
+    files = bags.resolve_bag_files(path)
+    trial = bags.ReadReport(report.path)
+    last = None
+    if bags.message_compression(path):
+        raise NotStreamable("messages compressed one by one: read by bags.read_messages")
+    for f0 in files:
+        try:
+            size = f0.stat().st_size
+        except OSError as exc:
+            raise bags.BagError(f"{f0}: cannot read ({exc.strerror})") from None
+        if size == 0:
+            raise bags.BagError(f"{f0}: empty file (0 bytes), not an MCAP bag")
+        with bags.storage_file(f0) as f:  # a file-compressed split: decompressed copy
+            with open(f, "rb") as fh:
+                if fh.read(8) != bags.MCAP_MAGIC:
+                    # rosbag2 sqlite3 storage, or not a bag: the whole-bag reader reads it
+                    # (bags.read_messages) or says what is wrong, in its words
+                    raise NotStreamable(f"{f0}: not MCAP storage")
+                buf = mmap.mmap(fh.fileno(), 0, access=mmap.ACCESS_READ)
+            box = [last]
+            yield from _iter_file(buf, topic, schema, trial, piece, box)
+            last = box[0]
+    _merge(report, trial)
+
+
+def _iter_file(buf, topic, schema, trial, piece, last_box):
+    """The pieces of one mapped file (``last_box[0]``: the last log time so far)."""
+    last = last_box[0]
+    if True:  # (the body of iter_imu's loop over files, one level in)
+        try:
+            segments: list = []
+            state = _State(topic, schema, trial, segments)
+            pending = 0
+            walk = _walk_iter(buf, state)
+            released = 0
+            while True:
+                try:
+                    at = next(walk, StopIteration)
+                    done = at is StopIteration
+                except _Unusual as exc:
+                    raise NotStreamable(str(exc)) from None
+                except Exception as exc:  # noqa: BLE001 - malformed bytes: the tolerant reader
+                    raise NotStreamable(f"{type(exc).__name__}: {exc}") from None
+                pending = sum(len(x[0]) for x in segments)
+                if pending and (pending >= piece or done):
+                    cols = _piece(segments, last)
+                    segments.clear()
+                    last = last_box[0] = int(cols.log_time_ns[-1])
+                    yield cols
+                if done:
+                    break
+                # the file's pages already read leave this process (they stay in the page
+                # cache): a mapping's touched pages count in its resident memory, which
+                # would otherwise grow with the bag
+                if at - released >= _RELEASE_BYTES and hasattr(buf, "madvise"):
+                    upto = at // mmap.PAGESIZE * mmap.PAGESIZE
+                    if upto > released:
+                        buf.madvise(mmap.MADV_DONTNEED, released, upto - released)
+                        released = upto
+        finally:
+            buf.close()
+
+
+_RELEASE_BYTES = 4 << 20
+
+
+def _piece(segments, last) -> "ImuColumns":
+    lt, rest = _decode_segments(segments)
+    if len(lt) > 1 and not bool(np.all(lt[1:] >= lt[:-1])):
+        order = np.argsort(lt, kind="stable")
+        lt = lt[order]
+        idx = order.tolist()
+        rest = [[col[i] for i in idx] for col in rest]
+    if last is not None and len(lt) and int(lt[0]) < last:
+        raise NotStreamable("messages out of log-time order across pieces")
+    return ImuColumns(lt, *rest, fast=True)
 
 
 class _State:

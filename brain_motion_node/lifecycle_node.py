@@ -5,10 +5,11 @@ pipeline, CDR in and out, diagnostics, restart state) driven by the lifecycle tr
 of ``rclpy.lifecycle`` (REP-2002 / ROS 2 managed nodes), for integrators who bring
 processing nodes up through their launch system or a lifecycle manager:
 
-- ``configure``: read the parameters, build the pipeline, create the (lifecycle)
-  publishers, read the restart state. A bad parameter fails the transition (one line in
+- ``configure``: read the parameters, build the pipeline of each sensor of
+  ``imu_topics`` (``node.SensorChannel``), create the (lifecycle) publishers, read the
+  restart states. A bad parameter fails the transition (one line in
   the log) and the node stays unconfigured.
-- ``activate``: subscribe to the IMU and start the diagnostics timer; samples are
+- ``activate``: subscribe to the IMU topics and start the diagnostics timer; samples are
   processed only while active.
 - ``deactivate``: unsubscribe and stop the timer (the pipeline keeps its state: an impact
   still open resumes, or ends by the gap rule when the next sample is more than
@@ -55,6 +56,7 @@ class BrainMotionLifecycleNode(BrainMotionShell, LifecycleNode):
 
     def __init__(self, **kwargs):
         super().__init__("brain_motion", **kwargs)
+        self._lifecycle_pubs = []
         self._declare_parameters()
         self.configured = False
         self.active = False
@@ -73,12 +75,16 @@ class BrainMotionLifecycleNode(BrainMotionShell, LifecycleNode):
         return LifecycleNodeMixin._LifecycleNodeMixin__change_state(self, transition_id)
 
     def _make_publisher(self, msg_type, topic, qos):
-        return self.create_lifecycle_publisher(msg_type, topic, qos)
+        pub = self.create_lifecycle_publisher(msg_type, topic, qos)
+        self._lifecycle_pubs.append(pub)  # every sensor's and /diagnostics: dropped together
+        return pub
 
     def _drop_outputs(self) -> None:
-        for pub in (self.pub_state, self.pub_risk, self.pub_diag):
+        for pub in self._lifecycle_pubs:
             self.destroy_lifecycle_publisher(pub)
-        self.pub_state = self.pub_risk = self.pub_diag = None
+        self._lifecycle_pubs = []
+        self.pub_diag = None
+        self.channels = []
 
     # -- transitions ----------------------------------------------------------------
     def on_configure(self, state: State) -> TransitionCallbackReturn:
@@ -86,11 +92,7 @@ class BrainMotionLifecycleNode(BrainMotionShell, LifecycleNode):
             self._configure()
         except (ValueError, TypeError, ParameterException) as exc:
             self.get_logger().error(f"configure failed: {exc}")
-            for name in ("pub_state", "pub_risk", "pub_diag"):
-                pub = getattr(self, name, None)
-                if pub is not None:
-                    self.destroy_lifecycle_publisher(pub)
-                    setattr(self, name, None)
+            self._drop_outputs()
             return TransitionCallbackReturn.FAILURE
         self.configured = True
         self.get_logger().info(f"configured: model {self.model_name}")
@@ -105,15 +107,15 @@ class BrainMotionLifecycleNode(BrainMotionShell, LifecycleNode):
     def on_deactivate(self, state: State) -> TransitionCallbackReturn:
         self._stop_input()
         self.active = False
-        c = self.pipeline.counters()
-        self.get_logger().info(f"deactivated: {c['samples_in']} sample(s) in, "
-                               f"{c['processed']} processed so far")
+        cs = [ch.pipeline.counters() for ch in self.channels]
+        self.get_logger().info(f"deactivated: {sum(c['samples_in'] for c in cs)} sample(s) in, "
+                               f"{sum(c['processed'] for c in cs)} processed so far"
+                               + (f" ({len(cs)} sensors)" if len(cs) > 1 else ""))
         return super().on_deactivate(state)
 
     def on_cleanup(self, state: State) -> TransitionCallbackReturn:
         self._save_state()
-        self._drop_outputs()
-        self.pipeline = None
+        self._drop_outputs()  # the sensors' pipelines go with their outputs
         self.configured = False
         self.get_logger().info("cleaned up (state saved for the next configure)")
         return TransitionCallbackReturn.SUCCESS
@@ -132,7 +134,8 @@ class BrainMotionLifecycleNode(BrainMotionShell, LifecycleNode):
 
     def on_error(self, state: State) -> TransitionCallbackReturn:
         self.get_logger().error(f"error in transition from {state.label}")
-        if getattr(self, "sub", None) is not None:
+        if any(c.sub is not None for c in self.channels) or \
+                getattr(self, "_diag_timer", None) is not None:
             self._stop_input()
         self.active = False
         return TransitionCallbackReturn.SUCCESS

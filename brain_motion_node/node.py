@@ -1,10 +1,14 @@
 """``brain_motion_node``: the live ROS 2 node (thin shell around ``pipeline.Pipeline``).
 
-Subscribes ``/head/imu`` (sensor_msgs/Imu, best effort, deep queue), publishes
-``/brain/state`` (brain_motion_msgs/BrainState, one per processed sample),
-``/brain/injury_risk`` (brain_motion_msgs/InjuryRisk, during and at the end of each
-impact) and ``/diagnostics`` (diagnostic_msgs/DiagnosticArray, every
-``diagnostics_period_s``).
+Subscribes every topic of ``imu_topics`` (sensor_msgs/Imu, best effort, deep queue; default
+``/head/imu``) and, per sensor ``/<ns>/head/imu`` (``brain_motion_node.sensors``),
+publishes ``/<ns>/brain/state`` (brain_motion_msgs/BrainState, one per processed sample),
+``/<ns>/brain/state_batch`` (BrainStateBatch, the states of one burst; with
+``state_batch``), ``/<ns>/brain/injury_risk`` (brain_motion_msgs/InjuryRisk, during and at
+the end of each impact); and ``/diagnostics`` (diagnostic_msgs/DiagnosticArray, two
+statuses per sensor, every ``diagnostics_period_s``). The default sensor ``/head/imu``
+keeps the names ``/brain/state`` ... (``imu_topic: X`` in a params file, the name of
+earlier versions, means ``imu_topics: [X]``).
 
 Messages are taken and given as serialized CDR (``raw=True`` subscription, publishing
 bytes) and converted with ``brain_motion_node.cdr``: the same decoder the offline
@@ -37,15 +41,17 @@ from rclpy.node import Node
 from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
-from brain_motion_msgs.msg import BrainState, InjuryRisk
+from brain_motion_msgs.msg import BrainState, BrainStateBatch, InjuryRisk
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from sensor_msgs.msg import Imu
 
 from . import cdr, kernels, param_check
-from .bags import DIAGNOSTICS_TOPIC, RISK_TOPIC, STATE_TOPIC
+from .bags import DIAGNOSTICS_TOPIC
 from .diagnostics import TransportGaps, build_statuses
 from .node_params import NODE_PARAMS
 from .pipeline import Pipeline, PipelineConfig
+from .sensors import SequenceLossCounter, plan_sensors, state_file_suffix
+
 
 def parameter_overrides(node: Node) -> dict:
     """Every value rcl holds for ``node`` from --params-file and -p (its section rules,
@@ -66,9 +72,323 @@ def _descriptor(desc: str) -> ParameterDescriptor:
     return ParameterDescriptor(description=desc, read_only=True)
 
 
+class SensorChannel:
+    """One sensor's live processing: its input subscription, pipeline, impact numbering,
+    state file, load guard, loss counting, warnings and output publishers. The node (or
+    its lifecycle variant) owns one per entry of ``imu_topics``; every per-sample decision
+    is the pipeline's.
+
+    Each callback takes the rest of the burst that is already queued (``take_message``,
+    at most ``MAX_DRAIN`` samples): a sensor FIFO read out at once is processed in one go,
+    its states published together on ``state_batch`` (one BrainStateBatch), and the
+    samples taken that way carry their DDS publication sequence numbers, from which losses
+    before the node are counted exactly (``lost_in_transport``; the stamp-gap estimate of
+    ``diagnostics.TransportGaps`` stays beside it as ``lost_in_transport_estimated``).
+    """
+
+    MAX_DRAIN = 256  # samples per callback at most: the timers and other sensors get a turn
+
+    def __init__(self, node, topics, config: PipelineConfig, *, depth: int, out_qos,
+                 publish_state: bool, state_every: int, state_batch: bool, max_lag_s: float,
+                 state_path: Path):
+        self.node = node
+        self.log = node.get_logger()
+        self.topics = topics
+        self.config = config
+        self.pipeline = Pipeline(config)
+        self.model_name = self.pipeline.model_name
+        self.out_frame = config.output_frame_id
+        self._put_state = cdr.brain_state_packer(self.out_frame, self.model_name)
+        self.publish_state = publish_state
+        self._state_every = state_every
+        self._state_count = state_every - 1  # the first state is published
+        make = node._make_publisher  # plain or lifecycle publishers (the node says)
+        self.pub_state = make(BrainState, topics.state, out_qos) if publish_state else None
+        self.pub_batch = make(BrainStateBatch, topics.state_batch, out_qos) if state_batch else None
+        self.pub_risk = make(InjuryRisk, topics.risk, out_qos)
+        self._depth = depth
+        self.sub = None
+        self._take = None
+        self._pending_resume = ()
+        self._state_warned = False
+        self._max_lag = max_lag_s
+        self._lag0 = 1 << 62
+        self._busy = 0.0
+        self._cb_start = 0.0
+        self._shedding = False
+        self.gaps = TransportGaps(int(config.segmenter.gap_s * 1e9))
+        self.seq = SequenceLossCounter()
+        self.bursts = 0
+        self.last_rx = None
+        self._diag_prev = (time.monotonic(), 0)
+        self._warned_above_full_scale = False
+        self._warned_publishers = False
+        self._warned_source = ""
+        self.state_path = state_path
+        self._resume()
+
+    def publishers(self) -> list:
+        return [p for p in (self.pub_state, self.pub_batch, self.pub_risk) if p is not None]
+
+    def start_input(self) -> None:
+        in_qos = QoSProfile(reliability=ReliabilityPolicy.BEST_EFFORT,
+                            history=HistoryPolicy.KEEP_LAST, depth=self._depth,
+                            durability=DurabilityPolicy.VOLATILE)
+        self.sub = self.node.create_subscription(Imu, self.topics.imu, self._on_imu, in_qos,
+                                                 raw=True)
+        self._take = self.sub.handle.take_message
+
+    def stop_input(self) -> None:
+        if self.sub is not None:
+            self.node.destroy_subscription(self.sub)
+            self.sub = None
+            self._take = None
+
+    @property
+    def lost_in_transport(self) -> int:
+        return self.seq.lost
+
+    # -- restart state ------------------------------------------------------------
+    def _resume(self) -> None:
+        try:
+            snap = json.loads(self.state_path.read_text())
+        except FileNotFoundError:
+            return
+        except (OSError, ValueError) as exc:
+            self.log.warn(f"ignoring unreadable state file {self.state_path}: {exc}")
+            return
+        if not isinstance(snap, dict):
+            self.log.warn(f"ignoring state file {self.state_path}: not a JSON object")
+            return
+        try:
+            risks = self.pipeline.resume(snap)
+        except (TypeError, ValueError) as exc:
+            self.log.warn(f"ignoring state file {self.state_path}: {exc}")
+            return
+        self._pending_resume = risks
+        who = f"{self.topics.imu}: " if self.topics.ns else ""
+        for r in risks:
+            self.log.warn(f"{who}impact {r.impact_id} was open when the previous run stopped: "
+                          "closed as incomplete")
+
+    def save_state(self) -> None:
+        try:
+            self.state_path.parent.mkdir(parents=True, exist_ok=True)
+            tmp = self.state_path.with_name(self.state_path.name + ".partial")
+            tmp.write_text(json.dumps(self.pipeline.snapshot(), default=float))
+            os.replace(tmp, self.state_path)
+        except OSError as exc:
+            if not self._state_warned:
+                self._state_warned = True
+                self.log.warn(f"cannot write state file {self.state_path}: {exc}")
+
+    # -- per burst / per sample -----------------------------------------------------
+    def _on_imu(self, data: bytes) -> None:
+        now = time.monotonic()
+        self.last_rx = now
+        self.bursts += 1
+        states = []
+        risks = []
+        self._sample(data, None, states, risks)
+        take = self._take
+        if take is not None:
+            for _ in range(self.MAX_DRAIN - 1):
+                got = take(Imu, True)  # the rest of the burst, if it is already queued
+                if got is None:
+                    break
+                self._sample(got[0], got[1].get("publication_sequence_number"), states, risks)
+        self._publish(states, risks)
+        self._load(now)
+
+    def _sample(self, data, seq, states: list, risks: list) -> None:
+        self.seq.seen(seq)
+        p = self.pipeline
+        try:
+            stamp_ns, frame_id, gyro, accel, gyro_cov, accel_cov = cdr.decode_imu_fields(data)
+        except cdr.CdrError:
+            p.reject("malformed")
+            return
+        if self._overloaded(stamp_ns):
+            p.reject("overload")
+            locked = p._locked_frame
+            if locked is None or frame_id == locked:
+                self.gaps.add(stamp_ns)
+            return
+        n0 = p.timeline_rejects
+        st, rk = p.process(stamp_ns, frame_id, gyro, accel, gyro_cov, accel_cov)
+        # gaps of the locked source's timeline only: a second source's interleaved stamps
+        # must not read as samples lost in transport
+        if p.timeline_rejects == n0:
+            self.gaps.add(stamp_ns)
+        if st:
+            states += st
+        if rk:
+            # a risk record goes out after the states up to its sample (the offline order)
+            risks.append((len(states), rk))
+
+    def _load(self, start: float) -> None:
+        """Utilization: the share of wall time spent in this callback (EWMA). Back-to-back
+        callbacks (a queue behind us) drive it up; a slow replay leaves it low."""
+        end = time.monotonic()
+        interval = start - self._cb_start if self._cb_start else 1.0
+        self._cb_start = start
+        if interval > 0.0:
+            u = (end - start) / interval
+            self._busy += 0.02 * ((u if u < 1.0 else 1.0) - self._busy)
+
+    def _overloaded(self, stamp_ns: int) -> bool:
+        """Load shedding: lag = wall clock - stamp, relative to the smallest lag seen (the
+        clock offset and transport delay); shed while saturated and behind (hysteresis).
+        The threshold is capped at half of what the input queue holds at the stream's rate:
+        beyond that the queue itself would drop, silently."""
+        lag = time.time_ns() - stamp_ns
+        if lag < self._lag0 or abs(lag - self._lag0) > 3_600_000_000_000:
+            self._lag0 = lag  # first sample, faster clock, or a new timeline
+        behind = (lag - self._lag0) * 1e-9
+        limit = self._max_lag
+        p = self.gaps.period
+        if p is not None:
+            limit = min(limit, 0.5 * self._depth * p * 1e-9)
+        who = f"{self.topics.imu}: " if self.topics.ns else ""
+        if self._shedding:
+            if behind < 0.5 * limit:
+                self._shedding = False
+                self.log.warn(f"{who}overload over: "
+                              f"{self.pipeline.rejected['overload']} sample(s) dropped so far")
+        elif behind > limit and self._busy > 0.25:
+            self._shedding = True
+            self.log.warn(
+                f"{who}overload: {behind * 1e3:.0f} ms behind the sensor and "
+                "saturated; dropping samples until caught up (counted as rejected.overload)")
+        return self._shedding
+
+    def _publish(self, states, risks) -> None:
+        """``states``: StateRecords in order; ``risks``: (number of states before it,
+        RiskRecords) in order."""
+        if self._pending_resume:
+            # published once the outputs exist and a first sample proves someone listens
+            pend, self._pending_resume = self._pending_resume, ()
+            for r in pend:
+                self._publish_risk(r)
+        if not risks:
+            self._publish_states(states)
+            return
+        done = 0
+        for upto, rk in risks:  # the offline order: a sample's states, then its risks
+            if upto > done:
+                self._publish_states(states[done:upto])
+                done = upto
+            for r in rk:
+                self._publish_risk(r)
+        if done < len(states):
+            self._publish_states(states[done:])
+        self.save_state()
+
+    def _publish_states(self, states) -> None:
+        if not states:
+            return
+        if self.pub_batch is not None:
+            self.pub_batch.publish(cdr.encode_brain_state_batch(
+                states[-1][0], self.out_frame, states, self.model_name))
+        pub = self.pub_state
+        if pub is None:
+            return
+        every = self._state_every
+        put, head = self._put_state, cdr.CDR_LE_HEADER
+        for st in states:
+            self._state_count += 1
+            # every Nth state (the model still runs on every sample; risk is unaffected)
+            if self._state_count >= every:
+                self._state_count = 0
+                buf = bytearray(head)
+                put(buf, st)
+                pub.publish(bytes(buf))
+
+    def _publish_risk(self, r) -> None:
+        self.pub_risk.publish(cdr.encode_injury_risk(r.stamp_ns, self.out_frame, *r[1:]))
+        if r.impact_complete:
+            s = self.pipeline.impacts[-1] if self.pipeline.impacts else None
+            how = "incomplete" if r.impact_incomplete else "complete"
+            who = f"{self.topics.imu}: " if self.topics.ns else ""
+            self.log.info(
+                f"{who}impact {r.impact_id} {how}: peak theta {r.peak_theta:.4f} rad, "
+                f"at_risk={r.at_risk}, risk {r.risk:.2f}, BrIC {r.bric:.3f}, "
+                f"DAMAGE {r.damage:.3f}, HIC15 {r.hic15:.1f}"
+                + (f" ({s.end_reason})" if s is not None else ""))
+
+    # -- diagnostics -------------------------------------------------------------
+    def accounting(self) -> dict:
+        c = self.pipeline.counters()
+        c["lost_in_transport"] = self.seq.lost
+        c["lost_in_transport_estimated"] = self.gaps.lost
+        c["sequence_numbers_known"] = self.seq.known
+        c["bursts"] = self.bursts
+        return c
+
+    def statuses(self, now: float, extra: list) -> list:
+        """This sensor's two statuses (``diagnostics.build_statuses``, as evaluate writes
+        them, with the live process's keys); warns once about values above the gyro full
+        scale and about second sources."""
+        c = self.pipeline.counters()
+        t0, n0 = self._diag_prev
+        rate = (c["samples_in"] - n0) / max(now - t0, 1e-9)
+        self._diag_prev = (now, c["samples_in"])
+        who = f"{self.topics.imu}: " if self.topics.ns else ""
+        above = c["estimator"].get("above_full_scale", 0)
+        if above and not self._warned_above_full_scale:
+            # said once: the values are used as data (docs/estimation.md, "Saturation")
+            self._warned_above_full_scale = True
+            self.log.warn(
+                f"{who}gyro values beyond the declared full scale "
+                f"(estimator.gyro_full_scale_rad_s = {self.config.estimator.gyro_full_scale_rad_s:g} "
+                f"rad/s): a sensor of that range cannot read them, so they are used as data "
+                f"and counted (estimator.above_full_scale on /diagnostics); declare the "
+                f"sensor's real range")
+        publishers = self.check_sources()
+        ns = self.topics.ns
+        live = [("imu_topic", self.topics.imu),
+                ("lost_in_transport", self.seq.lost),
+                ("sequence_numbers_known", self.seq.known),
+                ("samples_per_burst", f"{c['samples_in'] / max(self.bursts, 1):.2f}"),
+                ("load", f"{self._busy:.2f}")] + list(extra)
+        return build_statuses(c, self.pipeline.impacts, self.model_name,
+                              self.config.sensor_frame_id or (ns.strip("/") if ns else "imu"),
+                              rate, self.last_rx is not None, self.gaps.lost, live,
+                              publishers=publishers, namespace=ns,
+                              lost_before_node=self.seq.lost)
+
+    def check_sources(self) -> int:
+        """Publishers on this sensor's IMU topic (graph) and second sources seen (pipeline):
+        warn once each, in one clear line. Returns the number of publishers."""
+        try:
+            publishers = self.node.count_publishers(self.sub.topic_name) if self.sub else 0
+        except Exception:  # noqa: BLE001 - the graph query is advisory
+            publishers = 0
+        if publishers > 1 and not self._warned_publishers:
+            self._warned_publishers = True
+            self.log.warn(
+                f"second source: {publishers} publishers on {self.sub.topic_name}; this node "
+                "locks onto the first sensor (frame_id, clock) and rejects the others as "
+                "second_source; give each sensor its own topic")
+        note = self.pipeline.second_source_note()
+        if note and note != self._warned_source:
+            if not self._warned_source:
+                who = f"{self.topics.imu}: " if self.topics.ns else ""
+                self.log.warn(who + note)
+            self._warned_source = note
+        return publishers
+
+    def finish(self) -> None:
+        """End of stream: close an open impact (incomplete), publish it, keep the state."""
+        states, risks = self.pipeline.finish()
+        self._publish(list(states), [(len(states), risks)] if risks else [])
+        self.save_state()
+
+
 class BrainMotionShell:
     """The node's building blocks over any rclpy node class (``Node`` or ``LifecycleNode``):
-    parameters, the pipeline and its outputs, the input subscription, diagnostics."""
+    parameters, one :class:`SensorChannel` per entry of ``imu_topics`` (pipeline and
+    outputs), the input subscriptions, diagnostics."""
 
     #: a bad parameter: refused at construction (plain node), or at configure (managed node)
     DEFER_PARAM_ERRORS = False
@@ -76,7 +396,8 @@ class BrainMotionShell:
     def _declare_parameters(self) -> None:
         # one reader and validator for the node and evaluate (param_check): the values rcl
         # read from --params-file / -p are checked there (types from the defaults, ranges,
-        # unknown names refused) and declared as checked, read-only
+        # unknown names refused; imu_topic, the old name, read as imu_topics) and declared
+        # as checked, read-only
         try:
             pipe, nodep = param_check.validate(parameter_overrides(self))
             self._param_error = None
@@ -95,116 +416,84 @@ class BrainMotionShell:
                 ignore_override=True)
         self.add_on_set_parameters_callback(self._refuse_changes)
         self.gc_pauses = GcPauses()
+        self.channels = []
+        self.pub_diag = None
 
     def _make_publisher(self, msg_type, topic, qos):
         return self.create_publisher(msg_type, topic, qos)
 
     def _configure(self) -> None:
-        """Pipeline, counters, outputs and the restart state (no input yet)."""
+        """Per sensor: pipeline, counters, outputs and the restart state (no input yet)."""
         if self._param_error is not None:
             raise self._param_error
         defaults = PipelineConfig().flat()
         p = {n: self.get_parameter(n).value for n in defaults}
         self.config = PipelineConfig.from_flat(p)
-        self.pipeline = Pipeline(self.config)
-        self.model_name = self.pipeline.model_name
-        self.out_frame = self.config.output_frame_id
-        self.publish_state = bool(self.get_parameter("publish_state").value)
-        self._state_every = int(self.get_parameter("state_decimation").value)
-        self._state_count = self._state_every - 1  # the first state is published
-
+        plan = plan_sensors(list(self.get_parameter("imu_topics").value or []))
         self._depth = int(self.get_parameter("qos_depth").value)
         out_qos = QoSProfile(reliability=ReliabilityPolicy.RELIABLE,
                              history=HistoryPolicy.KEEP_LAST,
                              depth=int(self.get_parameter("output_depth").value))
-        self.pub_state = self._make_publisher(BrainState, STATE_TOPIC, out_qos)
-        self.pub_risk = self._make_publisher(InjuryRisk, RISK_TOPIC, out_qos)
         self.pub_diag = self._make_publisher(DiagnosticArray, DIAGNOSTICS_TOPIC, 10)
-        self.sub = None
+        state_file = str(self.get_parameter("state_file").value)
+        self.channels = []
+        for t in plan:
+            self.channels.append(SensorChannel(
+                self, t, self.config, depth=self._depth, out_qos=out_qos,
+                publish_state=bool(self.get_parameter("publish_state").value),
+                state_every=int(self.get_parameter("state_decimation").value),
+                state_batch=bool(self.get_parameter("state_batch").value),
+                max_lag_s=float(self.get_parameter("overload_max_lag_s").value),
+                state_path=self._state_path(state_file, state_file_suffix(t.ns))))
+        self.model_name = self.channels[0].model_name
+        self.out_frame = self.config.output_frame_id
         self._diag_timer = None
-        self._pending_resume = ()
-        self._state_warned = False
-        self._max_lag = float(self.get_parameter("overload_max_lag_s").value)
-        self._lag0 = 1 << 62
-        self._busy = 0.0
-        self._cb_start = 0.0
-        self._shedding = False
-        self._gaps = TransportGaps(int(self.config.segmenter.gap_s * 1e9))
-        self._last_rx = None
         self._start = time.monotonic()
         self._warned_no_data = False
-        self._warned_above_full_scale = False
-        self._warned_publishers = False
-        self._warned_source = ""
-        self._diag_prev = (time.monotonic(), 0)
-        self.state_path = self._state_path()
-        self._resume()
 
     def _start_input(self) -> None:
-        """Subscribe to the IMU and start the diagnostics timer."""
-        in_qos = QoSProfile(reliability=ReliabilityPolicy.BEST_EFFORT,
-                            history=HistoryPolicy.KEEP_LAST, depth=self._depth,
-                            durability=DurabilityPolicy.VOLATILE)
-        topic = self.get_parameter("imu_topic").value
-        self.sub = self.create_subscription(Imu, topic, self._on_imu, in_qos, raw=True)
+        """Subscribe to the IMU topics and start the diagnostics timer."""
+        for c in self.channels:
+            c.start_input()
         self._diag_timer = self.create_timer(
             float(self.get_parameter("diagnostics_period_s").value), self._publish_diagnostics)
+        names = ", ".join(c.topics.imu for c in self.channels)
         self.get_logger().info(
-            f"listening on {topic} (best effort, depth {self._depth}); model {self.model_name}; "
+            f"listening on {names} (best effort, depth {self._depth}); model {self.model_name}; "
             f"flag at peak |theta| > {self.config.theta_threshold_rad:.4g} rad; "
             f"kernels {kernels.describe()}")
 
     def _stop_input(self) -> None:
-        if self.sub is not None:
-            self.destroy_subscription(self.sub)
-            self.sub = None
+        for c in self.channels:
+            c.stop_input()
         if self._diag_timer is not None:
             self.destroy_timer(self._diag_timer)
             self._diag_timer = None
 
+    # single-sensor view (the first sensor), as before (tests and tools read these)
+    @property
+    def pipeline(self) -> Pipeline:
+        return self.channels[0].pipeline
+
+    @property
+    def state_path(self) -> Path:
+        return self.channels[0].state_path
+
     @property
     def lost_in_transport(self) -> int:
-        return self._gaps.lost
+        return self.channels[0].lost_in_transport
 
     # -- restart state ------------------------------------------------------------
-    def _state_path(self) -> Path:
-        p = str(self.get_parameter("state_file").value)
-        if p:
-            return Path(p).expanduser()
+    def _state_path(self, configured: str, suffix: str) -> Path:
+        if configured:
+            p = Path(configured).expanduser()
+            return p.with_name(p.stem + suffix + p.suffix) if suffix else p
         home = Path(os.environ.get("ROS_HOME", "~/.ros")).expanduser()
-        return home / "brain_motion" / f"{self.get_name()}.state.json"
-
-    def _resume(self) -> None:
-        try:
-            snap = json.loads(self.state_path.read_text())
-        except FileNotFoundError:
-            return
-        except (OSError, ValueError) as exc:
-            self.get_logger().warn(f"ignoring unreadable state file {self.state_path}: {exc}")
-            return
-        if not isinstance(snap, dict):
-            self.get_logger().warn(f"ignoring state file {self.state_path}: not a JSON object")
-            return
-        try:
-            risks = self.pipeline.resume(snap)
-        except (TypeError, ValueError) as exc:
-            self.get_logger().warn(f"ignoring state file {self.state_path}: {exc}")
-            return
-        self._pending_resume = risks
-        for r in risks:
-            self.get_logger().warn(
-                f"impact {r.impact_id} was open when the previous run stopped: closed as incomplete")
+        return home / "brain_motion" / f"{self.get_name()}{suffix}.state.json"
 
     def _save_state(self) -> None:
-        try:
-            self.state_path.parent.mkdir(parents=True, exist_ok=True)
-            tmp = self.state_path.with_name(self.state_path.name + ".partial")
-            tmp.write_text(json.dumps(self.pipeline.snapshot(), default=float))
-            os.replace(tmp, self.state_path)
-        except OSError as exc:
-            if not self._state_warned:
-                self._state_warned = True
-                self.get_logger().warn(f"cannot write state file {self.state_path}: {exc}")
+        for c in self.channels:
+            c.save_state()
 
     def _refuse_changes(self, params):
         names = ", ".join(p.name for p in params)
@@ -213,181 +502,45 @@ class BrainMotionShell:
             reason=f"{names}: brain_motion parameters fix the set-up and are read-only; "
                    "restart the node with a new params file")
 
-    # -- per sample --------------------------------------------------------------
-    def _on_imu(self, data: bytes) -> None:
-        now = time.monotonic()
-        self._last_rx = now
-        try:
-            s = cdr.decode_imu(data)
-        except cdr.CdrError:
-            self.pipeline.reject("malformed")
-            self._load(now)
-            return
-        if self._overloaded(s.stamp_ns):
-            self.pipeline.reject("overload")
-            locked = self.pipeline._locked_frame
-            if locked is None or s.frame_id == locked:
-                self._count_transport_gaps(s.stamp_ns)
-            self._load(now)
-            return
-        p = self.pipeline
-        n0 = p.timeline_rejects
-        states, risks = p.process(
-            s.stamp_ns, s.frame_id, s.angular_velocity, s.linear_acceleration,
-            s.angular_velocity_covariance, s.linear_acceleration_covariance)
-        # gaps of the locked source's timeline only: a second source's interleaved stamps
-        # must not read as samples lost in transport
-        if p.timeline_rejects == n0:
-            self._count_transport_gaps(s.stamp_ns)
-        self._publish(states, risks)
-        self._load(now)
-
-    def _load(self, start: float) -> None:
-        """Utilization: the share of wall time spent in this callback (EWMA). Back-to-back
-        callbacks (a queue behind us) drive it up; a slow replay leaves it low."""
-        end = time.monotonic()
-        interval = start - self._cb_start if self._cb_start else 1.0
-        self._cb_start = start
-        if interval > 0.0:
-            u = (end - start) / interval
-            self._busy += 0.02 * ((u if u < 1.0 else 1.0) - self._busy)
-
-    def _count_transport_gaps(self, stamp_ns: int) -> None:
-        """Samples that never reached us (the best-effort queue overflowed, the network lost
-        them) are invisible to rclpy; estimated from stamp gaps (diagnostics.TransportGaps)."""
-        self._gaps.add(stamp_ns)
-
-    def _overloaded(self, stamp_ns: int) -> bool:
-        """Load shedding: lag = wall clock - stamp, relative to the smallest lag seen (the
-        clock offset and transport delay); shed while saturated and behind (hysteresis).
-        The threshold is capped at half of what the input queue holds at the stream's rate:
-        beyond that the queue itself would drop, silently."""
-        lag = time.time_ns() - stamp_ns
-        if lag < self._lag0 or abs(lag - self._lag0) > 3_600_000_000_000:
-            self._lag0 = lag  # first sample, faster clock, or a new timeline
-        behind = (lag - self._lag0) * 1e-9
-        limit = self._max_lag
-        if self._gaps.period is not None:
-            limit = min(limit, 0.5 * self._depth * self._gaps.period * 1e-9)
-        if self._shedding:
-            if behind < 0.5 * limit:
-                self._shedding = False
-                self.get_logger().warn(
-                    f"overload over: {self.pipeline.rejected['overload']} sample(s) dropped so far")
-        elif behind > limit and self._busy > 0.25:
-            self._shedding = True
-            self.get_logger().warn(
-                f"overload: {behind * 1e3:.0f} ms behind the sensor and saturated; dropping "
-                "samples until caught up (counted as rejected.overload)")
-        return self._shedding
-
-    def _publish(self, states, risks) -> None:
-        if self._pending_resume:
-            # published once the outputs exist and a first sample proves someone listens
-            pend, self._pending_resume = self._pending_resume, ()
-            for r in pend:
-                self._publish_risk(r)
-        if self.publish_state:
-            for st in states:
-                self._state_count += 1
-                # every Nth state (the model still runs on every sample; risk is unaffected)
-                if self._state_count >= self._state_every:
-                    self._state_count = 0
-                    self.pub_state.publish(cdr.encode_brain_state(
-                        st.stamp_ns, self.out_frame, *st[1:9], self.model_name, *st[9:]))
-        for r in risks:
-            self._publish_risk(r)
-        if risks:
-            self._save_state()
-
-    def _publish_risk(self, r) -> None:
-        self.pub_risk.publish(cdr.encode_injury_risk(r.stamp_ns, self.out_frame, *r[1:]))
-        if r.impact_complete:
-            s = self.pipeline.impacts[-1] if self.pipeline.impacts else None
-            how = "incomplete" if r.impact_incomplete else "complete"
-            self.get_logger().info(
-                f"impact {r.impact_id} {how}: peak theta {r.peak_theta:.4f} rad, "
-                f"at_risk={r.at_risk}, risk {r.risk:.2f}, BrIC {r.bric:.3f}, "
-                f"DAMAGE {r.damage:.3f}, HIC15 {r.hic15:.1f}"
-                + (f" ({s.end_reason})" if s is not None else ""))
-
     # -- diagnostics -------------------------------------------------------------
     def _publish_diagnostics(self) -> None:
         now = time.monotonic()
-        c = self.pipeline.counters()
-        t0, n0 = self._diag_prev
-        rate = (c["samples_in"] - n0) / max(now - t0, 1e-9)
-        self._diag_prev = (now, c["samples_in"])
-        if self._last_rx is None and not self._warned_no_data and \
-                now - self._start > float(self.get_parameter("no_data_warning_s").value):
-            self._warned_no_data = True
-            self.get_logger().warn(
-                f"still waiting for data on {self.get_parameter('imu_topic').value}")
-        above = c["estimator"].get("above_full_scale", 0)
-        if above and not self._warned_above_full_scale:
-            # said once: the values are used as data (docs/estimation.md, "Saturation")
-            self._warned_above_full_scale = True
-            self.get_logger().warn(
-                f"gyro values beyond the declared full scale "
-                f"(estimator.gyro_full_scale_rad_s = {self.config.estimator.gyro_full_scale_rad_s:g} "
-                f"rad/s): a sensor of that range cannot read them, so they are used as data "
-                f"and counted (estimator.above_full_scale on /diagnostics); declare the "
-                f"sensor's real range")
-        publishers = self._check_sources()
-        live = [("load", f"{self._busy:.2f}"),
-                ("gc_max_pause_ms", f"{self.gc_pauses.max_pause_s * 1e3:.2f}"),
-                ("gc_full_collections", self.gc_pauses.full_collections),
-                ("kernels", kernels.describe())]
-        statuses = build_statuses(c, self.pipeline.impacts, self.model_name,
-                                  self.config.sensor_frame_id or "imu", rate,
-                                  self._last_rx is not None, self.lost_in_transport, live,
-                                  publishers=publishers)
+        if not self._warned_no_data and now - self._start > \
+                float(self.get_parameter("no_data_warning_s").value):
+            silent = [c.topics.imu for c in self.channels if c.last_rx is None]
+            if silent:
+                self._warned_no_data = True
+                self.get_logger().warn(f"still waiting for data on {', '.join(silent)}")
+        extra = [("gc_max_pause_ms", f"{self.gc_pauses.max_pause_s * 1e3:.2f}"),
+                 ("gc_full_collections", self.gc_pauses.full_collections),
+                 ("kernels", kernels.describe())]
         msg = DiagnosticArray()
         msg.header.stamp = self.get_clock().now().to_msg()
         msg.status = [DiagnosticStatus(level=bytes([st.level]), name=st.name, message=st.message,
                                        hardware_id=st.hardware_id,
                                        values=[KeyValue(key=k, value=v) for k, v in st.values])
-                      for st in statuses]
+                      for c in self.channels for st in c.statuses(now, extra)]
         self.pub_diag.publish(msg)
 
-    def _check_sources(self) -> int:
-        """Publishers on the IMU topic (graph) and second sources seen (pipeline): warn once
-        each, in one clear line. Returns the number of publishers."""
-        try:
-            publishers = self.count_publishers(self.sub.topic_name)
-        except Exception:  # noqa: BLE001 - the graph query is advisory
-            publishers = 0
-        if publishers > 1 and not self._warned_publishers:
-            self._warned_publishers = True
-            self.get_logger().warn(
-                f"second source: {publishers} publishers on {self.sub.topic_name}; this node "
-                "locks onto the first sensor (frame_id, clock) and rejects the others as "
-                "second_source; give each sensor its own topic")
-        note = self.pipeline.second_source_note()
-        if note and note != self._warned_source:
-            if not self._warned_source:
-                self.get_logger().warn(note)
-            self._warned_source = note
-        return publishers
-
     def shutdown(self) -> None:
-        """End of stream: close an open impact (incomplete) and report the accounting."""
-        self._publish(*self.pipeline.finish())
-        self._save_state()
+        """End of stream: close open impacts (incomplete) and report the accounting."""
+        for c in self.channels:
+            c.finish()
         self._publish_diagnostics()
-        c = self.pipeline.counters()
-        c["lost_in_transport_estimated"] = self.lost_in_transport
-        note = self.pipeline.second_source_note()
-        if note:
-            self.get_logger().warn(note)
-        self.get_logger().info("accounting: " + json.dumps(c))
+        for c in self.channels:
+            who = f" {c.topics.imu}" if len(self.channels) > 1 else ""
+            note = c.pipeline.second_source_note()
+            if note:
+                self.get_logger().warn(f"{c.topics.imu}: {note}" if who else note)
+            self.get_logger().info(f"accounting{who}: " + json.dumps(c.accounting()))
         self.get_logger().info(f"longest garbage-collector pause {self.gc_pauses.max_pause_s * 1e3:.1f} ms, "
                                f"{self.gc_pauses.full_collections} full collection(s)")
         self.gc_pauses.close()
 
 
 class BrainMotionNode(BrainMotionShell, Node):
-    """The node; every per-sample decision is the pipeline's."""
+    """The node: one :class:`SensorChannel` per entry of ``imu_topics``; every per-sample
+    decision is the pipeline's."""
 
     def __init__(self, **kwargs):
         super().__init__("brain_motion", **kwargs)
@@ -475,8 +628,15 @@ def main(args=None) -> int:
         gc.collect()
         gc.freeze()
         node.gc_pauses.reset()
-        while rclpy.ok() and not stop["flag"]:
-            executor.spin_once(timeout_sec=0.1)
+        # one spin_once per DDS event (also for the samples a callback already took with the
+        # rest of its burst: those find nothing); rclpy.ok() only every 64 of them, it
+        # showed at 4 % of the node's time in py-spy when called per event
+        spin_once, ok, n = executor.spin_once, rclpy.ok, 0
+        while not stop["flag"]:
+            spin_once(timeout_sec=0.1)
+            n += 1
+            if not n & 63 and not ok():
+                break
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:

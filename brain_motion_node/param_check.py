@@ -12,8 +12,10 @@ params file means the same thing everywhere:
   at all is read as a plain mapping of parameters (evaluate's shorter form).
 - :func:`validate`: types from the code's defaults (a float parameter takes an int or a
   float, never a bool; an int parameter an int; a bool a bool; a string a string; a
-  list its length of numbers), ranges (:data:`RANGES`), unknown names refused, the
-  model parameter set loaded (so ``k <= 0`` in a params YAML is caught at start).
+  list its length of numbers, or strings if its default holds strings), ranges
+  (:data:`RANGES`), unknown names refused, old names read by their new meaning
+  (:data:`ALIASES`: ``imu_topic: X`` is ``imu_topics: [X]``), the model parameter set
+  loaded (so ``k <= 0`` in a params YAML is caught at start).
 
 Every refusal is a :class:`ParamError` whose text is one line naming the parameter:
 ``parameter segmenter.gap_s: must be > 0, got 0.0``.
@@ -27,6 +29,10 @@ from pathlib import Path
 
 NODE_NAME = "brain_motion"
 NODE_FQN = "/" + NODE_NAME
+
+#: the old name of a parameter -> its name now; ``imu_topic: X`` means ``imu_topics: [X]``
+#: (params files and launch files of earlier versions keep working)
+ALIASES = {"imu_topic": "imu_topics"}
 
 #: parameters every ROS 2 node has; accepted, and not used by the offline commands
 ROS_OWN = frozenset({"use_sim_time", "start_type_description_service"})
@@ -130,11 +136,20 @@ def _finite_list(v):
     return all(math.isfinite(x) for x in v), "must be finite numbers"
 
 
+def _imu_topics(v):
+    from .sensors import plan_sensors  # the node's own rule (names, one namespace each)
+    try:
+        plan_sensors(v)
+    except ValueError as exc:
+        return False, str(exc).split(": ", 1)[-1]
+    return True, ""
+
+
 #: range rules by parameter name (types come from the defaults)
 RANGES = {
     "qos_depth": _ge1, "output_depth": _ge1, "state_decimation": _ge1,
     "diagnostics_period_s": _gt0, "no_data_warning_s": _gt0, "overload_max_lag_s": _gt0,
-    "imu_topic": _nonempty,
+    "imu_topics": _imu_topics,
     "model_params": _nonempty,
     "model": lambda v: (v in ("nonlinear", "linear"), "must be 'nonlinear' or 'linear'"),
     "risk_period_s": _gt0, "theta_threshold_rad": _gt0, "clock_reset_s": _gt0,
@@ -203,6 +218,7 @@ def validate(raw: dict, node: bool = True) -> tuple[dict, dict]:
     file serves both) but not needed. Raises ParamError (one line) on the first problem."""
     pipe_d, node_d = defaults()
     pipe, nodep = dict(pipe_d), dict(node_d)
+    raw = _resolve_aliases(raw)
     unknown = []
     for name in sorted(raw):
         value = raw[name]
@@ -215,6 +231,8 @@ def validate(raw: dict, node: bool = True) -> tuple[dict, dict]:
         else:
             unknown.append(name)
             continue
+        if name == "imu_topics" and isinstance(value, str):
+            value = [value]  # one sensor given as a plain string
         v = _typed(name, value, default)
         rule = RANGES.get(name)
         if rule is not None:
@@ -242,6 +260,29 @@ def validate(raw: dict, node: bool = True) -> tuple[dict, dict]:
     except (ValueError, OSError) as exc:
         raise ParamError(f"parameter model_params: {str(exc).splitlines()[0]}") from None
     return pipe, (nodep if node else {})
+
+
+def _resolve_aliases(raw: dict) -> dict:
+    """``raw`` with old parameter names (:data:`ALIASES`) given their new meaning; both
+    the old and the new name given is refused (which one would win is not obvious)."""
+    if not any(k in raw for k in ALIASES):
+        return raw
+    out = dict(raw)
+    for old, new in ALIASES.items():
+        if old not in out:
+            continue
+        value = out.pop(old)
+        if new in raw:
+            raise ParamError(f"parameter {old}: the old name of {new}, and {new} is given too; "
+                             f"give only {new} (a list of topics)")
+        if not isinstance(value, str):
+            raise ParamError(f"parameter {old}: expected a string, got {value!r} "
+                             f"({type(value).__name__})")
+        ok, why = _imu_topics([value])
+        if not ok:
+            raise ParamError(f"parameter {old}: {why}")
+        out[new] = [value]
+    return out
 
 
 def _closest(name: str, names: list[str]) -> str | None:

@@ -14,6 +14,17 @@
   this Fast DDS: `ss -uampn` showed rb212992), with shared memory kept for local peers.
   Linux caps it at net.core.rmem_max (raise that on the node's machine if it is lower:
   sysctl -w net.core.rmem_max=4194304).
+  Shared memory (local peers, such as a sensor driver on the same computer): every sample
+  sent to the node is a descriptor in the node's SHM port queue until the node's DDS
+  thread takes it. Fast DDS's default of 512 descriptors (128 ms at 4 kHz, 32 ms for a team
+  of 16 sensors at 1 kHz) overflowed whenever the node was descheduled longer: the node
+  stopped (SIGSTOP) for 0.3 s in a 2 kHz stream lost 88-92 samples (= 600 - 512), for
+  1.0 s 1488-1496 (= 2000 - 512), bench/bench_dds_loss.py, docs/realtime.md. Here: 16384.
+  The second limit is the sender's: its SHM segment (default 512 KiB, about 512 IMU
+  samples) recycles buffers the node has not read yet, so a longer stall still loses the
+  excess unless the sensor driver's own profile raises segment_size (16 MiB: no loss for
+  stops of 0.3 and 1.0 s). The node's own segment (4 MiB) does the same for its outputs
+  towards a subscriber that stalls.
   The node uses this file unless FASTRTPS_DEFAULT_PROFILES_FILE is already set
   (parameter-free: it must be known before the DDS participant exists).
 -->
@@ -27,6 +38,8 @@
     <transport_descriptor>
       <transport_id>brain_motion_shm</transport_id>
       <type>SHM</type>
+      <port_queue_capacity>16384</port_queue_capacity>
+      <segment_size>4194304</segment_size>
     </transport_descriptor>
   </transport_descriptors>
   <participant profile_name="brain_motion_participant" is_default_profile="true">

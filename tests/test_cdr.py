@@ -116,3 +116,94 @@ def test_non_finite_values_survive_the_codec():
     data = cdr.encode_imu(1, "imu", (math.nan, math.inf, -math.inf), (0, 0, 0))
     s = cdr.decode_imu(data)
     assert math.isnan(s.angular_velocity[0]) and s.angular_velocity[1] == math.inf
+
+
+def _state_record(i: int):
+    """A StateRecord with distinct values (whatever fields BrainState has after the header)."""
+    from brain_motion_node.pipeline import StateRecord
+    vals = []
+    for k, name in enumerate(StateRecord._fields[1:]):
+        vals.append(7 * i + k if name == "impact_id" else (i + 1) * 0.1 * (k + 1) - 0.05 * k)
+    return StateRecord(1_000_000_000 * i + 17 * i, *vals)
+
+
+@pytest.mark.parametrize("frame", FRAMES)
+@pytest.mark.parametrize("k", [0, 1, 2, 5])
+def test_brain_state_batch_is_rclpy_bytes(frame, k):
+    """BrainStateBatch: rclpy reads our bytes as the message it would build, and we read
+    its bytes, for every alignment a frame_id / model length gives (elements of a sequence
+    are aligned relative to the message, not each to itself); each element equals the
+    per-sample BrainState of the same record. (Not byte for byte: rclpy leaves padding
+    bytes uninitialized.)"""
+    from brain_motion_msgs.msg import BrainStateBatch
+    from brain_motion_node.pipeline import StateRecord
+    model = "laksari/" + frame * 3
+    recs = [_state_record(i) for i in range(k)]
+    m = BrainStateBatch()
+    m.header.stamp.sec, m.header.stamp.nanosec = 9, 11
+    m.header.frame_id = frame
+    for r in recs:
+        e = deserialize_message(cdr.encode_brain_state(r.stamp_ns, frame, *r[1:9], model, *r[9:]),
+                                BrainState)
+        m.states.append(e)
+    mine = cdr.encode_brain_state_batch(9_000_000_011, frame, recs, model)
+    assert deserialize_message(mine, BrainStateBatch) == m
+    assert len(mine) == len(serialize_message(m))
+    stamp, fid, states = cdr.decode_brain_state_batch(serialize_message(m))
+    assert (stamp, fid, len(states)) == (9_000_000_011, frame, k)
+    for r, d in zip(recs, states):
+        assert d["stamp_ns"] == r.stamp_ns and d["frame_id"] == frame and d["model"] == model
+        for name in StateRecord._fields[1:]:
+            assert d[name] == getattr(r, name)
+
+
+def test_brain_state_batch_truncated_is_an_error():
+    recs = [_state_record(i) for i in range(3)]
+    data = cdr.encode_brain_state_batch(0, "head", recs, "m")
+    for cut in (5, 20, len(data) // 2, len(data) - 1):
+        with pytest.raises(cdr.CdrError):
+            cdr.decode_brain_state_batch(data[:cut])
+
+
+@pytest.mark.parametrize("frame", FRAMES)
+def test_batch_elements_are_the_per_sample_bytes(frame):
+    """Each element of a batch is byte for byte what write_brain_state (the per-sample
+    message's body, per-plane fields included) writes at the same place: the one-struct
+    fast paths (the batch encoder and the node's brain_state_packer) equal the plain one
+    for every start phase."""
+    for k in range(1, 6):
+        recs = [_state_record(i) for i in range(k)]
+        model = "m" * (len(frame) + 3)
+        fast = cdr.encode_brain_state_batch(123, frame, recs, model)
+        slow = cdr._header(123, frame)
+        cdr._pad_to(slow, 4)
+        slow += cdr._U32.pack(k)
+        packed = bytearray(slow)
+        put = cdr.brain_state_packer(frame, model)
+        for r in recs:
+            cdr.write_brain_state(slow, r.stamp_ns, frame, *r[1:9], model, *r[9:])
+            put(packed, r)
+        assert fast == bytes(slow)
+        assert bytes(packed) == bytes(slow)
+    for r in (_state_record(3), _state_record(4)):
+        single = bytearray(cdr.CDR_LE_HEADER)
+        cdr.brain_state_packer(frame, "laksari")(single, r)
+        assert bytes(single) == cdr.encode_brain_state(r.stamp_ns, frame, *r[1:9], "laksari", *r[9:])
+
+
+def test_decode_imu_fields_equals_decode_imu():
+    """The node's one-struct Imu decoder gives exactly decode_imu's values."""
+    for frame in FRAMES:
+        data = cdr.encode_imu(1_700_000_000_123_456_789, frame, (1.5, -2.25, float("nan")),
+                              (0.0, 3.0, 9.81), tuple(range(9)), tuple(range(9, 18)))
+        s = cdr.decode_imu(data)
+        f = cdr.decode_imu_fields(data)
+        assert f[0] == s.stamp_ns and f[1] == s.frame_id
+        assert f[3] == s.linear_acceleration and f[4] == s.angular_velocity_covariance
+        assert f[5] == s.linear_acceleration_covariance
+        assert math.isnan(f[2][2]) and f[2][:2] == s.angular_velocity[:2]
+        for bad in (data[:10], data[:-1], b"\x01\x00" + data[2:]):
+            with pytest.raises(cdr.CdrError):
+                cdr.decode_imu(bad)
+            with pytest.raises(cdr.CdrError):
+                cdr.decode_imu_fields(bad)
