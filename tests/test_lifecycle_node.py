@@ -251,3 +251,84 @@ def test_launch_file_switch_names_installed_executables():
         assert f'"{e} = brain_motion_node.' in setup and (BIN / e).exists(), e
     conds = {getattr(c.func, "id", "") for c in calls}
     assert {"IfCondition", "UnlessCondition", "LifecycleNode", "Node"} <= conds
+
+
+def test_managed_node_serves_several_sensors(tmp_path):
+    """The lifecycle node takes ``imu_topics`` as the plain node does (issue 14): after
+    configure and activate, each sensor's samples come out on its own namespace's
+    state/batch/risk topics, with its own statuses; deactivate stops both."""
+    d = fresh_domain()
+    env = ros_env(d)
+    ns = [f"/{NAME}a", f"/{NAME}b"]
+    node = start(["brain_motion_lifecycle_node", "--ros-args", "-r", f"__node:={NAME}",
+                  "-p", f"imu_topics:=[{ns[0]}/head/imu,{ns[1]}/head/imu]",
+                  "-p", "state_batch:=true", "-p", "qos_depth:=20000",
+                  "-p", "overload_max_lag_s:=60.0", "-p", "diagnostics_period_s:=0.2",
+                  "-p", f"state_file:={tmp_path / 'state.json'}"], env,
+                 stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    rclpy.init(domain_id=d)
+    try:
+        peer = Peer()
+        from brain_motion_msgs.msg import BrainStateBatch
+        qos = QoSProfile(reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST,
+                         depth=5000)
+        got = {x: {"state": [], "batch": []} for x in ns}
+        pubs = {}
+        for x in ns:
+            peer.n.create_subscription(BrainState, f"{x}/brain/state", got[x]["state"].append, qos)
+            peer.n.create_subscription(BrainStateBatch, f"{x}/brain/state_batch",
+                                       got[x]["batch"].append, qos)
+            pubs[x] = peer.n.create_publisher(Imu, f"{x}/head/imu", QoSProfile(
+                reliability=ReliabilityPolicy.BEST_EFFORT, history=HistoryPolicy.KEEP_LAST,
+                depth=1000))
+        diags = {}
+        peer.n.create_subscription(DiagnosticArray, "/diagnostics", lambda m: diags.update(
+            {s.name: {k.key: k.value for k in s.values} for s in m.status}), 10)
+        assert wait_until(lambda: (peer.spin(0.05), peer.get.service_is_ready())[1], 20)
+        assert peer.transition(Transition.TRANSITION_CONFIGURE)
+        assert peer.transition(Transition.TRANSITION_ACTIVATE)
+        assert wait_until(lambda: (peer.spin(0.05), all(
+            p.get_subscription_count() > 0 for p in pubs.values()) and all(
+            peer.n.count_publishers(f"{x}/brain/{t}") > 0 for x in ns
+            for t in ("state", "state_batch")))[1], 20)
+        peer.settle()
+        k = {ns[0]: 300, ns[1]: 500}
+        due = time.perf_counter()
+        for i in range(max(k.values())):
+            for x in ns:
+                if i < k[x]:
+                    pubs[x].publish(peer.msgs[i])
+            due += 0.001
+            while time.perf_counter() < due:
+                peer.spin(0.0005)
+        assert wait_until(lambda: (peer.spin(0.05), all(
+            len(got[x]["state"]) >= k[x] for x in ns))[1], 15), \
+            ([len(got[x]["state"]) for x in ns], [len(got[x]["batch"]) for x in ns], diags)
+        assert wait_until(lambda: (peer.spin(0.05), all(
+            diags.get(f"brain_motion {x}: input", {}).get("processed") == str(k[x])
+            for x in ns))[1], 10), diags.keys()
+        for x in ns:
+            assert len(got[x]["state"]) == k[x]
+            assert [s for b in got[x]["batch"] for s in b.states] == got[x]["state"]
+            assert diags[f"brain_motion {x}: input"]["imu_topic"] == f"{x}/head/imu"
+        assert peer.transition(Transition.TRANSITION_DEACTIVATE)
+        for x in ns:
+            pubs[x].publish(peer.msgs[k[x]])
+        peer.settle()
+        assert [len(got[x]["state"]) for x in ns] == [k[x] for x in ns]  # inactive: nothing
+        assert peer.transition(Transition.TRANSITION_CLEANUP)
+        assert sorted(p.name for p in tmp_path.glob("state*.json")) == \
+            [f"state.{x.strip('/')}.json" for x in ns]
+        peer.n.destroy_node()
+    finally:
+        rclpy.shutdown()
+        if node.poll() is None:
+            node.send_signal(__import__("signal").SIGINT)
+            try:
+                node.wait(15)
+            except subprocess.TimeoutExpired:
+                node.kill()
+                node.wait(10)
+        out = node.communicate()[0]
+    assert node.returncode == 0, out[-2000:]
+    assert "Traceback" not in out, out[-2000:]

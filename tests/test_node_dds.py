@@ -166,7 +166,9 @@ def test_live_node_and_evaluate_agree_on_demo_bag(tmp_path, domain):
     lv, ov = final[-1], off_d[-1]
     assert [(s.name, s.level, s.message, s.hardware_id) for s in lv] == \
         [(s.name, s.level, s.message, s.hardware_id) for s in ov]
-    skip = {"rate_hz", "load", "gc_max_pause_ms", "gc_full_collections", "kernels", "publishers"}
+    # the live process's own keys (the exact DDS loss count and the burst size: issue 14)
+    skip = {"rate_hz", "load", "gc_max_pause_ms", "gc_full_collections", "kernels", "publishers",
+            "imu_topic", "lost_in_transport", "sequence_numbers_known", "samples_per_burst"}
     assert [kv for kv in lv[0].values if kv[0] not in skip] == \
         [kv for kv in ov[0].values if kv[0] not in skip]
     assert lv[1].values == ov[1].values
