@@ -621,6 +621,13 @@ def evaluate(path: str, outdir: str, config: PipelineConfig | None = None, jobs:
                 ex.shutdown(wait=False, cancel_futures=True)
                 for proc in procs:
                     proc.terminate()
+                # a worker stopped while it wrote an output bag or drew a figure leaves
+                # its temporary file: once they are gone, none of those is anyone's
+                for proc in procs:
+                    proc.join(5.0)
+                for pattern in _PARTIAL_GLOBS:
+                    for stale in out.glob(pattern):
+                        stale.unlink(missing_ok=True)
                 raise
             ex.shutdown()
         else:
