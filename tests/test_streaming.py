@@ -131,5 +131,11 @@ def test_figure_data_keeps_each_impact_window_and_a_bounded_overview(long_bag):
         assert np.array_equal(full["theta"][sel_f], kept["theta"][sel_k]), k
     ov = fd.overview()
     assert len(ov["t"]) <= 2 * 2 * 512 + 4
-    for key in ("theta", "skull_angular_acceleration"):
+    for key in ("theta", "theta_coronal", "theta_axial", "skull_angular_acceleration"):
         assert ov[key].max() == full[key].max() and ov[key].min() == full[key].min()
+    for key, var in (("theta", "theta_variance"), ("theta_coronal", "theta_variance_coronal"),
+                     ("theta_axial", "theta_variance_axial")):
+        # each plane's 2-sigma band: its outer edges survive the reduction
+        sd = np.sqrt(np.maximum(full[var], 0.0))
+        assert ov[key + "_lo"].min() == (full[key] - 2 * sd).min()
+        assert ov[key + "_hi"].max() == (full[key] + 2 * sd).max()
