@@ -63,7 +63,12 @@ def domain_in_use(domain: int, ports: set[int] | None = None) -> bool:
 
 def lock_dir() -> Path:
     d = Path(tempfile.gettempdir()) / "brain_motion_live"
-    d.mkdir(mode=0o1777, exist_ok=True)
+    if not d.is_dir():
+        d.mkdir(exist_ok=True)
+        try:
+            os.chmod(d, 0o1777)  # shared by every user's runs, like /tmp (umask aside)
+        except OSError:
+            pass
     return d
 
 
