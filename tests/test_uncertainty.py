@@ -67,6 +67,9 @@ def test_theta_variance_of_the_other_planes_matches_monte_carlo(plane):
     cfg = PipelineConfig(model="linear")
     noise, rate_hz = 0.05, 2000.0
     cfg.estimator.gyro_noise_rad_s = noise
+    # the random-walk truth reaches rates no sensor reads: declare a range that holds it
+    # (else its samples are rejected as implausible)
+    cfg.estimator.gyro_full_scale_rad_s = 1e9
     q = cfg.estimator.jerk_psd_rad2_s5
     dt = 1.0 / rate_hz
     n, burn = 3000, 1000
