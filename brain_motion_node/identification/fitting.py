@@ -28,7 +28,7 @@ from scipy.optimize import least_squares
 from .brain_layer import predict_brain
 from .sensing_layer import CHANNELS, predict_sensing
 
-__all__ = ["Problem", "FitResult", "fit_model", "FS_EFF_HZ"]
+__all__ = ["Problem", "FitResult", "fit_model", "FS_EFF_HZ", "robust_cov", "robust_t"]
 
 #: Rate of independent residual information assumed for n_eff and the whiteness test, Hz.
 FS_EFF_HZ = 200.0
@@ -59,6 +59,15 @@ class Problem:
                 scale = np.array(s)
         self.scale = np.asarray(scale, dtype=float)
         self.n = int(sum(int(m.sum()) for m in self._masks))
+        # impact index of every element of residual_batch's rows (impact-major per group):
+        # the clusters of the impact-robust covariance
+        ids, base = [], 0
+        for m in self._masks:
+            cnt = m.reshape(m.shape[0], -1).sum(axis=1)
+            ids.append(np.repeat(np.arange(m.shape[0]) + base, cnt))
+            base += m.shape[0]
+        self.impact_index = np.concatenate(ids) if ids else np.zeros(0, int)
+        self.n_impacts = base
         fs = 1.0 / groups[0].dt_s
         self.q = max(1, int(round(fs / FS_EFF_HZ)))
         self.n_eff = max(1.0, self.n / self.q)
@@ -140,6 +149,11 @@ class FitResult:
     message: str = ""
     at_bound: list = field(default_factory=list)
     cov: object = None
+    #: impact-cluster robust (sandwich) intervals: residuals correlated within an impact,
+    #: independent between impacts, model possibly wrong (see :func:`robust_cov`)
+    ci95_robust: dict = field(default_factory=dict)
+    stderr_robust: dict = field(default_factory=dict)
+    cov_robust: object = None
 
 
 def fit_model(problem: Problem, free: list[tuple], fixed: dict, starts: list[dict],
@@ -220,8 +234,47 @@ def fit_model(problem: Problem, free: list[tuple], fixed: dict, starts: list[dic
                 if min(x[i] - lo[i], hi[i] - x[i]) < 1e-4 * span[i]]
     params = {**fixed, **dict(zip(names, map(float, x)))}
     aic = problem.n_eff * math.log(rss / n) + 2 * p
-    return FitResult(params, names, ci, se, rss, n, problem.n_eff, aic, bool(sol.success),
-                     str(sol.message), at_bound, cov)
+    res = FitResult(params, names, ci, se, rss, n, problem.n_eff, aic, bool(sol.success),
+                    str(sol.message), at_bound, cov)
+    cr = robust_cov(J, sol.fun, problem.impact_index, problem.n_impacts)
+    if cr is not None:
+        res.cov_robust = cr
+        sdr = np.sqrt(np.clip(np.diag(cr), 0.0, None))
+        t = robust_t(problem.n_impacts)
+        for i, nm in enumerate(names):
+            res.stderr_robust[nm] = float(sdr[i])
+            res.ci95_robust[nm] = [float(x[i] - t * sdr[i]), float(x[i] + t * sdr[i])]
+    return res
+
+
+def robust_t(n_impacts: int) -> float:
+    """97.5 % quantile of Student's t with (impacts - 1) degrees of freedom."""
+    from scipy import stats
+    return float(stats.t.ppf(0.975, max(n_impacts - 1, 1)))
+
+
+def robust_cov(J: np.ndarray, r: np.ndarray, impact_index: np.ndarray, n_impacts: int):
+    """Impact-cluster robust covariance of a least-squares estimate (sandwich)::
+
+        A = (J^T J)^-1,   s_g = J_g^T r_g  (sum over impact g's residuals),
+        cov = G / (G - 1) A (sum_g s_g s_g^T) A
+
+    the linearisation of the impact-level bootstrap: valid when residuals are correlated
+    within an impact (noise passed through the smoother and the model) and the model is
+    not exactly right; only impacts are taken as independent. None if fewer than 3
+    impacts or J is empty.
+    """
+    G = int(n_impacts)
+    if G < 3 or J.size == 0 or J.shape[0] != impact_index.size:
+        return None
+    try:
+        A = np.linalg.pinv(J.T @ J)
+    except np.linalg.LinAlgError:
+        return None
+    S = np.zeros((G, J.shape[1]))
+    np.add.at(S, impact_index, J * r[:, None])
+    B = S.T @ S
+    return G / (G - 1.0) * (A @ B @ A)
 
 
 def start_grid(params) -> list[dict]:
