@@ -57,8 +57,10 @@ def cmd_diagnose(a) -> int:
         if not (0.0 < a.test_fraction < 1.0):
             raise ValueError(f"--test-fraction must be in (0, 1), got {a.test_fraction}")
         log = None if a.quiet else (lambda s: print(s, file=sys.stderr))
+        if a.folds < 0 or a.folds == 1:
+            raise ValueError(f"--folds must be 0 (off) or >= 2, got {a.folds}")
         res = diagnose(a.bags, a.output, a.layer, prior, config, a.test_fraction,
-                       figures=not a.no_figures, progress=log)
+                       figures=not a.no_figures, progress=log, folds=a.folds)
     except (DatasetError, BagError, ValueError, TypeError, OSError) as exc:
         return _err("diagnose", str(exc).splitlines()[0] if str(exc) else type(exc).__name__)
     s = res["selected"]
@@ -94,6 +96,10 @@ def add_subcommands(subparsers) -> None:
     _common(p)
     p.add_argument("--test-fraction", type=float, default=1.0 / 3.0,
                    help="fraction of impacts held out for testing (default 1/3)")
+    p.add_argument("--folds", type=int, default=5,
+                   help="K of the stability check: the whole selection is repeated on K folds of the "
+                        "impacts and an effect is reported only if chosen in >= 80%% of them "
+                        "(default 5; 0 = off)")
     p.add_argument("--no-figures", action="store_true")
     p.set_defaults(func=cmd_diagnose)
 

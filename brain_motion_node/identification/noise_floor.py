@@ -4,7 +4,9 @@ Public API (stable; :mod:`.diagnose` and the discovery stage call it)::
 
     noise_floor(problem, impacts, params=None, config=None, *, seed=0, n_draws=2000,
                 n_input_reps=3) -> dict
+    above_floor(test_nrmse, floor) -> dict      # the unexplained rule: {"above": bool, ...}
     hf_noise(x, dt_s, band=HF_BAND) -> dict
+    imu_noise(impacts) -> ndarray (6,)
 
 ``problem`` is a :class:`.fitting.Problem` (the impacts the error is scored on, e.g. the
 test set), ``impacts`` the :class:`.dataset.Impact` objects it was prepared from (same
@@ -72,7 +74,7 @@ import math
 
 import numpy as np
 
-__all__ = ["noise_floor", "hf_noise", "imu_noise", "HF_BAND"]
+__all__ = ["noise_floor", "above_floor", "hf_noise", "imu_noise", "HF_BAND"]
 
 #: Band (fractions of Nyquist) whose periodogram level is taken as the white-noise level.
 HF_BAND = (0.8, 1.0)
@@ -279,3 +281,12 @@ def noise_floor(problem, impacts, params=None, config=None, *, seed: int = 0, n_
         per = np.sqrt(total) / peak
         out["per_channel"] = {ch: float(np.median(per[:, c])) for c, ch in enumerate(CHANNELS)}
     return out
+
+
+def above_floor(test_nrmse: float, floor: dict) -> dict:
+    """The noise-floor rule of ``unexplained``: a model's test nrmse stands above the floor
+    (a :func:`noise_floor` dict of the same impacts) by more than the floor's uncertainty."""
+    excess = float(test_nrmse - floor["nrmse"])
+    return {"test_nrmse": float(test_nrmse), "floor": floor["nrmse"], "uncertainty": floor["uncertainty"],
+            "excess": excess, "ratio": float(test_nrmse / floor["nrmse"]) if floor["nrmse"] > 0 else math.inf,
+            "above": bool(excess > floor["uncertainty"])}
