@@ -27,7 +27,8 @@ def cases_dir(measured_dir, tmp_path_factory):
 
 
 def _run(cases_dir, layer, case, tmp_path=None):
-    return diagnose(cases_dir / f"{layer}_{case}.mcap", tmp_path, figures=tmp_path is not None)
+    # the main split only (folds=0): the fold check of the same cases is in test_identification_loop.py
+    return diagnose(cases_dir / f"{layer}_{case}.mcap", tmp_path, figures=tmp_path is not None, folds=0)
 
 
 # truth parameter -> fitted name, relative tolerance

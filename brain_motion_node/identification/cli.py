@@ -40,7 +40,9 @@ def cmd_fit(a) -> int:
     try:
         prior, config = _setup("fit", a)
         log = None if a.quiet else (lambda s: print(s, file=sys.stderr))
-        res = fit(a.bags, a.output, a.layer, prior, config, progress=log)
+        if a.folds < 0 or a.folds == 1:
+            raise ValueError(f"--folds must be 0 (off) or >= 2, got {a.folds}")
+        res = fit(a.bags, a.output, a.layer, prior, config, progress=log, folds=a.folds)
     except (DatasetError, BagError, ValueError, TypeError, OSError) as exc:
         return _err("fit", str(exc).splitlines()[0] if str(exc) else type(exc).__name__)
     print(f"fit ({res['layer']} layer, {res['impacts']} impacts) -> {res['params_file']}, "
@@ -60,7 +62,7 @@ def cmd_diagnose(a) -> int:
         if a.folds < 0 or a.folds == 1:
             raise ValueError(f"--folds must be 0 (off) or >= 2, got {a.folds}")
         res = diagnose(a.bags, a.output, a.layer, prior, config, a.test_fraction,
-                       figures=not a.no_figures, progress=log, folds=a.folds)
+                       figures=not a.no_figures, progress=log, folds=a.folds, workers=a.workers)
     except (DatasetError, BagError, ValueError, TypeError, OSError) as exc:
         return _err("diagnose", str(exc).splitlines()[0] if str(exc) else type(exc).__name__)
     s = res["selected"]
@@ -90,6 +92,8 @@ def add_subcommands(subparsers) -> None:
     p = subparsers.add_parser("fit", help="identify the baseline parameters from measured data "
                                           "(time and frequency domain, with CIs) and write a params file")
     _common(p)
+    p.add_argument("--folds", type=int, default=5,
+                   help="K of the fold-jackknife intervals (baseline refitted K times; default 5, 0 = off)")
     p.set_defaults(func=cmd_fit)
     p = subparsers.add_parser("diagnose", help="find the residual of the baseline, trace it to an effect, "
                                                "report the error before and after")
@@ -100,6 +104,8 @@ def add_subcommands(subparsers) -> None:
                    help="K of the stability check: the whole selection is repeated on K folds of the "
                         "impacts and an effect is reported only if chosen in >= 80%% of them "
                         "(default 5; 0 = off)")
+    p.add_argument("--workers", type=int, default=None,
+                   help="processes for the fold runs (default: env BRAIN_MOTION_DIAGNOSE_WORKERS or 1)")
     p.add_argument("--no-figures", action="store_true")
     p.set_defaults(func=cmd_diagnose)
 

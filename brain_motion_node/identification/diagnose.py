@@ -52,6 +52,9 @@ MAX_EFFECTS = 3
 #: be chosen in to be reported as selected.
 STABILITY_FOLDS = 5
 STABILITY_MIN_FREQ = 0.8
+#: On a fold, the joint refit of a first-round candidate needs its fit alone to lower the
+#: train AIC by at least this much (speed; the main split refits every candidate).
+FOLD_FIRST_SCREEN_DAIC = 0.0
 
 
 def _metric_summary(m: dict) -> dict:
@@ -61,26 +64,38 @@ def _metric_summary(m: dict) -> dict:
     return {"rmse": m["rmse"], "nrmse": m["nrmse"]}
 
 
-def fit_baseline(problem: Problem, prior):
-    """Fit the layer's baseline on ``problem``; returns a FitResult."""
+def fit_baseline(problem: Problem, prior, warm: dict | None = None):
+    """Fit the layer's baseline on ``problem``; returns a FitResult.
+
+    ``warm``: the same model fitted on other impacts (e.g. the main split, for a fold):
+    added to the starts, and only the best start (screened in one batch) is refined."""
     if problem.layer == "sensing":
         return fit_model(problem, [], {}, [{}])
     free = [(n, lo, hi) for n, _u, lo, hi in BRAIN_BASE]
     base = {n: getattr(prior, n) for n in BASE_PARAMS}
     starts = [dict(base), {**base, "k": base["k"] * 0.4, "c": base["c"] * 0.6},
               {**base, "k": base["k"] * 2.5, "c": base["c"] * 1.6}]
+    if warm:
+        return fit_model(problem, free, {}, [{n: warm[n] for n in BASE_PARAMS}] + starts, keep=1)
     return fit_model(problem, free, {}, starts)
 
 
-def _fit_candidate(problem: Problem, current, cand, screen=None):
+def _fit_candidate(problem: Problem, current, cand, screen=None, warm: dict | None = None):
     """Fit ``cand`` added to the model ``current`` (a FitResult).
 
     ``screen(fit) -> bool``: if given, the joint fit is only done when the stage-1 fit
     (the effect alone, the rest held) passes it; otherwise the stage-1 fit is returned.
+    ``warm``: the effect's parameters fitted on other impacts: added to the start grid
+    (screened in one batch with it) and only the best start is refined.
     """
     cfree = [(p.name, p.lo, p.hi) for p in cand.params]
     # stage 1: the effect alone from each start, the rest held at the current fit
-    best = fit_model(problem, cfree, dict(current.params), start_grid(cand.params), max_nfev=40)
+    starts = start_grid(cand.params)
+    keep = 2
+    if warm and all(p.name in warm for p in cand.params):
+        starts = [{p.name: warm[p.name] for p in cand.params}] + starts
+        keep = 1
+    best = fit_model(problem, cfree, dict(current.params), starts, max_nfev=40, keep=keep)
     if screen is not None and not screen(best):
         return best
     start = best.params if math.isfinite(best.rss) else dict(current.params)
@@ -96,10 +111,21 @@ def _free_of(problem, fit):
     return [(n, *bounds[n]) for n in fit.free]
 
 
-def _param_report(fit, names=None) -> dict:
+def _param_report(fit, names=None, robust: bool = True, fold_params=None) -> dict:
+    """{name: {value, ci95 (local), stderr, ci95_robust (impact-cluster), ci95_fold}}."""
+    from scipy import stats
     out = {}
     for n in (names if names is not None else fit.free):
         out[n] = {"value": float(fit.params[n]), "ci95": fit.ci95.get(n), "stderr": fit.stderr.get(n)}
+        if robust and n in fit.ci95_robust:
+            out[n]["ci95_robust"] = fit.ci95_robust[n]
+            out[n]["stderr_robust"] = fit.stderr_robust[n]
+        if fold_params:
+            K = len(fold_params)
+            v = np.array([fp[n] for fp in fold_params])
+            sd = math.sqrt((K - 1) / K * float(np.sum((v - v.mean()) ** 2)))
+            t = float(stats.t.ppf(0.975, K - 1))
+            out[n]["ci95_fold"] = [float(fit.params[n] - t * sd), float(fit.params[n] + t * sd)]
     return out
 
 
@@ -138,25 +164,38 @@ class Selection:
         by = {c.name: c for c in CANDIDATES}
         return [public_name(by[n]) for n in self.chosen]
 
+    def warm_starts(self) -> dict:
+        """Starts for the same selection on other impacts (the folds): the baseline's and
+        each candidate's first-round parameters."""
+        return {"base": dict(self.base.params),
+                "cands": {n: dict(fr.params) for n, (fr, _te) in self.first_round.items()}}
 
-def select_effects(train: Problem, test: Problem, prior, log=None) -> Selection:
+
+def select_effects(train: Problem, test: Problem, prior, log=None, warm: dict | None = None) -> Selection:
     """The whole selection on one split: baseline fitted on ``train``, every candidate of
     the layer fitted on train and scored on ``test``, greedy forward selection
     (``SELECT_MIN_DROP`` and ``SELECT_MIN_DAIC``, at most ``MAX_EFFECTS``).
 
     This is the unit :func:`fold_stability` repeats on every fold; a later stage (e.g.
     open-ended discovery) extends it by wrapping this function and passing the wrapper
-    as ``select_fn``.
+    as ``select_fn`` (called as ``select_fn(train, test, prior, log, warm)``). ``warm``:
+    :meth:`Selection.warm_starts` of a run on other impacts (the main split, for a fold):
+    extra starts, so a fold costs less; the rule and the candidates are the same.
     """
     log = log or (lambda s: None)
     layer = train.layer
-    base = fit_baseline(train, prior)
+    warm = warm or {}
+    base = fit_baseline(train, prior, warm.get("base"))
     base_test = test.metrics(base.params)
     cands = candidates_for(layer)
     first_round = {}
     cand_json = []
+    # on a fold (warm starts given) the joint refit is skipped for an effect whose fit alone
+    # does not lower the train AIC at all (it cannot reach the rule's dAIC >= 10 unless the
+    # refit of the baseline alone moves it by > 10): the null effects cost one small fit
+    first_screen = (lambda f, b=base: b.aic - f.aic >= FOLD_FIRST_SCREEN_DAIC) if warm else None
     for c in cands:
-        fr = _fit_candidate(train, base, c)
+        fr = _fit_candidate(train, base, c, screen=first_screen, warm=warm.get("cands", {}).get(c.name))
         te = test.metrics(fr.params)
         first_round[c.name] = (fr, te)
         cand_json.append({"effect": public_name(c), "physics": c.physics,
@@ -223,7 +262,7 @@ def _internal_names(layer: str, public: list[str]) -> list[str]:
 
 
 def run_layer(layer: str, train_imps, test_imps, prior=None, config=None, progress=None,
-              folds: int = STABILITY_FOLDS, select_fn=None) -> LayerRun:
+              folds: int = STABILITY_FOLDS, select_fn=None, workers: int | None = None) -> LayerRun:
     """The whole diagnosis of one layer on given train/test impacts (returns the json dict
     in ``result`` and the fitted objects for the report).
 
@@ -244,7 +283,7 @@ def run_layer(layer: str, train_imps, test_imps, prior=None, config=None, progre
 
     # -- selection on the main split ---------------------------------------------------
     t1 = time.perf_counter()
-    sel = select_fn(train, test, prior, log)
+    sel = select_fn(train, test, prior, log, None)
     timings["selection_s"] = time.perf_counter() - t1
     base, base_test = sel.base, sel.base_test
     log(f"baseline test nrmse {base_test['nrmse']:.4f}")
@@ -286,7 +325,8 @@ def run_layer(layer: str, train_imps, test_imps, prior=None, config=None, progre
     if folds_used >= 2:
         t1 = time.perf_counter()
         stab = fold_stability(list(train_imps) + list(test_imps), layer, prior, config, folds_used,
-                              select_fn=select_fn, progress=log)
+                              select_fn=select_fn, progress=log, workers=workers,
+                              warm=sel.warm_starts())
         timings["stability_s"] = time.perf_counter() - t1
         stable = [e for e, f in stab["frequency"].items() if f >= STABILITY_MIN_FREQ]
         # keep the main split's order for effects it chose, then the others by frequency
@@ -398,11 +438,11 @@ def fold_assignment(impacts, folds: int) -> list[int]:
 def _fold_run(args):
     """One fold (top-level for the process pool): (chosen, params of its final model,
     test nrmse, baseline params)."""
-    layer, tr, te, prior, config, select_fn = args
+    layer, tr, te, prior, config, select_fn, warm = args
     prep = prepare_brain if layer == "brain" else prepare_sensing
     trp = Problem(layer, prep(tr, config), prior)
     tep = Problem(layer, prep(te, config), prior, scale=trp.scale)
-    s = (select_fn or select_effects)(trp, tep, prior, None)
+    s = (select_fn or select_effects)(trp, tep, prior, None, warm)
     return {"chosen": list(s.chosen), "effects": s.effects, "params": dict(s.fit.params),
             "free": list(s.fit.free), "test_nrmse": s.test["nrmse"],
             "baseline_test_nrmse": s.base_test["nrmse"], "baseline_params": dict(s.base.params),
@@ -410,7 +450,7 @@ def _fold_run(args):
 
 
 def fold_stability(impacts, layer: str, prior, config=None, folds: int = STABILITY_FOLDS, select_fn=None,
-                   progress=None, workers: int | None = None) -> dict:
+                   progress=None, workers: int | None = None, warm: dict | None = None) -> dict:
     """Repeat the whole selection on K folds of the impacts (fold k is the test set, the
     others train); each effect's selection frequency and parameter spread.
 
@@ -426,7 +466,7 @@ def fold_stability(impacts, layer: str, prior, config=None, folds: int = STABILI
     for k in range(folds):
         tr = [imp for imp, f in zip(impacts, fa) if f != k]
         te = [imp for imp, f in zip(impacts, fa) if f == k]
-        jobs.append((layer, tr, te, prior, config, select_fn))
+        jobs.append((layer, tr, te, prior, config, select_fn, warm))
     if workers is None:
         workers = int(os.environ.get("BRAIN_MOTION_DIAGNOSE_WORKERS", "1"))
     if workers > 1:
@@ -532,7 +572,7 @@ def _metric_fn(test: Problem):
 
 def diagnose(path, outdir=None, layer=None, prior="default", config: EstimatorConfig | None = None,
              test_fraction: float = 1.0 / 3.0, figures: bool = True, progress=None,
-             folds: int = STABILITY_FOLDS) -> dict:
+             folds: int = STABILITY_FOLDS, workers: int | None = None) -> dict:
     """Run the diagnosis on the bags under ``path``; write ``diagnosis.json`` and
     ``report.md`` (+ PNGs) into ``outdir`` if given. Returns the json dict.
 
@@ -542,7 +582,7 @@ def diagnose(path, outdir=None, layer=None, prior="default", config: EstimatorCo
     layer = detect_layer(impacts, layer)
     imps = usable(impacts, layer)
     train, test = split_impacts(imps, test_fraction)
-    run = run_layer(layer, train, test, prior, config, progress, folds=folds)
+    run = run_layer(layer, train, test, prior, config, progress, folds=folds, workers=workers)
     result = run.result
     result["input"] = str(path)
     if outdir is not None:

@@ -39,38 +39,78 @@ from scipy.optimize import least_squares
 from ..estimation import EstimatorConfig
 from ..model import load_params
 from .brain_layer import prepare_brain, with_params
-from .candidates import CANDIDATES
+from .candidates import BRAIN_BASE, CANDIDATES
 from .dataset import detect_layer, load_impacts, usable
 from .diagnose import fit_baseline, _fit_candidate, _param_report, _metric_summary
 from .fitting import Problem, fit_model
 from .sensing_layer import CHANNELS, _rodrigues, prepare_sensing
 
-__all__ = ["fit", "transmissibility_fit", "derived_brain"]
+__all__ = ["fit", "transmissibility_fit", "derived_brain", "fold_refits", "INTERVALS_NOTE"]
+
+INTERVALS_NOTE = {
+    "ci95": "local: Jacobian covariance x q (samples correlated over q = fs / 200 Hz); assumes the model "
+            "and its fixed parameters are right",
+    "ci95_robust": "impact-cluster robust (sandwich, the linearised impact bootstrap): only impacts "
+                   "independent; Student t with impacts - 1 dof",
+    "ci95_fold": "delete-a-fold jackknife over the K fold refits; Student t with K - 1 dof",
+    "coverage": "docs/identification.md, 'Intervals that cover the truth' (scripts/coverage_study.py)"}
 
 
-def derived_brain(prior, fitres) -> dict:
-    """f_n [Hz], zeta [-], I_cor [kg m^2] of the fitted baseline with delta-method CIs."""
+def derived_brain(prior, fitres, fold_params=None, n_impacts=None) -> dict:
+    """f_n [Hz], zeta [-], I_cor [kg m^2] of the fitted baseline with 95 % intervals:
+    ``ci95`` local (delta method on the Jacobian covariance), ``ci95_robust`` (delta
+    method on the impact-cluster covariance, Student t with impacts - 1 dof) and, given
+    ``fold_params`` (the baseline refitted on each of K fold train sets), ``ci95_fold``
+    (delete-a-group jackknife, t with K - 1 dof)."""
+    from scipy import stats
+
+    from .fitting import robust_t
     names = fitres.free
 
     def q(x):
         p = with_params(prior, dict(zip(names, x)))
         return np.array([p.f_n_hz, p.zeta, p.I_cor])
 
+    keys = ("f_n_hz", "zeta", "I_cor")
     x = np.array([fitres.params[n] for n in names])
     f0 = q(x)
-    out = {}
-    if fitres.cov is None:
-        return {k: {"value": float(v), "ci95": None} for k, v in zip(("f_n_hz", "zeta", "I_cor"), f0)}
+    out = {k: {"value": float(v), "ci95": None} for k, v in zip(keys, f0)}
     G = np.empty((3, len(x)))
     for i in range(len(x)):
         h = 1e-6 * max(abs(x[i]), 1e-4)
         xp = x.copy()
         xp[i] += h
         G[:, i] = (q(xp) - f0) / h
-    C = G @ fitres.cov @ G.T
-    for k, (v, var) in zip(("f_n_hz", "zeta", "I_cor"), zip(f0, np.diag(C))):
-        sd = math.sqrt(max(var, 0.0))
-        out[k] = {"value": float(v), "ci95": [float(v - 1.96 * sd), float(v + 1.96 * sd)]}
+    for cov, label, t in ((fitres.cov, "ci95", 1.96),
+                          (fitres.cov_robust, "ci95_robust", robust_t(n_impacts or 3))):
+        if cov is None:
+            continue
+        C = G @ cov @ G.T
+        for k, v, var in zip(keys, f0, np.diag(C)):
+            sd = math.sqrt(max(var, 0.0))
+            out[k][label] = [float(v - t * sd), float(v + t * sd)]
+    if fold_params:
+        K = len(fold_params)
+        vals = np.array([q(np.array([fp[n] for n in names])) for fp in fold_params])
+        t = float(stats.t.ppf(0.975, K - 1))
+        for i, (k, v) in enumerate(zip(keys, f0)):
+            sd = math.sqrt((K - 1) / K * float(np.sum((vals[:, i] - vals[:, i].mean()) ** 2)))
+            out[k]["ci95_fold"] = [float(v - t * sd), float(v + t * sd)]
+            out[k]["fold_values"] = vals[:, i].tolist()
+    return out
+
+
+def fold_refits(imps, layer, prior, config, folds, start):
+    """The baseline refitted on the train part of each of K folds (fold k left out; folds as
+    in :func:`.diagnose.fold_assignment`), from ``start``: list of param dicts."""
+    from .diagnose import fold_assignment
+    fa = fold_assignment(imps, folds)
+    out = []
+    for k in range(folds):
+        tr = [i for i, f in zip(imps, fa) if f != k]
+        prob = Problem(layer, prepare_brain(tr, config), prior)
+        free = [(n, lo, hi) for n, _u, lo, hi in BRAIN_BASE]
+        out.append(fit_model(prob, free, {}, [{n: start[n] for n, *_r in free}]).params)
     return out
 
 
@@ -192,7 +232,7 @@ def _plot_transmissibility(freq, path):
 
 
 def fit(path, outdir, layer=None, prior="default", config: EstimatorConfig | None = None,
-        progress=None) -> dict:
+        progress=None, folds: int = 5) -> dict:
     """Identify the baseline of the layer from every usable impact under ``path``; write
     the params file, ``fit.json`` and a figure into ``outdir``. Returns the json dict."""
     log = progress or (lambda s: None)
@@ -207,7 +247,9 @@ def fit(path, outdir, layer=None, prior="default", config: EstimatorConfig | Non
         groups = prepare_brain(imps, config)
         prob = Problem("brain", groups, prior)
         base = fit_baseline(prob, prior)
-        derived = derived_brain(prior, base)
+        k = min(int(folds or 0), len(imps) // 2)
+        fps = fold_refits(imps, "brain", prior, config, k, base.params) if k >= 2 else None
+        derived = derived_brain(prior, base, fps, n_impacts=len(imps))
         p = with_params(prior, base.params)
         freq = transmissibility_fit(groups, p.I_cor)
         yaml_path = out / "fitted_params.yaml"
@@ -215,7 +257,8 @@ def fit(path, outdir, layer=None, prior="default", config: EstimatorConfig | Non
         load_params(yaml_path)  # what we write must load
         _plot_transmissibility(freq, out / "transmissibility.png")
         res = {"layer": "brain", "impacts": len(imps),
-               "time_domain": {"params": _param_report(base), "derived": derived,
+               "time_domain": {"params": _param_report(base, robust=True, fold_params=fps), "derived": derived,
+                               "intervals": INTERVALS_NOTE,
                                "fit": _metric_summary(prob.metrics(base.params)), "aic": base.aic},
                "frequency_domain": {k: v for k, v in freq.items() if k not in ("f_hz", "T", "coherence",
                                                                                   "T_fit", "f_fit_hz")},
@@ -243,7 +286,8 @@ def fit(path, outdir, layer=None, prior="default", config: EstimatorConfig | Non
             f"      lever_arm_m: [{', '.join(f'{v:.9g}' for v in rn)}]\n")
         spectra = _sensing_gains(groups)
         res = {"layer": "sensing", "impacts": len(imps),
-               "time_domain": {"params": _param_report(placement),
+               "time_domain": {"params": _param_report(placement, robust=True),
+                               "intervals": INTERVALS_NOTE,
                                "baseline_fit": _metric_summary(prob.metrics(base.params)),
                                "fit": _metric_summary(prob.metrics(placement.params)),
                                "sensor_to_head_rotation": Rn.tolist(), "lever_arm_m": rn.tolist()},

@@ -213,8 +213,40 @@ def report_markdown(res: dict, pngs: list[str]) -> str:
     L.append(f"\n## Residual after the selection\n\n- white: {a['white']}; spectrum peak "
              f"{_fmt(a['spectrum_peak_hz'], 3)} Hz; still predictable: {a['predictability']['relative_drop']:.1%}"
              f" (threshold {t['unexplained_min_relative_drop']:.0%})")
+    nf = res["residual"].get("noise_floor")
+    if nf:
+        ab = a.get("above_noise_floor", {})
+        L.append(f"- noise floor (test impacts): nrmse {nf['nrmse']:.4f} +/- {nf['uncertainty']:.4f} "
+                 f"(measurement noise alone {nf['components']['measurement']:.4f}, input noise "
+                 f"{nf['components']['input']:.4f}); selected model {ab.get('ratio', math.nan):.2f}x the floor"
+                 + (" - **above it**" if ab.get("above") else " - at the floor"))
     L.append(f"- **unexplained: {res['unexplained']}**"
              + (" - structure remains that no candidate explains" if res["unexplained"] else ""))
+    st = res.get("stability")
+    if st and st.get("folds"):
+        L.append(f"\n## Stability over {st['folds']} folds of the impacts\n")
+        L.append(f"The whole selection repeated with each fold as the test set; an effect is reported only if "
+                 f"chosen in at least {st['min_frequency']:.0%} of the folds.\n")
+        L.append("| effect | chosen in | parameters over the folds (mean, sd) |\n|---|---|---|")
+        for e, f in st["frequency"].items():
+            ps = "; ".join(f"{n} {v['mean']:.4g} ({v['sd']:.2g})" for n, v in st["effect_params"].get(e, {}).items())
+            L.append(f"| {e} | {f:.0%} | {ps} |")
+        L.append("")
+        L.append("Per fold: " + "; ".join(f"{p['fold'] + 1}: {'+'.join(p['effects']) or 'nothing'} "
+                                        f"({p['test_nrmse']:.4f})" for p in st["per_fold"]))
+        if s.get("stability_note"):
+            L.append(f"\n{s['stability_note']}.")
+        fi = st.get("final_model_fold_intervals", {})
+        if fi:
+            L.append("\nIntervals of the reported model's parameters (95 %: local Jacobian / impact-cluster "
+                     "robust / fold jackknife):\n")
+            L.append("| parameter | value | local | robust | fold |\n|---|---|---|---|---|")
+            allp = {**s.get("baseline_params", {}), **s.get("params", {})}
+            for n, v in allp.items():
+                def f2(ci):
+                    return f"[{_fmt(ci[0])}, {_fmt(ci[1])}]" if ci else "-"
+                L.append(f"| {n} | {_fmt(v['value'])} | {f2(v.get('ci95'))} | {f2(v.get('ci95_robust'))} | "
+                         f"{f2(v.get('ci95_fold'))} |")
     if s.get("mimic"):
         L.append(f"- note: {s['note']}")
     if "downstream" in res:

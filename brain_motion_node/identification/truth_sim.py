@@ -75,11 +75,12 @@ SENSING_CASES = {
 }
 
 
-def load_skull_kinematics(measured_dir=None, n_impacts: int = 36):
+def load_skull_kinematics(measured_dir=None, n_impacts: int = 36, stride: int = 2):
     """Measured skull kinematics: list of dicts ``t, omega (N,3), alpha (N,3), acc (N,3)``
     (head frame, SI, gravity-free acceleration), or None if the data are absent.
 
-    Uses impacts 0, 2, 4, ... of ``mouthguard_pairs.npz`` (a fixed, evenly spread subset).
+    Uses impacts 0, 2, 4, ... of ``mouthguard_pairs.npz`` (a fixed, evenly spread subset;
+    ``stride=1``: 0, 1, 2, ... e.g. all 100 for a benchmark).
     """
     if measured_dir is None:
         measured_dir = os.environ.get("BRAIN_MOTION_MEASURED") or str(
@@ -90,7 +91,7 @@ def load_skull_kinematics(measured_dir=None, n_impacts: int = 36):
     d = np.load(path, allow_pickle=False)
     flip = np.array([1.0, -1.0, -1.0])  # SAE J211 (x fwd, y right, z down) -> head frame
     out = []
-    idx = list(range(0, d["Y_vel_x"].shape[0], 2))[:n_impacts]
+    idx = list(range(0, d["Y_vel_x"].shape[0], stride))[:n_impacts]
     dt = 1e-3
     for i in idx:
         w = np.stack([d["Y_vel_x"][i], d["Y_vel_y"][i], d["Y_vel_z"][i]], axis=1) * flip

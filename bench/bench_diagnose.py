@@ -1,0 +1,88 @@
+"""Wall time of ``brain-motion diagnose`` per stage on 100 brain-layer impacts.
+
+Run: ``python bench/bench_diagnose.py [--impacts 100] [--folds 5] [--workers 1] [--out DIR]``
+(from the repository root). Writes one bag of brain-layer impacts (1 kHz, the skull
+kinematics of the measured mouthguard pairs' reference channels, 195 samples each; without
+the measured data seeded synthetic pulses of 200 samples), no effect in the truth, and runs
+``diagnose`` with the K-fold stability check. Prints the time of every stage recorded in
+``diagnosis.json["timings"]`` (any stage that records itself there - e.g. open-ended
+discovery - is printed too; a stage absent from the code is reported as absent), the total,
+the target (120 s) and ``uptime``'s load beside them. The baseline for the ratio is the same
+diagnosis without the stability check (``--folds 0``), run in the same process.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from brain_motion_node.identification.diagnose import diagnose  # noqa: E402
+from brain_motion_node.identification.truth_sim import (load_skull_kinematics, synthetic_kinematics,  # noqa: E402
+                                                        write_case)
+
+TARGET_S = 120.0
+
+
+def _load():
+    return subprocess.run(["uptime"], capture_output=True, text=True).stdout.strip()
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--impacts", type=int, default=100)
+    ap.add_argument("--folds", type=int, default=5)
+    ap.add_argument("--workers", type=int, default=None,
+                    help="processes for the folds (sets BRAIN_MOTION_DIAGNOSE_WORKERS)")
+    ap.add_argument("--out", default=None)
+    ap.add_argument("--no-baseline", action="store_true", help="skip the --folds 0 run")
+    a = ap.parse_args(argv)
+    if a.workers is not None:
+        os.environ["BRAIN_MOTION_DIAGNOSE_WORKERS"] = str(a.workers)
+    out = Path(a.out or tempfile.mkdtemp(prefix="bench_diagnose_"))
+    out.mkdir(parents=True, exist_ok=True)
+    kin = load_skull_kinematics(n_impacts=a.impacts, stride=1)
+    if kin is None or len(kin) < a.impacts:
+        kin = synthetic_kinematics(a.impacts)
+    bag = out / "brain_null.mcap"
+    t = time.perf_counter()
+    write_case(bag, "brain", "null", kin)
+    print(f"wrote {len(kin)} impacts ({kin[0]['source'].split(' ')[0]}, {kin[0]['t'].size} samples, "
+          f"{1.0 / (kin[0]['t'][1] - kin[0]['t'][0]):.0f} Hz) in {time.perf_counter() - t:.1f} s")
+    print(f"load before: {_load()}")
+    runs = []
+    if not a.no_baseline:
+        t = time.perf_counter()
+        r0 = diagnose(bag, None, folds=0, figures=False)
+        runs.append(("without stability (--folds 0)", time.perf_counter() - t, r0))
+    t = time.perf_counter()
+    r = diagnose(bag, out / "diag", folds=a.folds, figures=True)
+    runs.append((f"with {a.folds}-fold stability, figures", time.perf_counter() - t, r))
+    print(f"load after:  {_load()}")
+    for label, wall, res in runs:
+        tm = res["timings"]
+        print(f"\ndiagnose {label}: wall {wall:.1f} s (incl. reading the bag and the report)")
+        for k, v in tm.items():
+            print(f"  {k:22s} {v:8.2f} s")
+        if "discovery_s" not in tm:
+            print("  discovery_s            absent (no discovery stage in this code)")
+        print(f"  selected {res['selected']['effect']}, unexplained {res['unexplained']}")
+    wall = runs[-1][1]
+    print(f"\ntarget: < {TARGET_S:.0f} s -> {'met' if wall < TARGET_S else 'NOT met'} ({wall:.1f} s)")
+    if len(runs) == 2:
+        print(f"ratio with/without stability: {runs[1][1] / runs[0][1]:.2f}")
+    (out / "bench_diagnose.json").write_text(json.dumps(
+        {"impacts": a.impacts, "folds": a.folds, "runs": [{"label": l, "wall_s": w, "timings": x["timings"]}
+                                                          for l, w, x in runs]}, indent=1))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,167 @@
+#!/usr/bin/env python3
+"""Do the 95 % intervals of ``brain-motion fit`` cover the truth? A simulation study.
+
+    python scripts/coverage_study.py [--replicates 40] [--impacts 24] [--folds 5] [--seed 0] [--out FILE.json]
+
+Truth: the constrained nonlinear brain model with subject1's geometry (m, I, d_x, d_z,
+alpha, beta) and k, c set so that f_n = 15.0 Hz and zeta = 0.25 exactly, no effect
+(:func:`brain_motion_node.identification.truth_sim.brain_truth`, RK4, 4 substeps).
+Skull kinematics: the reference channels of the measured mouthguard pairs (all 100
+impacts; seeded synthetic pulses without the measured data). Every replicate draws
+``--impacts`` of them at random and new noise (brain 1e-3 rad, gyro 0.07 rad/s,
+accelerometer 0.6 m/s^2, as in ``truth_sim``), and is fitted as ``brain-motion fit`` does
+(the time-domain baseline with the truth's fixed parameters as the prior, the K fold
+refits). For f_n and zeta and each interval kind (``ci95`` local, ``ci95_robust``
+impact-cluster, ``ci95_fold`` fold jackknife) it counts how often the interval holds
+the truth, with a 95 % Clopper-Pearson interval of that rate.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import math
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))
+
+from brain_motion_node.identification.brain_layer import prepare_brain  # noqa: E402
+from brain_motion_node.identification.dataset import Impact  # noqa: E402
+from brain_motion_node.identification.diagnose import fit_baseline  # noqa: E402
+from brain_motion_node.identification.fit import derived_brain, fold_refits  # noqa: E402
+from brain_motion_node.identification.fitting import Problem  # noqa: E402
+from brain_motion_node.identification.truth_sim import (ACCEL_NOISE_M_S2, BRAIN_NOISE_RAD,  # noqa: E402
+                                                        GYRO_NOISE_RAD_S, _specific_force, brain_truth,
+                                                        load_skull_kinematics, synthetic_kinematics)
+from brain_motion_node.model import load_params  # noqa: E402
+
+F_N_HZ, ZETA = 15.0, 0.25
+KINDS = ("ci95", "ci95_robust", "ci95_fold")
+
+
+def truth_params():
+    """subject1's geometry with k, c giving f_n = 15.0 Hz and zeta = 0.25."""
+    p = load_params("subject1")
+    w = 2.0 * math.pi * F_N_HZ
+    k = w * w * p.I_cor
+    c = 2.0 * ZETA * math.sqrt(k * p.I_cor)
+    q = dataclasses.replace(p, k=k, c=c, name="truth_15hz")
+    assert abs(q.f_n_hz - F_N_HZ) < 1e-9 and abs(q.zeta - ZETA) < 1e-9
+    return q
+
+
+def clopper_pearson(x: int, n: int, level=0.95):
+    from scipy import stats
+    a = (1 - level) / 2
+    lo = 0.0 if x == 0 else float(stats.beta.ppf(a, x, n - x + 1))
+    hi = 1.0 if x == n else float(stats.beta.ppf(1 - a, x + 1, n - x))
+    return [lo, hi]
+
+
+def make_truth_bank(truth, n_kin: int = 100):
+    kin = load_skull_kinematics(n_impacts=n_kin, stride=1) or synthetic_kinematics(n_kin)
+    return kin, [brain_truth(k, None, {}, params=truth) for k in kin]
+
+
+def mouthguard_imu(kin):
+    """The mouthguard's own channels (X_*) of the same impacts, head frame, SI: an IMU with
+    real sensor errors (misalignment, mount, filtering) while the truth is driven by the
+    reference (Y_*) - a model that is not right."""
+    import os
+    d = np.load(Path(os.environ.get("BRAIN_MOTION_MEASURED") or REPO / ".." / "shared" / "data" / "measured")
+                / "mouthguard_pairs.npz")
+    flip = np.array([1.0, -1.0, -1.0])
+    out = []
+    for i in range(len(kin)):
+        w = np.stack([d[f"X_vel_{a}"][i] for a in "xyz"], axis=1) * flip
+        a = np.stack([d[f"X_lin_{a}"][i] for a in "xyz"], axis=1) * flip * 9.80665
+        k = dict(kin[i])
+        k["acc"] = a
+        out.append((w, _specific_force(k)))
+    return out
+
+
+def replicate(r, kin, theta, truth, n_impacts, folds, seed, imu=None):
+    rng = np.random.default_rng([seed, r])
+    idx = rng.choice(len(kin), size=n_impacts, replace=False)
+    imps = []
+    for j, i in enumerate(idx):
+        k = kin[i]
+        n = k["t"].size
+        if imu is None:
+            gyro = k["omega"] + rng.normal(0.0, GYRO_NOISE_RAD_S, (n, 3))
+            acc = _specific_force(k) + rng.normal(0.0, ACCEL_NOISE_M_S2, (n, 3))
+        else:
+            gyro, acc = imu[i]
+        th = theta[i] + rng.normal(0.0, BRAIN_NOISE_RAD, n)
+        imps.append(Impact(f"rep{r}#{j}", k["t"].copy(), 0, float(k["t"][1] - k["t"][0]), gyro, acc,
+                           brain=th))
+    prob = Problem("brain", prepare_brain(imps), truth)
+    base = fit_baseline(prob, truth)
+    fps = fold_refits(imps, "brain", truth, None, folds, base.params) if folds >= 2 else None
+    return derived_brain(truth, base, fps, n_impacts=len(imps))
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--replicates", type=int, default=40)
+    ap.add_argument("--impacts", type=int, default=24)
+    ap.add_argument("--folds", type=int, default=5)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--out", default=None)
+    ap.add_argument("--imu", choices=("white", "mouthguard"), default="white",
+                    help="white: the truth's kinematics + white noise (the model is right); mouthguard: "
+                         "the mouthguard's own channels of the same impacts (real sensor errors)")
+    a = ap.parse_args(argv)
+    truth = truth_params()
+    t0 = time.perf_counter()
+    kin, theta = make_truth_bank(truth)
+    imu = mouthguard_imu(kin) if a.imu == "mouthguard" else None
+    print(f"truth: f_n {truth.f_n_hz:.3f} Hz, zeta {truth.zeta:.3f} (k {truth.k:.3f}, c {truth.c:.4f}); "
+          f"{len(kin)} kinematics ({kin[0]['source'].split(' ')[0]}), truth bank {time.perf_counter() - t0:.1f} s")
+    hits = {q: {k: 0 for k in KINDS} for q in ("f_n_hz", "zeta")}
+    rows = []
+    for r in range(a.replicates):
+        t = time.perf_counter()
+        d = replicate(r, kin, theta, truth, a.impacts, a.folds, a.seed, imu)
+        row = {"replicate": r}
+        for q, tv in (("f_n_hz", F_N_HZ), ("zeta", ZETA)):
+            row[q] = d[q]["value"]
+            for k in KINDS:
+                ci = d[q].get(k)
+                if ci is None:
+                    continue
+                inside = ci[0] <= tv <= ci[1]
+                hits[q][k] += int(inside)
+                row[f"{q}_{k}"] = ci
+        rows.append(row)
+        print(f"rep {r:3d}: f_n {d['f_n_hz']['value']:.3f} local {d['f_n_hz']['ci95']} robust "
+              f"{[round(x, 3) for x in d['f_n_hz']['ci95_robust']]}  zeta {d['zeta']['value']:.4f} "
+              f"({time.perf_counter() - t:.1f} s)", flush=True)
+    R = a.replicates
+    summary = {"truth": {"f_n_hz": F_N_HZ, "zeta": ZETA}, "replicates": R, "impacts": a.impacts,
+               "folds": a.folds, "seed": a.seed, "imu": a.imu, "coverage": {}}
+    for q in hits:
+        vals = np.array([row[q] for row in rows])
+        summary["coverage"][q] = {"mean_estimate": float(vals.mean()), "sd_estimate": float(vals.std(ddof=1)),
+                                  "bias": float(vals.mean() - (F_N_HZ if q == "f_n_hz" else ZETA))}
+        for k in KINDS:
+            if k == "ci95_fold" and a.folds < 2:
+                continue
+            summary["coverage"][q][k] = {"covered": hits[q][k], "rate": hits[q][k] / R,
+                                         "rate_ci95": clopper_pearson(hits[q][k], R)}
+    summary["elapsed_s"] = time.perf_counter() - t0
+    print(json.dumps(summary["coverage"], indent=1))
+    if a.out:
+        Path(a.out).write_text(json.dumps({"summary": summary, "replicates": rows}, indent=1))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

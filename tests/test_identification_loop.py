@@ -1,0 +1,186 @@
+"""The statistics of the loop: noise floor, fold stability, intervals that cover the truth.
+
+- ``noise_floor``: the high-frequency white-noise estimate against white noise of known
+  level (alone, and under a smooth signal), and on simulated brain impacts against the
+  exact floor of the measurement noise the simulation added.
+- ``diagnose`` with the 5-fold stability check on cases built with truth_sim (measured
+  skull kinematics, undeclared effects): the effect inside the list is chosen in every
+  fold, its test error is back at the noise floor, nothing else is reported; the null case
+  selects nothing in any fold and is at the floor; the effect outside the list is
+  ``unexplained``.
+- The same effects on the two disjoint halves of the measured mouthguard pairs.
+- Interval coverage on replicate datasets with a known truth (f_n 15.0 Hz, zeta 0.25).
+"""
+
+import math
+import zlib
+
+import numpy as np
+import pytest
+
+from brain_motion_node.identification.diagnose import diagnose, fold_assignment, run_layer
+from brain_motion_node.identification.noise_floor import above_floor, hf_noise
+from brain_motion_node.identification.truth_sim import BRAIN_NOISE_RAD, write_cases
+
+N_IMPACTS = 30
+
+
+# -- the noise estimate itself ------------------------------------------------------------
+
+def test_hf_noise_recovers_white_noise_level():
+    rng = np.random.default_rng(1)
+    est = [hf_noise(rng.normal(0.0, 0.37, 200), 1e-3)["sigma"] for _ in range(400)]
+    # 2 x 19 bins per record: the mean of sigma^2 is unbiased
+    assert abs(math.sqrt(np.mean(np.square(est))) - 0.37) < 0.01
+
+
+def test_hf_noise_ignores_a_smooth_signal():
+    rng = np.random.default_rng(2)
+    t = np.arange(200) * 1e-3
+    # an impact-like pulse 1000x the noise level, band-limited far below the HF band
+    sig = 0.3 * np.exp(-((t - 0.06) / 0.01) ** 2) * np.sin(2 * np.pi * 15 * t) + 0.05 * t
+    est = [hf_noise(sig + rng.normal(0.0, 3e-4, t.size), 1e-3)["sigma"] for _ in range(200)]
+    assert abs(math.sqrt(np.mean(np.square(est))) / 3e-4 - 1.0) < 0.05
+
+
+# -- diagnose with the stability check on built cases ----------------------------------
+
+@pytest.fixture(scope="module")
+def cases(measured_dir, tmp_path_factory):
+    out = tmp_path_factory.mktemp("loop_cases")
+    write_cases(out, layers=("brain", "sensing"), cases=["null", "second_mode", "outside",
+                                                          "sensor_misalignment"],
+                measured_dir=measured_dir, n_impacts=N_IMPACTS)
+    return out
+
+
+@pytest.fixture(scope="module")
+def results(cases):
+    memo = {}
+
+    def get(name):
+        if name not in memo:
+            memo[name] = diagnose(cases / f"{name}.mcap", None, figures=False, folds=5)
+        return memo[name]
+    return get
+
+
+def test_noise_floor_matches_the_simulated_measurement_noise(results):
+    r = results("brain_null")
+    nf = r["residual"]["noise_floor"]
+    # exact floor of the added measurement noise: median over test impacts of sigma / peak
+    from brain_motion_node.identification.dataset import load_impacts
+    assert set(nf) >= {"nrmse", "uncertainty", "uncertainty_method", "components"}
+    assert nf["uncertainty"] > 0
+    # the measurement part estimates sigma = 1e-3 rad from the data alone
+    names = set(r["impacts"]["test_names"])
+    # (peaks from the same bag)
+    imps = [i for i in load_impacts(r["input"]) if i.name in names]
+    exact = float(np.median([BRAIN_NOISE_RAD / np.nanmax(np.abs(i.brain)) for i in imps]))
+    assert abs(nf["components"]["measurement"] / exact - 1.0) < 0.10, (nf["components"], exact)
+    # the floor (true model's expected test error) is not below the measurement part
+    assert nf["nrmse"] >= nf["components"]["measurement"]
+
+
+@pytest.mark.parametrize("layer", ["brain", "sensing"])
+def test_null_case_is_stable_and_at_the_floor(results, layer):
+    r = results(f"{layer}_null")
+    st = r["stability"]
+    assert st["folds"] == 5
+    assert r["selected"]["effect"] is None
+    assert all(f < 0.8 for f in st["frequency"].values()), st["frequency"]
+    # nothing in more than one fold
+    assert all(f <= 0.2 for f in st["frequency"].values()), st["frequency"]
+    assert r["residual_after_selection"]["above_noise_floor"]["above"] is False
+    assert r["unexplained"] is False
+
+
+@pytest.mark.parametrize("layer,case,effect", [("brain", "second_mode", "second_mode"),
+                                               ("sensing", "sensor_misalignment", "sensor_misalignment")])
+def test_effect_in_the_list_is_chosen_in_every_fold_and_reaches_the_floor(results, layer, case, effect):
+    r = results(f"{layer}_{case}")
+    st = r["stability"]
+    assert r["selected"]["effects"] == [effect]
+    assert st["frequency"][effect] == 1.0
+    assert st["same_effects_in_every_fold"] is True
+    assert all(f == 0.0 for e, f in st["frequency"].items() if e != effect), st["frequency"]
+    nf = r["residual"]["noise_floor"]
+    # the baseline stands far above the floor, the selected model is back at it
+    assert above_floor(r["baseline"]["test"]["nrmse"], nf)["above"] is True
+    assert r["residual_after_selection"]["above_noise_floor"]["above"] is False
+    assert r["unexplained"] is False
+    # parameter spread over the folds and the fold intervals are reported
+    ps = st["effect_params"][effect]
+    assert all(len(v["values"]) == 5 for v in ps.values())
+    for n, v in r["selected"]["params"].items():
+        lo, hi = v["ci95_fold"]
+        assert lo < v["value"] < hi
+        assert "ci95_robust" in v
+
+
+@pytest.mark.parametrize("layer", ["brain", "sensing"])
+def test_effect_outside_the_list_is_unexplained(results, layer):
+    r = results(f"{layer}_outside")
+    assert r["unexplained"] is True
+    # the noise floor rule alone says so (whatever the black box says)
+    assert r["unexplained_reasons"]["above_noise_floor"] is True
+    if r["selected"]["effect"] is not None:
+        assert r["selected"]["test_over_noise_floor"] > 1.0
+
+
+def test_fold_assignment_is_by_name_and_even():
+    class I:
+        def __init__(self, n):
+            self.name = n
+    imps = [I(f"bag#{i}") for i in range(23)]
+    fa = fold_assignment(imps, 5)
+    counts = np.bincount(fa)
+    assert counts.size == 5 and counts.max() - counts.min() <= 1
+    # an impact's fold depends on its name, not on its position
+    assert fold_assignment(list(reversed(imps)), 5) == list(reversed(fa))
+
+
+# -- real data: disjoint halves of one sensor give the same effects -------------------
+
+def test_mouthguard_halves_give_the_same_effects(measured_dir, tmp_path):
+    from pathlib import Path
+
+    from brain_motion_node.identification.dataset import load_impacts, split_impacts, usable
+    from brain_motion_node.importers.mouthguard import import_mouthguard_pairs
+    src = Path(measured_dir) / "mouthguard_pairs.npz"
+    if not src.is_file():
+        pytest.skip("mouthguard_pairs.npz not in the measured-data folder")
+    import_mouthguard_pairs(src, tmp_path / "bags")
+    imps = usable(load_impacts(tmp_path / "bags"), "sensing")
+    order = sorted(range(len(imps)), key=lambda i: zlib.crc32(imps[i].name.encode()))
+    halves = [[imps[i] for i in order[0::2]], [imps[i] for i in order[1::2]]]
+    got = []
+    for h in halves:
+        tr, te = split_impacts(h)
+        got.append(run_layer("sensing", tr, te, folds=5).result)
+    effects = [sorted(r["selected"]["effects"]) for r in got]
+    assert effects[0] == effects[1], [(r["selected"]["effects"], r["stability"]["frequency"]) for r in got]
+
+
+# -- intervals that cover the truth --------------------------------------------------
+
+def test_intervals_cover_the_truth_on_replicates(measured_dir):
+    """20 replicate datasets (12 impacts drawn from 40 measured kinematics, new noise):
+    the impact-robust 95 % intervals of f_n and zeta hold the truth in >= 17 of 20 (a
+    95 % procedure fails this with probability 1.6 %). The larger study (40 replicates,
+    fold intervals too) is scripts/coverage_study.py; its numbers are in the docs."""
+    import importlib.util
+    from pathlib import Path
+    spec = importlib.util.spec_from_file_location(
+        "coverage_study", Path(__file__).resolve().parents[1] / "scripts" / "coverage_study.py")
+    cs = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(cs)
+    truth = cs.truth_params()
+    kin, theta = cs.make_truth_bank(truth, n_kin=40)
+    hits = {"f_n_hz": 0, "zeta": 0}
+    for r in range(20):
+        d = cs.replicate(r, kin, theta, truth, 12, 0, seed=11)
+        for q, tv in (("f_n_hz", cs.F_N_HZ), ("zeta", cs.ZETA)):
+            lo, hi = d[q]["ci95_robust"]
+            hits[q] += int(lo <= tv <= hi)
+    assert hits["f_n_hz"] >= 17 and hits["zeta"] >= 17, hits
