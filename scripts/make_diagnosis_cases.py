@@ -47,14 +47,20 @@ def main(argv=None) -> int:
             name = Path(m["bag"]).stem
             r = diagnose(cases / m["bag"], out / name)
             s = r["selected"]
+            nf = r["residual"]["noise_floor"]
+            st = r.get("stability", {})
+            fr = st.get("frequency", {})
+            freq = ", ".join(f"{e} {f:.0%}" for e, f in fr.items() if f > 0) or "-"
             rows.append((name, m["effect"], s["effect"], r["baseline"]["test"]["nrmse"], s["test"]["nrmse"],
-                         r["unexplained"], time.perf_counter() - t))
+                         nf["nrmse"], nf["uncertainty"], freq, r["unexplained"], time.perf_counter() - t))
             print(f"{name:34s} truth {str(m['effect']):30s} selected {str(s['effect']):24s} "
-                  f"nrmse {rows[-1][3]:.4f} -> {rows[-1][4]:.4f} unexplained {r['unexplained']} "
-                  f"({rows[-1][6]:.1f} s)")
-        lines = ["| case | truth effect | selected | baseline test nrmse | selected test nrmse | unexplained | time [s] |",
-                 "|---|---|---|---|---|---|---|"]
-        lines += [f"| {n} | {e} | {s} | {b:.4f} | {t:.4f} | {u} | {dt:.1f} |" for n, e, s, b, t, u, dt in rows]
+                  f"nrmse {rows[-1][3]:.4f} -> {rows[-1][4]:.4f} floor {nf['nrmse']:.4f} +/- {nf['uncertainty']:.4f} "
+                  f"folds {freq} unexplained {r['unexplained']} ({rows[-1][-1]:.1f} s)", flush=True)
+        lines = ["| case | truth effect | selected | baseline test nrmse | selected test nrmse | noise floor | "
+                 "chosen in (5 folds) | unexplained | time [s] |",
+                 "|---|---|---|---|---|---|---|---|---|"]
+        lines += [f"| {n} | {e} | {s} | {b:.4f} | {t:.4f} | {f:.4f} +/- {u:.4f} | {q} | {x} | {dt:.1f} |"
+                  for n, e, s, b, t, f, u, q, x, dt in rows]
         (out / "summary.md").write_text("\n".join(lines) + "\n")
         fit(cases / "brain_null.mcap", out / "fit_brain_null")
     if a.real:

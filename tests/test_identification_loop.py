@@ -128,6 +128,47 @@ def test_effect_outside_the_list_is_unexplained(results, layer):
         assert r["selected"]["test_over_noise_floor"] > 1.0
 
 
+def _write_lowpassed_imu(path, kin, fc_hz, seed=0):
+    """Sensing bags whose IMU is low-passed (2nd-order Butterworth, causal) before its noise:
+    the two sensors are filtered differently, an effect not in the candidate list."""
+    from scipy import signal
+
+    from brain_motion_node import cdr
+    from brain_motion_node.bags import IMU_TOPIC, IMU_TYPE, REFERENCE_TOPIC, BagWriter
+    from brain_motion_node.identification.truth_sim import ACCEL_NOISE_M_S2, GYRO_NOISE_RAD_S, sensing_imu
+    rng = np.random.default_rng(seed)
+    start = 1_700_000_000_000_000_000
+    with BagWriter(path) as wr:
+        for k in kin:
+            dt = float(k["t"][1] - k["t"][0])
+            dt_ns = int(round(dt * 1e9))
+            w, f = sensing_imu(k, None, {})
+            b, a = signal.butter(2, fc_hz, fs=1.0 / dt)
+            w = signal.lfilter(b, a, w, axis=0) + rng.normal(0, GYRO_NOISE_RAD_S, w.shape)
+            f = signal.lfilter(b, a, f, axis=0) + rng.normal(0, ACCEL_NOISE_M_S2, f.shape)
+            for i in range(k["t"].size):
+                st = start + i * dt_ns
+                wr.write(IMU_TOPIC, IMU_TYPE, st, cdr.encode_imu(st, "mouthguard", w[i], f[i]))
+                wr.write(REFERENCE_TOPIC, IMU_TYPE, st, cdr.encode_imu(st, "head", k["omega"][i], k["acc"][i]))
+            start += k["t"].size * dt_ns + 1_000_000_000
+
+
+def test_a_mimic_the_black_box_misses_is_caught_by_the_floor(measured_dir, tmp_path):
+    """The IMU low-passed at 150 Hz (outside the list): a list effect (a delay) lowers the
+    error a lot and the black box finds little left (< 10 %), but the error stays far
+    above the noise floor: unexplained."""
+    from brain_motion_node.identification.truth_sim import load_skull_kinematics
+    kin = load_skull_kinematics(measured_dir, N_IMPACTS)
+    _write_lowpassed_imu(tmp_path / "lp.mcap", kin, 150.0)
+    r = diagnose(tmp_path / "lp.mcap", None, figures=False, folds=0)
+    assert r["selected"]["effect"] is not None
+    assert r["selected"]["test_relative_drop"] > 0.5
+    assert r["unexplained_reasons"]["predictable_by_black_box"] is False
+    assert r["unexplained_reasons"]["above_noise_floor"] is True
+    assert r["unexplained"] is True
+    assert r["selected"]["test_over_noise_floor"] > 1.5
+
+
 def test_fold_assignment_is_by_name_and_even():
     class I:
         def __init__(self, n):

@@ -105,7 +105,7 @@ def add_subcommands(subparsers) -> None:
                         "impacts and an effect is reported only if chosen in >= 80%% of them "
                         "(default 5; 0 = off)")
     p.add_argument("--workers", type=int, default=None,
-                   help="processes for the fold runs (default: env BRAIN_MOTION_DIAGNOSE_WORKERS or 1)")
+                   help="processes for the fold runs (default: env BRAIN_MOTION_DIAGNOSE_WORKERS, else min(2, CPUs))")
     p.add_argument("--no-figures", action="store_true")
     p.set_defaults(func=cmd_diagnose)
 

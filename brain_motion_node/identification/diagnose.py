@@ -1,4 +1,5 @@
-"""``diagnose``: split, fit the baseline, analyse the residual, try the candidates, select.
+"""``diagnose``: split, fit the baseline, analyse the residual, try the candidates, select,
+check the selection on K folds, compare with the noise floor.
 
 1. Impacts are split by impact (:func:`.dataset.split_impacts`), never by sample.
 2. The baseline is fitted on train (brain: k, c, d_x, d_z; sensing: nothing to fit).
@@ -9,12 +10,19 @@
 5. Greedy forward selection: an effect is added to the current model only if it lowers
    the test nrmse by at least ``SELECT_MIN_DROP`` (relative) AND lowers the train AIC by
    at least ``SELECT_MIN_DAIC``; the best such effect is taken, up to ``MAX_EFFECTS``.
-   ``selected.effect`` is null when nothing qualifies.
-6. ``unexplained``: a generic black-box model of the remaining train residual
-   (:func:`.residual.predictability`) still lowers the test nrmse by at least
-   ``UNEXPLAINED_MIN_DROP``: the residual holds structure no selected effect explains.
-   A selected effect with ``unexplained`` true is marked ``mimic: true`` (it may stand
-   in for an effect outside the list).
+   Steps 2, 4 and 5 are one function, :func:`select_effects` (the unit that is repeated).
+6. The noise floor of the test impacts (:func:`.noise_floor.noise_floor`).
+7. Stability (:func:`fold_stability`): :func:`select_effects` is repeated on K folds of all
+   impacts (``STABILITY_FOLDS``); an effect is reported as selected only if it is chosen
+   in at least ``STABILITY_MIN_FREQ`` of the folds (the reported model is refitted with
+   those effects if that changes the set). The final model refitted on each fold gives
+   delete-a-fold jackknife intervals (``ci95_fold``) beside the local and the
+   impact-cluster robust ones.
+8. ``unexplained``: the selected model's test nrmse stands above the noise floor by more
+   than its uncertainty (:func:`.noise_floor.above_floor`), OR a generic black-box model of
+   the remaining train residual (:func:`.residual.predictability`) still lowers the test
+   nrmse by at least ``UNEXPLAINED_MIN_DROP``. A selected effect with the black-box reason
+   is marked ``mimic: true`` (it may stand in for an effect outside the list).
 
 Thresholds were fixed on the simulated cases (:mod:`.truth_sim`), before the real data
 were run.
@@ -454,7 +462,8 @@ def fold_stability(impacts, layer: str, prior, config=None, folds: int = STABILI
     """Repeat the whole selection on K folds of the impacts (fold k is the test set, the
     others train); each effect's selection frequency and parameter spread.
 
-    ``workers``: processes (default: ``STABILITY_WORKERS`` env or 1; folds are independent).
+    ``workers``: processes for the folds (independent; default: env
+    ``BRAIN_MOTION_DIAGNOSE_WORKERS``, else min(2, CPUs)); 1 runs them in this process.
     Returns the ``stability`` block of ``diagnosis.json`` (plus ``_runs``, dropped from json).
     """
     log = progress or (lambda s: None)
@@ -468,7 +477,7 @@ def fold_stability(impacts, layer: str, prior, config=None, folds: int = STABILI
         te = [imp for imp, f in zip(impacts, fa) if f == k]
         jobs.append((layer, tr, te, prior, config, select_fn, warm))
     if workers is None:
-        workers = int(os.environ.get("BRAIN_MOTION_DIAGNOSE_WORKERS", "1"))
+        workers = int(os.environ.get("BRAIN_MOTION_DIAGNOSE_WORKERS", "0")) or min(2, os.cpu_count() or 1)
     if workers > 1:
         import multiprocessing as mp
         from concurrent.futures import ProcessPoolExecutor
