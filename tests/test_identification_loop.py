@@ -225,3 +225,19 @@ def test_intervals_cover_the_truth_on_replicates(measured_dir):
             lo, hi = d[q]["ci95_robust"]
             hits[q] += int(lo <= tv <= hi)
     assert hits["f_n_hz"] >= 17 and hits["zeta"] >= 17, hits
+
+
+def test_robust_cov_is_the_delete_one_impact_jackknife():
+    """On a linear least-squares problem with residuals correlated within impacts the
+    linearised jackknife is exact: it equals refitting without each impact."""
+    from brain_motion_node.identification.fitting import robust_cov
+    rng = np.random.default_rng(0)
+    G, m, p = 15, 40, 3
+    idx = np.repeat(np.arange(G), m)
+    J = rng.normal(size=(G * m, p))
+    y = J @ np.array([1.0, -2.0, 0.5]) + rng.normal(size=G)[idx] * 0.5 + rng.normal(size=G * m)
+    x = np.linalg.lstsq(J, y, rcond=None)[0]
+    C = robust_cov(J, J @ x - y, idx, G)
+    jk = np.array([np.linalg.lstsq(J[idx != g], y[idx != g], rcond=None)[0] for g in range(G)])
+    Cj = (G - 1) / G * (jk - jk.mean(0)).T @ (jk - jk.mean(0))
+    np.testing.assert_allclose(C, Cj, rtol=1e-10)

@@ -318,13 +318,6 @@ def run_layer(layer: str, train_imps, test_imps, prior=None, config=None, progre
         baseline_json["fixed"] = {k: getattr(prior, k) for k in ("m", "I", "alpha", "beta")}
         baseline_json["linear_vs_nonlinear"] = _linear_vs_nonlinear(train, prior, base)
 
-    # -- noise floor of the test impacts ---------------------------------------------------
-    t1 = time.perf_counter()
-    floor = noise_floor(test, test_imps, base.params, config)
-    resid["noise_floor"] = floor
-    timings["noise_floor_s"] = time.perf_counter() - t1
-    log(f"noise floor (test) nrmse {floor['nrmse']:.4f} +/- {floor['uncertainty']:.4f}")
-
     # -- stability over K folds ------------------------------------------------------------
     stab = None
     final_internal = list(sel.chosen)
@@ -355,6 +348,20 @@ def run_layer(layer: str, train_imps, test_imps, prior=None, config=None, progre
                                                              n_all=len(train_imps) + len(test_imps),
                                                              n_train=len(train_imps))
         timings["fold_refits_s"] = time.perf_counter() - t1
+
+    # -- noise floor of the test impacts -----------------------------------------------------
+    # the input noise is propagated through the reported model (an inverted mount or a
+    # per-impact zeroing passes more of it than the baseline); the measurement part is the
+    # same for every model
+    t1 = time.perf_counter()
+    floor = noise_floor(test, test_imps, current.params, config)
+    floor["model"] = "reported" if final_internal else "baseline"
+    resid["noise_floor"] = floor
+    if final_internal:
+        fb = noise_floor(test, test_imps, base.params, config)
+        resid["noise_floor_baseline_model"] = {k: fb[k] for k in ("nrmse", "uncertainty", "components")}
+    timings["noise_floor_s"] = time.perf_counter() - t1
+    log(f"noise floor (test) nrmse {floor['nrmse']:.4f} +/- {floor['uncertainty']:.4f}")
 
     # -- residual after selection, unexplained ---------------------------------------------
     t1 = time.perf_counter()

@@ -149,8 +149,8 @@ class FitResult:
     message: str = ""
     at_bound: list = field(default_factory=list)
     cov: object = None
-    #: impact-cluster robust (sandwich) intervals: residuals correlated within an impact,
-    #: independent between impacts, model possibly wrong (see :func:`robust_cov`)
+    #: impact-level intervals (linearised delete-one-impact jackknife): residuals correlated
+    #: within an impact, independent between impacts, model possibly wrong (:func:`robust_cov`)
     ci95_robust: dict = field(default_factory=dict)
     stderr_robust: dict = field(default_factory=dict)
     cov_robust: object = None
@@ -254,30 +254,33 @@ def robust_t(n_impacts: int) -> float:
 
 
 def robust_cov(J: np.ndarray, r: np.ndarray, impact_index: np.ndarray, n_impacts: int):
-    """Impact-cluster robust covariance of a least-squares estimate (sandwich)::
+    """Impact-level covariance of a least-squares estimate: the linearised delete-one-impact
+    jackknife (cluster-robust "CR3")::
 
-        A = (J^T J)^-1,   s_g = J_g^T r_g  (sum over impact g's residuals),
-        cov = G / (G - 1) A (sum_g s_g s_g^T) A
+        A = J^T J,   A_g = A - J_g^T J_g,   d_g = A_g^-1 J_g^T r_g   (the shift of the
+        estimate when impact g is left out, one Gauss-Newton step),
+        cov = (G - 1) / G  sum_g (d_g - mean d)(d_g - mean d)^T
 
-    the linearisation of the impact-level bootstrap: valid when residuals are correlated
-    within an impact (noise passed through the smoother and the model) and the model is
-    not exactly right; only impacts are taken as independent. None if fewer than 3
-    impacts or J is empty.
+    Only impacts are taken as independent: residuals correlated within an impact (noise
+    passed through the smoother and the model) and a model that is not exactly right enter
+    through the per-impact shifts. It is the linearisation of refitting without each
+    impact, and more conservative than the plain sandwich ``A^-1 (sum_g s_g s_g^T) A^-1``
+    with few impacts. None if fewer than 3 impacts or J is empty.
     """
     G = int(n_impacts)
     if G < 3 or J.size == 0 or J.shape[0] != impact_index.size:
         return None
-    try:
-        A = np.linalg.pinv(J.T @ J)
-    except np.linalg.LinAlgError:
-        return None
-    S = np.zeros((G, J.shape[1]))
+    p = J.shape[1]
+    S = np.zeros((G, p))
     np.add.at(S, impact_index, J * r[:, None])
-    B = S.T @ S
-    return G / (G - 1.0) * (A @ B @ A)
-
-
-def start_grid(params) -> list[dict]:
-    """Cartesian product of the start values of candidate parameters (as dicts)."""
-    names = [p.name for p in params]
-    return [dict(zip(names, combo)) for combo in itertools.product(*[p.starts for p in params])]
+    H = np.zeros((G, p, p))
+    np.add.at(H, impact_index, J[:, :, None] * J[:, None, :])
+    A = H.sum(axis=0)
+    D = np.zeros((G, p))
+    for g in range(G):
+        try:
+            D[g] = np.linalg.lstsq(A - H[g], S[g], rcond=None)[0]
+        except np.linalg.LinAlgError:
+            return None
+    D -= D.mean(axis=0)
+    return (G - 1.0) / G * (D.T @ D)
