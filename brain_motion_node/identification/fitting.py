@@ -284,3 +284,9 @@ def robust_cov(J: np.ndarray, r: np.ndarray, impact_index: np.ndarray, n_impacts
             return None
     D -= D.mean(axis=0)
     return (G - 1.0) / G * (D.T @ D)
+
+
+def start_grid(params) -> list[dict]:
+    """Cartesian product of the start values of candidate parameters (as dicts)."""
+    names = [p.name for p in params]
+    return [dict(zip(names, combo)) for combo in itertools.product(*[p.starts for p in params])]
