@@ -16,6 +16,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import resource
 import subprocess
 import sys
 import tempfile
@@ -29,6 +30,13 @@ from brain_motion_node.identification.truth_sim import (load_skull_kinematics, s
                                                         write_case)
 
 TARGET_S = 120.0
+
+
+def _cpu_s():
+    """CPU seconds of this process and its finished children (the fold workers)."""
+    a = resource.getrusage(resource.RUSAGE_SELF)
+    b = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return a.ru_utime + a.ru_stime + b.ru_utime + b.ru_stime
 
 
 def _load():
@@ -59,16 +67,16 @@ def main(argv=None) -> int:
     print(f"load before: {_load()}")
     runs = []
     if not a.no_baseline:
-        t = time.perf_counter()
+        t, c = time.perf_counter(), _cpu_s()
         r0 = diagnose(bag, None, folds=0, figures=False)
-        runs.append(("without stability (--folds 0)", time.perf_counter() - t, r0))
-    t = time.perf_counter()
+        runs.append(("without stability (--folds 0)", time.perf_counter() - t, r0, _cpu_s() - c))
+    t, c = time.perf_counter(), _cpu_s()
     r = diagnose(bag, out / "diag", folds=a.folds, figures=True)
-    runs.append((f"with {a.folds}-fold stability, figures", time.perf_counter() - t, r))
+    runs.append((f"with {a.folds}-fold stability, figures", time.perf_counter() - t, r, _cpu_s() - c))
     print(f"load after:  {_load()}")
-    for label, wall, res in runs:
+    for label, wall, res, cpu in runs:
         tm = res["timings"]
-        print(f"\ndiagnose {label}: wall {wall:.1f} s (incl. reading the bag and the report)")
+        print(f"\ndiagnose {label}: wall {wall:.1f} s, CPU {cpu:.1f} s (incl. reading the bag and the report)")
         for k, v in tm.items():
             print(f"  {k:22s} {v:8.2f} s")
         if "discovery_s" not in tm:
@@ -79,8 +87,9 @@ def main(argv=None) -> int:
     if len(runs) == 2:
         print(f"ratio with/without stability: {runs[1][1] / runs[0][1]:.2f}")
     (out / "bench_diagnose.json").write_text(json.dumps(
-        {"impacts": a.impacts, "folds": a.folds, "runs": [{"label": l, "wall_s": w, "timings": x["timings"]}
-                                                          for l, w, x in runs]}, indent=1))
+        {"impacts": a.impacts, "folds": a.folds, "workers": os.environ.get("BRAIN_MOTION_DIAGNOSE_WORKERS"),
+         "runs": [{"label": l, "wall_s": w, "cpu_s": c, "timings": x["timings"]} for l, w, x, c in runs]},
+        indent=1))
     return 0
 
 

@@ -39,6 +39,12 @@ def test_fit_brain_writes_params_the_model_and_node_accept(small_bags, tmp_path,
     Pipeline(PipelineConfig(model_params=str(path)))
     res = json.loads((tmp_path / "fit.json").read_text())
     assert res["layer"] == "brain" and "f_n_hz" in res["time_domain"]["derived"]
+    # three kinds of interval beside each other (docs/identification.md)
+    for q in ("f_n_hz", "zeta"):
+        d = res["time_domain"]["derived"][q]
+        for kind in ("ci95", "ci95_robust", "ci95_fold"):
+            assert d[kind][0] < d["value"] < d[kind][1], (q, kind, d)
+    assert set(res["time_domain"]["params"]["k"]) >= {"ci95", "ci95_robust", "ci95_fold"}
     assert (tmp_path / "transmissibility.png").stat().st_size > 0
 
 
@@ -67,6 +73,8 @@ def test_diagnose_cli_runs_and_reports(small_bags, tmp_path, capsys):
     (["fit", "{d}/brain.mcap", "--layer", "sensing"], "needs /head/kinematics_reference"),
     (["fit", "{d}/brain.mcap", "--prior", "no_such_set"], "no such file"),
     (["diagnose", "{d}/brain.mcap", "--params", "{d}/missing.yaml"], "no such file"),
+    (["diagnose", "{d}/sensing.mcap", "--folds", "1"], "--folds must be 0 (off) or >= 2"),
+    (["fit", "{d}/brain.mcap", "--folds", "-3"], "--folds must be 0 (off) or >= 2"),
 ])
 def test_errors_are_one_line_exit_2(small_bags, tmp_path, capsys, args, msg):
     argv = [a.format(d=small_bags) for a in args] + ["-o", str(tmp_path)]

@@ -17,7 +17,7 @@ check the selection on K folds, compare with the noise floor.
    in at least ``STABILITY_MIN_FREQ`` of the folds (the reported model is refitted with
    those effects if that changes the set). The final model refitted on each fold gives
    delete-a-fold jackknife intervals (``ci95_fold``) beside the local and the
-   impact-cluster robust ones.
+   impact-level (``ci95_robust``) ones.
 8. ``unexplained``: the selected model's test nrmse stands above the noise floor by more
    than its uncertainty (:func:`.noise_floor.above_floor`), OR a generic black-box model of
    the remaining train residual (:func:`.residual.predictability`) still lowers the test
@@ -120,7 +120,7 @@ def _free_of(problem, fit):
 
 
 def _param_report(fit, names=None, robust: bool = True, fold_params=None) -> dict:
-    """{name: {value, ci95 (local), stderr, ci95_robust (impact-cluster), ci95_fold}}."""
+    """{name: {value, ci95 (local), stderr, ci95_robust (impact-level jackknife), ci95_fold}}."""
     from scipy import stats
     out = {}
     for n in (names if names is not None else fit.free):
@@ -252,12 +252,13 @@ def fit_effects(problem: Problem, prior, effects: list[str], start: dict | None 
     on ``problem``: from ``start`` (e.g. the same model fitted on other impacts) in one
     joint fit, else effect by effect from the baseline as the selection does."""
     by = {c.name: c for c in candidates_for(problem.layer)}
+    if start is not None:
+        free = ([(n, lo, hi) for n, _u, lo, hi in BRAIN_BASE] if problem.layer == "brain" else [])
+        free += [(p.name, p.lo, p.hi) for n in effects for p in by[n].params]
+        return fit_model(problem, free, {}, [{k: start[k] for k, *_r in free if k in start}])
     base = base or fit_baseline(problem, prior)
     if not effects:
         return base
-    if start is not None:
-        free = _free_of(problem, base) + [(p.name, p.lo, p.hi) for n in effects for p in by[n].params]
-        return fit_model(problem, free, {}, [{k: start[k] for k, *_r in free if k in start}])
     cur = base
     for n in effects:
         cur = _fit_candidate(problem, cur, by[n])

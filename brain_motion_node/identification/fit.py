@@ -50,8 +50,8 @@ __all__ = ["fit", "transmissibility_fit", "derived_brain", "fold_refits", "INTER
 INTERVALS_NOTE = {
     "ci95": "local: Jacobian covariance x q (samples correlated over q = fs / 200 Hz); assumes the model "
             "and its fixed parameters are right",
-    "ci95_robust": "impact-cluster robust (sandwich, the linearised impact bootstrap): only impacts "
-                   "independent; Student t with impacts - 1 dof",
+    "ci95_robust": "impact-level: linearised delete-one-impact jackknife (cluster-robust CR3); only "
+                   "impacts independent, the model may be wrong; Student t with impacts - 1 dof",
     "ci95_fold": "delete-a-fold jackknife over the K fold refits; Student t with K - 1 dof",
     "coverage": "docs/identification.md, 'Intervals that cover the truth' (scripts/coverage_study.py)"}
 
@@ -59,7 +59,7 @@ INTERVALS_NOTE = {
 def derived_brain(prior, fitres, fold_params=None, n_impacts=None) -> dict:
     """f_n [Hz], zeta [-], I_cor [kg m^2] of the fitted baseline with 95 % intervals:
     ``ci95`` local (delta method on the Jacobian covariance), ``ci95_robust`` (delta
-    method on the impact-cluster covariance, Student t with impacts - 1 dof) and, given
+    method on the impact-level jackknife covariance, Student t with impacts - 1 dof) and, given
     ``fold_params`` (the baseline refitted on each of K fold train sets), ``ci95_fold``
     (delete-a-group jackknife, t with K - 1 dof)."""
     from scipy import stats

@@ -238,8 +238,8 @@ def report_markdown(res: dict, pngs: list[str]) -> str:
             L.append(f"\n{s['stability_note']}.")
         fi = st.get("final_model_fold_intervals", {})
         if fi:
-            L.append("\nIntervals of the reported model's parameters (95 %: local Jacobian / impact-cluster "
-                     "robust / fold jackknife):\n")
+            L.append("\nIntervals of the reported model's parameters (95 %: local Jacobian / impact-level "
+                     "jackknife / fold jackknife):\n")
             L.append("| parameter | value | local | robust | fold |\n|---|---|---|---|---|")
             allp = {**s.get("baseline_params", {}), **s.get("params", {})}
             for n, v in allp.items():
