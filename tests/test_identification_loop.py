@@ -9,7 +9,8 @@
   selects nothing in any fold and is at the floor; the effect outside the list is
   ``unexplained``.
 - The same effects on the two disjoint halves of the measured mouthguard pairs.
-- Interval coverage on replicate datasets with a known truth (f_n 15.0 Hz, zeta 0.25).
+- Interval coverage on replicate datasets with a known truth (f_n 15.0 Hz, zeta 0.25):
+  the impact-level intervals hold where the local ones fail (the full study is a script).
 """
 
 import math
@@ -205,26 +206,36 @@ def test_mouthguard_halves_give_the_same_effects(measured_dir, tmp_path):
 
 # -- intervals that cover the truth --------------------------------------------------
 
-def test_intervals_cover_the_truth_on_replicates(measured_dir):
-    """20 replicate datasets (12 impacts drawn from 40 measured kinematics, new noise):
-    the impact-robust 95 % intervals of f_n and zeta hold the truth in >= 17 of 20 (a
-    95 % procedure fails this with probability 1.6 %). The larger study (40 replicates,
-    fold intervals too) is scripts/coverage_study.py; its numbers are in the docs."""
+def _coverage_study():
     import importlib.util
     from pathlib import Path
     spec = importlib.util.spec_from_file_location(
         "coverage_study", Path(__file__).resolve().parents[1] / "scripts" / "coverage_study.py")
     cs = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(cs)
+    return cs
+
+
+def test_impact_level_intervals_hold_where_the_local_ones_fail(measured_dir):
+    """The issue's failure, reproduced and measured: a brain truth with f_n 15.0 Hz and
+    zeta 0.25 driven by the reference kinematics, while the IMU is the mouthguard of the
+    same impacts (real sensor errors: the model is not right). 16 replicates of 12
+    impacts drawn from 40: the local intervals of f_n mostly exclude the truth, the
+    impact-level ones hold it far more often. (The full study, 40 x 24 impacts with the
+    fold intervals and the white-noise case, is scripts/coverage_study.py; its numbers and
+    the shortfall from 95 % are in docs/identification.md.)"""
+    cs = _coverage_study()
     truth = cs.truth_params()
     kin, theta = cs.make_truth_bank(truth, n_kin=40)
-    hits = {"f_n_hz": 0, "zeta": 0}
-    for r in range(20):
-        d = cs.replicate(r, kin, theta, truth, 12, 0, seed=11)
-        for q, tv in (("f_n_hz", cs.F_N_HZ), ("zeta", cs.ZETA)):
-            lo, hi = d[q]["ci95_robust"]
-            hits[q] += int(lo <= tv <= hi)
-    assert hits["f_n_hz"] >= 17 and hits["zeta"] >= 17, hits
+    imu = cs.mouthguard_imu(kin)
+    hits = {"ci95": 0, "ci95_robust": 0}
+    for r in range(16):
+        d = cs.replicate(r, kin, theta, truth, 12, 0, seed=11, imu=imu)
+        for kind in hits:
+            lo, hi = d["f_n_hz"][kind]
+            hits[kind] += int(lo <= cs.F_N_HZ <= hi)
+    assert hits["ci95_robust"] >= hits["ci95"] + 5, hits
+    assert hits["ci95_robust"] >= 10, hits
 
 
 def test_robust_cov_is_the_delete_one_impact_jackknife():

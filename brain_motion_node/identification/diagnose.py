@@ -61,8 +61,9 @@ MAX_EFFECTS = 3
 STABILITY_FOLDS = 5
 STABILITY_MIN_FREQ = 0.8
 #: On a fold, the joint refit of a first-round candidate needs its fit alone to lower the
-#: train AIC by at least this much (speed; the main split refits every candidate).
-FOLD_FIRST_SCREEN_DAIC = 0.0
+#: train AIC by at least this much - the screen the later greedy rounds use everywhere
+#: (speed; the main split refits every first-round candidate).
+FOLD_FIRST_SCREEN_DAIC = SELECT_MIN_DAIC
 
 
 def _metric_summary(m: dict) -> dict:
@@ -99,11 +100,11 @@ def _fit_candidate(problem: Problem, current, cand, screen=None, warm: dict | No
     cfree = [(p.name, p.lo, p.hi) for p in cand.params]
     # stage 1: the effect alone from each start, the rest held at the current fit
     starts = start_grid(cand.params)
-    keep = 2
+    keep, nfev = 2, 40
     if warm and all(p.name in warm for p in cand.params):
         starts = [{p.name: warm[p.name] for p in cand.params}] + starts
-        keep = 1
-    best = fit_model(problem, cfree, dict(current.params), starts, max_nfev=40, keep=keep)
+        keep, nfev = 1, 20
+    best = fit_model(problem, cfree, dict(current.params), starts, max_nfev=nfev, keep=keep)
     if screen is not None and not screen(best):
         return best
     start = best.params if math.isfinite(best.rss) else dict(current.params)
@@ -199,8 +200,7 @@ def select_effects(train: Problem, test: Problem, prior, log=None, warm: dict | 
     first_round = {}
     cand_json = []
     # on a fold (warm starts given) the joint refit is skipped for an effect whose fit alone
-    # does not lower the train AIC at all (it cannot reach the rule's dAIC >= 10 unless the
-    # refit of the baseline alone moves it by > 10): the null effects cost one small fit
+    # does not pass the rule's dAIC (as in the later rounds): null effects cost one small fit
     first_screen = (lambda f, b=base: b.aic - f.aic >= FOLD_FIRST_SCREEN_DAIC) if warm else None
     for c in cands:
         fr = _fit_candidate(train, base, c, screen=first_screen, warm=warm.get("cands", {}).get(c.name))

@@ -191,12 +191,13 @@ def noise_floor(problem, impacts, params=None, config=None, *, seed: int = 0, n_
     See the module docstring for the method; ``impacts``: the :class:`.dataset.Impact`
     list the problem was prepared from (any superset works: matched by name); ``params``:
     model parameters for the input-noise propagation (None: the prior's baseline).
-    ``n_input_reps = 0`` leaves the input noise out (measurement noise only).
+    ``n_input_reps = 0`` or ``impacts = None`` leaves the input noise out (measurement
+    noise only: the strict lower bound).
     """
     rng = np.random.default_rng(seed)
     layer = problem.layer
     inp = (_input_noise_rms(problem, impacts, params, config, rng, n_input_reps)
-           if n_input_reps > 0 else None)
+           if n_input_reps > 0 and impacts is not None else None)
     # per impact and channel: HF noise variance of the measurement, peaks, input part
     var_h, dof_h, var_i, var_i_sd, n_i, peak, plo, phi_ = [], [], [], [], [], [], [], []
     for gi, g in enumerate(problem.groups):
