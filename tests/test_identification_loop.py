@@ -238,6 +238,23 @@ def test_impact_level_intervals_hold_where_the_local_ones_fail(measured_dir):
     assert hits["ci95_robust"] >= 10, hits
 
 
+def test_impact_level_intervals_cover_when_the_model_is_right(measured_dir):
+    """20 replicates of 12 impacts (from 40 measured kinematics, new white noise each): the
+    impact-level 95 % intervals of f_n and zeta hold the truth in >= 17 of 20 (a 95 %
+    procedure fails this with probability 1.6 %). With 24 impacts the zeta intervals
+    cover less (70 %, docs): the estimator's small bias then exceeds its spread."""
+    cs = _coverage_study()
+    truth = cs.truth_params()
+    kin, theta = cs.make_truth_bank(truth, n_kin=40)
+    hits = {"f_n_hz": 0, "zeta": 0}
+    for r in range(20):
+        d = cs.replicate(r, kin, theta, truth, 12, 0, seed=11)
+        for q, tv in (("f_n_hz", cs.F_N_HZ), ("zeta", cs.ZETA)):
+            lo, hi = d[q]["ci95_robust"]
+            hits[q] += int(lo <= tv <= hi)
+    assert hits["f_n_hz"] >= 17 and hits["zeta"] >= 17, hits
+
+
 def test_robust_cov_is_the_delete_one_impact_jackknife():
     """On a linear least-squares problem with residuals correlated within impacts the
     linearised jackknife is exact: it equals refitting without each impact."""
