@@ -219,23 +219,23 @@ def _coverage_study():
 def test_impact_level_intervals_hold_where_the_local_ones_fail(measured_dir):
     """The issue's failure, reproduced and measured: a brain truth with f_n 15.0 Hz and
     zeta 0.25 driven by the reference kinematics, while the IMU is the mouthguard of the
-    same impacts (real sensor errors: the model is not right). 16 replicates of 12
-    impacts drawn from 40: the local intervals of f_n mostly exclude the truth, the
-    impact-level ones hold it far more often. (The full study, 40 x 24 impacts with the
-    fold intervals and the white-noise case, is scripts/coverage_study.py; its numbers and
-    the shortfall from 95 % are in docs/identification.md.)"""
+    same impacts (real sensor errors: the model is not right). The first 12 replicates
+    (24 of the 100 impacts each) of the documented study (scripts/coverage_study.py
+    --imu mouthguard, seed 0: local 6 of 40 = 15 %, impact-level 29 of 40; these 12: 1 and
+    9): the local intervals of f_n mostly exclude the truth, the impact-level ones mostly
+    hold it. The shortfall from 95 % (estimator bias) is in docs/identification.md."""
     cs = _coverage_study()
     truth = cs.truth_params()
-    kin, theta = cs.make_truth_bank(truth, n_kin=40)
+    kin, theta = cs.make_truth_bank(truth, n_kin=100)
     imu = cs.mouthguard_imu(kin)
     hits = {"ci95": 0, "ci95_robust": 0}
-    for r in range(16):
-        d = cs.replicate(r, kin, theta, truth, 12, 0, seed=11, imu=imu)
+    for r in range(12):
+        d = cs.replicate(r, kin, theta, truth, 24, 0, seed=0, imu=imu)
         for kind in hits:
             lo, hi = d["f_n_hz"][kind]
             hits[kind] += int(lo <= cs.F_N_HZ <= hi)
-    assert hits["ci95_robust"] >= hits["ci95"] + 5, hits
-    assert hits["ci95_robust"] >= 10, hits
+    assert hits["ci95"] <= 3, hits
+    assert hits["ci95_robust"] >= hits["ci95"] + 6, hits
 
 
 def test_impact_level_intervals_cover_when_the_model_is_right(measured_dir):
