@@ -43,6 +43,7 @@ from ..model import BrainParams
 from ..model.dynamics import theta_b_ddot
 from .kinematics import skull_kinematics
 from .lti import discrete_step_floats, filter_section
+from .terms import BrainMoment, brain_terms_in
 
 __all__ = ["BrainData", "prepare_brain", "predict_brain", "BASE_PARAMS", "EFFECT_DEFAULTS",
            "with_params", "PRE_IMPACT_S", "shift"]
@@ -114,7 +115,7 @@ def with_params(prior: BrainParams, values: dict) -> BrainParams:
 
 
 
-def _accel_full(th, om, w, a, fx, fz, P):
+def _accel_full(th, om, w, a, fx, fz, P, em=None):
     """Vectorised theta_b'' of the nonlinear constrained model plus the candidate moments.
 
     :func:`brain_motion_node.model.dynamics.theta_b_ddot` rewritten with
@@ -143,10 +144,12 @@ def _accel_full(th, om, w, a, fx, fz, P):
     rhs = -P["k"] * th - P["c"] * om - P["I"] * a - P["m"] * br
     if P["has_nl"]:
         rhs = rhs - P["k3"] * th * th * th - P["c2"] * np.abs(om) * om
+    if em is not None:
+        rhs = rhs - em  # library terms of discovery (:mod:`.terms`)
     return rhs / (P["I"] + P["m"] * (jx * jx + jz * jz))
 
 
-def _nonlinear_full(data, P, a0, a1, v, th_eq):
+def _nonlinear_full(data, P, a0, a1, v, th_eq, extra=None):
     """theta_b - theta_eq (S, M, N) of the nonlinear model plus candidate moments.
 
     The exact FOH step of the linearised model (``a0, a1``, input ``v``, all (S, 1) /
@@ -167,7 +170,8 @@ def _nonlinear_full(data, P, a0, a1, v, th_eq):
     om = np.zeros((S, M))
 
     def remainder(i, phi, om):
-        full = _accel_full(th_eq + phi, om, w[i], a[i], fx[i], fz[i], P)
+        em = extra(i, phi, om) if extra is not None else None
+        full = _accel_full(th_eq + phi, om, w[i], a[i], fx[i], fz[i], P, em)
         return full - (-a0 * phi - a1 * om + vT[i])
 
     out = np.zeros((S, M, N))
@@ -237,7 +241,14 @@ def predict_brain(data: BrainData, prior: BrainParams, param_sets: list[dict],
                   "has_nl": bool(np.any(cols["k3"] != 0.0) or np.any(cols["c2"] != 0.0))})
         npre = [max(1, min(int(round(PRE_IMPACT_S / dt)), int(n) // 5)) for n in data.n]
         th_eq = _equilibria(data, P, npre)
-        theta[:] = _nonlinear_full(data, P, a0[:, None], a1[:, None], v, th_eq)
+        extra = None
+        keys = brain_terms_in(param_sets[0])
+        if keys:
+            # discovered library terms (:mod:`.terms`); every set carries the same keys
+            tcols = {n: np.array([float(p[n]) for p in param_sets])
+                     for key in keys for n in ("xi:" + key, "sh:" + key) if n in param_sets[0]}
+            extra = BrainMoment(data, keys, tcols, S)
+        theta[:] = _nonlinear_full(data, P, a0[:, None], a1[:, None], v, th_eq, extra)
     for s in range(S):
         if model == "nonlinear":
             pass

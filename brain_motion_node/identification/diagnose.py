@@ -105,7 +105,9 @@ class LayerRun:
     result: dict
 
 
-def run_layer(layer: str, train_imps, test_imps, prior=None, config=None, progress=None) -> LayerRun:
+def run_layer(layer: str, train_imps, test_imps, prior=None, config=None, progress=None,
+              discovery: bool = True, noise_floor_nrmse: float | None = None,
+              noise_floor_unc: float = 0.0) -> LayerRun:
     """The whole diagnosis of one layer on given train/test impacts (returns the json dict
     in ``result`` and the fitted objects for the report)."""
     log = progress or (lambda s: None)
@@ -200,6 +202,18 @@ def run_layer(layer: str, train_imps, test_imps, prior=None, config=None, progre
         current, current_test = fr, te
         log(f"selected {public_name(c)} (test nrmse {te['nrmse']:.4f}, drop {drop:.1%}, dAIC {daic:.1f})")
 
+    # ---- open-ended discovery (identification/discovery.py), after the list-based selection
+    list_sel = {"effect": "+".join(public_name(next(c for c in cands if c.name == n)) for n in chosen) or None,
+                "test": _metric_summary(current_test)}
+    disc = None
+    if discovery:
+        from .discovery import discover
+        disc = discover(train, test, current, chosen, target_nrmse=noise_floor_nrmse,
+                        target_unc=noise_floor_unc, min_drop=SELECT_MIN_DROP, min_daic=SELECT_MIN_DAIC,
+                        progress=log, baseline=base)
+        if disc["terms"]:
+            current, current_test, chosen = disc["fit"], disc["test"], disc["chosen"]
+    # ---- end of discovery
     sel_pred_test = [p[0] for p in test.predict([current.params])]
     sel_res_test = test.residuals(current.params)
     sel_res_train = train.residuals(current.params)
@@ -208,6 +222,8 @@ def run_layer(layer: str, train_imps, test_imps, prior=None, config=None, progre
     after["predictability"] = predictability(train, test, sel_pred_train, sel_pred_test,
                                              sel_res_train, sel_res_test, metric)
     unexplained = bool(after["predictability"]["relative_drop"] >= UNEXPLAINED_MIN_DROP)
+    if disc is not None and disc["reached_target"] is False:
+        unexplained = True  # above the noise floor after the list and the library
     effect_names = [public_name(next(c for c in cands if c.name == n)) for n in chosen]
     sel_param_names = [p.name for n in chosen for p in next(c for c in cands if c.name == n).params]
     selected = {"effect": "+".join(effect_names) if effect_names else None, "effects": effect_names,
@@ -217,6 +233,21 @@ def run_layer(layer: str, train_imps, test_imps, prior=None, config=None, progre
                 "test": _metric_summary(current_test), "aic": current.aic, "steps": steps,
                 "test_relative_drop": 1.0 - current_test["nrmse"] / base_test["nrmse"],
                 "mimic": bool(unexplained and effect_names)}
+    if disc is not None:
+        selected["discovered_terms"] = [t["term"] for t in disc["terms"]]
+        selected["params"].update({t["param"]: {"value": t["coefficient"], "ci95": t["ci95"],
+                                                "stderr": current.stderr.get(t["param"])}
+                                   for t in disc["terms"]})
+        selected["list_selection"] = list_sel
+        selected["list_complete"] = not disc["terms"]
+        if disc["pruned"]:
+            selected["mimic"] = True
+            selected["note"] = ("the list selected " + ", ".join(p["effect"] for p in disc["pruned"])
+                                + " but discovered terms explain the residual better; it was a stand-in "
+                                  "(mimic) and was removed")
+        elif disc["terms"] and list_sel["effect"]:
+            selected["mimic"] = True
+            selected["note"] = "the list selection was not complete: discovered terms were added to it"
     if selected["mimic"]:
         selected["note"] = ("the selected effect lowers the error but structure remains: it may be "
                             "standing in for an effect outside the candidate list")
@@ -233,6 +264,14 @@ def run_layer(layer: str, train_imps, test_imps, prior=None, config=None, progre
         "selected": selected,
         "residual_after_selection": after,
         "unexplained": unexplained,
+        "discovered": [] if disc is None else [
+            {k: t.get(k) for k in ("term", "coefficient", "ci95", "physics", "unit", "param", "shape", "formula")}
+            for t in disc["terms"]],
+        "discovery": None if disc is None else {
+            "method": disc["method"], "rounds": disc["rounds"], "pruned": disc["pruned"],
+            "target_nrmse": disc["target_nrmse"], "reached_target": disc["reached_target"],
+            "before": list_sel, "after": {"test": _metric_summary(current_test)},
+            "elapsed_s": disc["elapsed_s"]},
         "thresholds": {"select_min_relative_test_drop": SELECT_MIN_DROP, "select_min_delta_aic": SELECT_MIN_DAIC,
                        "unexplained_min_relative_drop": UNEXPLAINED_MIN_DROP, "n_eff_factor_q": train.q},
         "elapsed_s": time.perf_counter() - t0,
@@ -272,7 +311,8 @@ def _metric_fn(test: Problem):
 
 
 def diagnose(path, outdir=None, layer=None, prior="default", config: EstimatorConfig | None = None,
-             test_fraction: float = 1.0 / 3.0, figures: bool = True, progress=None) -> dict:
+             test_fraction: float = 1.0 / 3.0, figures: bool = True, progress=None,
+             discovery: bool = True, noise_floor_nrmse: float | None = None) -> dict:
     """Run the diagnosis on the bags under ``path``; write ``diagnosis.json`` and
     ``report.md`` (+ PNGs) into ``outdir`` if given. Returns the json dict.
 
@@ -282,7 +322,8 @@ def diagnose(path, outdir=None, layer=None, prior="default", config: EstimatorCo
     layer = detect_layer(impacts, layer)
     imps = usable(impacts, layer)
     train, test = split_impacts(imps, test_fraction)
-    run = run_layer(layer, train, test, prior, config, progress)
+    run = run_layer(layer, train, test, prior, config, progress, discovery=discovery,
+                    noise_floor_nrmse=noise_floor_nrmse)
     result = run.result
     result["input"] = str(path)
     if outdir is not None:

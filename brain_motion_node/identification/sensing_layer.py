@@ -42,6 +42,7 @@ from scipy import signal
 
 from .brain_layer import shift
 from .kinematics import skull_kinematics
+from .terms import sensing_term_signal, sensing_terms_in
 
 __all__ = ["SensingData", "prepare_sensing", "predict_sensing", "CHANNELS", "CHANNEL_UNITS"]
 
@@ -132,6 +133,12 @@ def predict_one(data: SensingData, p: dict) -> np.ndarray:
         w = w * (1.0 + float(p["gain_w"]))
         f = f * (1.0 + float(p["gain_f"]))
     out = np.concatenate([w, f], axis=-1)
+    terms = sensing_terms_in(p)
+    if terms:
+        # discovered library terms (:mod:`.terms`), additive per channel, on the raw estimate
+        out = out.copy()
+        for c, term, name in terms:
+            out[..., c] += float(p[name]) * sensing_term_signal(e, term, dt)
     if "bwx" in p:
         npre = max(1, int(round(ZERO_WINDOW_S / dt)))
         out = out - out[:, :npre].mean(axis=1, keepdims=True)

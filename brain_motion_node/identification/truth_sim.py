@@ -58,6 +58,13 @@ BRAIN_CASES = {
     "gravity_preload": ("gravity_preload", {"theta0_rad": 0.006}),
     # outside the candidate list: a Maxwell (spring-dashpot in series) viscoelastic branch
     "outside": ("outside:maxwell_viscoelastic", {"k_v": 40.0, "tau_v_s": 0.012}),
+    # outside, mimic-prone: a tether that engages beyond a knee angle (stiffness_cubic resembles it)
+    "outside_piecewise": ("outside:stiffness_piecewise", {"k_p": 60.0, "theta_knee_rad": 0.12}),
+    # outside: dry (Coulomb) friction, smoothed over 0.5 rad/s
+    "outside_coulomb": ("outside:damping_coulomb", {"M_f_Nm": 0.6, "omega_eps_rad_s": 0.5}),
+    # outside, mimic-prone: the brain feels the skull's rotational acceleration low-passed
+    # (2nd-order Butterworth; input_delay resembles it)
+    "outside_lowpass_input": ("outside:accel_lowpass", {"fc_hz": 30.0}),
 }
 SENSING_CASES = {
     "null": (None, {}),
@@ -146,11 +153,23 @@ def brain_truth(k, effect: str | None, tp: dict, params=TRUTH_PARAMS, substeps: 
     maxwell = effect == "outside:maxwell_viscoelastic"
     kv = tp.get("k_v", 0.0)
     tv = tp.get("tau_v_s", 1.0)
+    kp = tp.get("k_p", 0.0) if effect == "outside:stiffness_piecewise" else 0.0
+    knee = tp.get("theta_knee_rad", 0.0)
+    mf = tp.get("M_f_Nm", 0.0) if effect == "outside:damping_coulomb" else 0.0
+    eps = tp.get("omega_eps_rad_s", 1.0)
+    if effect == "outside:accel_lowpass":
+        from .terms import lowpass2
+        a = lowpass2(a, tp["fc_hz"], dt)
 
     def rhs(x, u):
         th, om, qv = x
         acc = theta_b_ddot(p, th, om, u[0], u[1], u[2], u[3])
         extra = k3 * th ** 3 + c2 * abs(om) * om
+        if kp:
+            dth = th - th_eq  # the tether is slack at the pre-impact rest
+            extra += kp * math.copysign(max(abs(dth) - knee, 0.0), dth)
+        if mf:
+            extra += mf * math.tanh(om / eps)
         dq = 0.0
         if maxwell:
             extra += kv * (th - qv)
