@@ -82,6 +82,17 @@ CANDIDATES = (
               (Param("phix_rad", "rad", -0.6, 0.6, (0.0,)), Param("phiy_rad", "rad", -0.6, 0.6, (0.0,)),
                Param("phiz_rad", "rad", -0.6, 0.6, (0.0,))),
               "the sensor axes are rotated from their declared orientation"),
+    Candidate("sensor_bandwidth", ("sensing",),
+              (Param("fcw_hz", "Hz", 20.0, 450.0, (60.0, 150.0, 400.0)),
+               Param("fcf_hz", "Hz", 20.0, 450.0, (60.0, 150.0, 400.0))),
+              "the reference is band-limited relative to the IMU (the two sensors filtered "
+              "differently, or the reference's own bandwidth): a 2nd-order Butterworth low-pass "
+              "of the rate (fcw) and acceleration (fcf) channels, causal"),
+    Candidate("sensor_bandwidth_zero_phase", ("sensing",),
+              (Param("fcw0_hz", "Hz", 20.0, 450.0, (60.0, 150.0, 400.0)),
+               Param("fcf0_hz", "Hz", 20.0, 450.0, (60.0, 150.0, 400.0))),
+              "as sensor_bandwidth but zero-phase (forward-backward, as SAE J211 CFC filtering "
+              "of crash-test channels)"),
     Candidate("sensor_gain", ("sensing",),
               (Param("gain_w", "-", -0.6, 2.0, (0.0,)), Param("gain_f", "-", -0.6, 2.0, (0.0,))),
               "sensitivity (scale-factor) errors of the gyro and the accelerometer"),

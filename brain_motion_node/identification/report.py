@@ -217,6 +217,32 @@ def report_markdown(res: dict, pngs: list[str]) -> str:
              + (" - structure remains that no candidate explains" if res["unexplained"] else ""))
     if s.get("mimic"):
         L.append(f"- note: {s['note']}")
+    dsc = res.get("discovery")
+    if dsc is not None:
+        L.append("\n## Discovery beyond the list (library terms, sparse regression)\n")
+        L.append("Method: STLSQ over a library of terms in theta_b, its rate and the inputs (powers, abs and "
+                 "signed forms, piecewise and smooth forms, products, delayed and low-passed inputs) on "
+                 "the linear sensitivities of the current model; support chosen by cross-validation by "
+                 "impact on train; terms refitted in the full model and scored on test with the list's rule.\n")
+        before, after = dsc["before"], dsc["after"]
+        L.append("| model | test nrmse |\n|---|---|")
+        L.append(f"| baseline | {res['baseline']['test']['nrmse']:.4f} |")
+        L.append(f"| list selection: {before['effect'] or 'nothing'} | {before['test']['nrmse']:.4f} |")
+        final = " + ".join(([s["effect"]] if s["effect"] else []) + [t["term"] for t in res["discovered"]]) or "nothing"
+        L.append(f"| final: {final} | {after['test']['nrmse']:.4f} |")
+        if dsc.get("target_nrmse") is not None:
+            L.append(f"\nNoise floor (target) {dsc['target_nrmse']:.4f}: reached = {dsc['reached_target']}.")
+        if res["discovered"]:
+            L.append("\n| discovered term | coefficient | 95% CI | unit | physical reading |\n|---|---|---|---|---|")
+            for t in res["discovered"]:
+                ci = t["ci95"] or [None, None]
+                L.append(f"| `{t['term']}` | {_fmt(t['coefficient'])} | [{_fmt(ci[0])}, {_fmt(ci[1])}] | "
+                         f"{t.get('unit') or '-'} | {t.get('physics') or '-'} |")
+        else:
+            L.append("\nNothing discovered: no sparse set of library terms beats the model on held-out impacts.")
+        for p_ in dsc.get("pruned", []):
+            L.append(f"- removed list effect `{p_['effect']}`: a stand-in for the discovered terms (test nrmse "
+                     f"{p_['relative_change']:+.1%} without it)")
     if "downstream" in res:
         d = res["downstream"]
         L.append("\n## Downstream: theta_b and the risk flag (test impacts)\n")

@@ -105,6 +105,16 @@ def _highpass(x: np.ndarray, p: float, h: float) -> np.ndarray:
     return signal.lfilter(b, a, x, axis=1)
 
 
+def _band_limit(x: np.ndarray, fc_hz: float, dt: float, zero_phase: bool) -> np.ndarray:
+    """2nd-order Butterworth low-pass along the time axis (1) of (M, N, 3): causal
+    (``lfilter``, from rest) or zero-phase (``filtfilt``: 4th-order magnitude, no lag, the
+    way crash-test channels are filtered under SAE J211)."""
+    b, a = signal.butter(2, min(fc_hz, 0.45 / dt), fs=1.0 / dt)
+    if zero_phase:
+        return signal.filtfilt(b, a, x, axis=1, padtype="constant" if x.shape[1] > 9 else None)
+    return signal.lfilter(b, a, x, axis=1)
+
+
 def predict_one(data: SensingData, p: dict) -> np.ndarray:
     """Predicted reference channels (M, N, 6) for one parameter dict."""
     e = data.est
@@ -133,6 +143,11 @@ def predict_one(data: SensingData, p: dict) -> np.ndarray:
         w = w * (1.0 + float(p["gain_w"]))
         f = f * (1.0 + float(p["gain_f"]))
     out = np.concatenate([w, f], axis=-1)
+    for kw, kf, zero_phase in (("fcw_hz", "fcf_hz", False), ("fcw0_hz", "fcf0_hz", True)):
+        if kw in p:
+            # the reference is band-limited relative to the IMU: its filter applied to the prediction
+            out = np.concatenate([_band_limit(out[..., :3], float(p[kw]), dt, zero_phase),
+                                  _band_limit(out[..., 3:], float(p[kf]), dt, zero_phase)], axis=-1)
     terms = sensing_terms_in(p)
     if terms:
         # discovered library terms (:mod:`.terms`), additive per channel, on the raw estimate

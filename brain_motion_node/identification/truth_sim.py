@@ -65,6 +65,9 @@ BRAIN_CASES = {
     # outside, mimic-prone: the brain feels the skull's rotational acceleration low-passed
     # (2nd-order Butterworth; input_delay resembles it)
     "outside_lowpass_input": ("outside:accel_lowpass", {"fc_hz": 30.0}),
+    # outside the list AND the discovery library: the interface softens for good (damage) once
+    # abs(theta_b) first exceeds a strain threshold (history-dependent stiffness)
+    "outside_softening": ("outside:damage_softening", {"softening": 0.4, "theta_damage_rad": 0.15}),
 }
 SENSING_CASES = {
     "null": (None, {}),
@@ -157,6 +160,9 @@ def brain_truth(k, effect: str | None, tp: dict, params=TRUTH_PARAMS, substeps: 
     knee = tp.get("theta_knee_rad", 0.0)
     mf = tp.get("M_f_Nm", 0.0) if effect == "outside:damping_coulomb" else 0.0
     eps = tp.get("omega_eps_rad_s", 1.0)
+    soft = tp.get("softening", 0.0) if effect == "outside:damage_softening" else 0.0
+    th_dmg = tp.get("theta_damage_rad", math.inf)
+    damaged = [False]
     if effect == "outside:accel_lowpass":
         from .terms import lowpass2
         a = lowpass2(a, tp["fc_hz"], dt)
@@ -170,6 +176,8 @@ def brain_truth(k, effect: str | None, tp: dict, params=TRUTH_PARAMS, substeps: 
             extra += kp * math.copysign(max(abs(dth) - knee, 0.0), dth)
         if mf:
             extra += mf * math.tanh(om / eps)
+        if soft and damaged[0]:
+            extra -= soft * p.k * (th - th_eq)  # the spring has lost a fraction of its stiffness
         dq = 0.0
         if maxwell:
             extra += kv * (th - qv)
@@ -203,6 +211,8 @@ def brain_truth(k, effect: str | None, tp: dict, params=TRUTH_PARAMS, substeps: 
             k3_ = rhs(tuple(x[j] + 0.5 * h * k2[j] for j in range(3)), um)
             k4 = rhs(tuple(x[j] + h * k3_[j] for j in range(3)), ub)
             x = tuple(x[j] + h / 6.0 * (k1[j] + 2 * k2[j] + 2 * k3_[j] + k4[j]) for j in range(3))
+            if soft and abs(x[0] - th_eq) > th_dmg:
+                damaged[0] = True
         out[i] = x[0] - th_eq
     if effect == "second_mode":
         w2 = 2.0 * math.pi * tp["f2_hz"]
