@@ -107,7 +107,7 @@ class LayerRun:
 
 def run_layer(layer: str, train_imps, test_imps, prior=None, config=None, progress=None,
               discovery: bool = True, noise_floor_nrmse: float | None = None,
-              noise_floor_unc: float = 0.0) -> LayerRun:
+              noise_floor_unc: float = 0.0, skip_effects=()) -> LayerRun:
     """The whole diagnosis of one layer on given train/test impacts (returns the json dict
     in ``result`` and the fitted objects for the report)."""
     log = progress or (lambda s: None)
@@ -156,7 +156,7 @@ def run_layer(layer: str, train_imps, test_imps, prior=None, config=None, progre
                     "nonlinearity of the constrained model matters on these impacts"}
 
     # candidates (first round: each alone on the baseline)
-    cands = candidates_for(layer)
+    cands = [c for c in candidates_for(layer) if c.name not in skip_effects]
     first_round = {}
     cand_json = []
     for c in cands:

@@ -1,0 +1,147 @@
+#!/usr/bin/env python3
+"""One more turn of the loop on the measured mouthguard pairs (docs/results.md, issue 15).
+
+    python scripts/real_pairs_loop.py OUT [--measured DIR] [--folds 5]
+
+Imports ``mouthguard_pairs.npz`` into one bag per impact (``OUT/mouthguard_bags``), then
+runs the sensing-layer diagnosis
+
+- *before*: the candidate list of the previous round (without ``sensor_bandwidth`` and
+  ``sensor_bandwidth_zero_phase``) and no discovery;
+- *after*: the current list and discovery (what ``brain-motion diagnose`` does now);
+
+on all pairs (the usual hash split, 67 train / 33 test), on the two disjoint halves
+(impacts sorted by id: first 50, last 50; each split by the same hash rule) and on
+``--folds`` folds of all pairs (by impact, train on the rest). Writes ``OUT/loop.json`` and
+``OUT/loop.md`` (the tables of docs/results.md) and prints them. Nothing measured is
+written into the repository. Exit 2 with one line if the data are absent.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+import zlib
+from collections import Counter
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))
+
+from brain_motion_node.identification.dataset import load_impacts, split_impacts, usable  # noqa: E402
+from brain_motion_node.identification.diagnose import run_layer  # noqa: E402
+
+NEW = ("sensor_bandwidth", "sensor_bandwidth_zero_phase")
+
+
+def _one(train, test, after: bool) -> dict:
+    t = time.perf_counter()
+    run = run_layer("sensing", train, test, discovery=after, skip_effects=() if after else NEW)
+    r = run.result
+    s = r["selected"]
+    d = r["downstream"]
+    return {"baseline_test_nrmse": r["baseline"]["test"]["nrmse"],
+            "list_selection": (s.get("list_selection") or {"effect": s["effect"]})["effect"],
+            "list_test_nrmse": (s.get("list_selection") or {"test": s["test"]})["test"]["nrmse"],
+            "selected": s["effect"], "effects": s["effects"], "test_nrmse": s["test"]["nrmse"],
+            "channels": {k: v["nrmse"] for k, v in s["test"]["channels"].items()},
+            "params": {k: {"value": v["value"], "ci95": v["ci95"]} for k, v in s["params"].items()},
+            "discovered": r["discovered"], "pruned": (r.get("discovery") or {}).get("pruned", []),
+            "unexplained": r["unexplained"], "mimic": s["mimic"],
+            "still_predictable": r["residual_after_selection"]["predictability"]["relative_drop"],
+            "flags_reference": d["flags_reference"], "impacts_test": d["impacts"],
+            "flag_disagreements_baseline": d["baseline"]["flag_disagreements"],
+            "flag_disagreements_selected": d["selected"]["flag_disagreements"],
+            "peak_error_selected": d["selected"]["median_abs_peak_error"],
+            "steps": s["steps"], "elapsed_s": time.perf_counter() - t}
+
+
+def _fmt_params(p: dict, keys) -> str:
+    out = []
+    for k in keys:
+        if k in p:
+            v = p[k]
+            ci = v["ci95"]
+            out.append(f"{k} {v['value']:.3g}" + (f" [{ci[0]:.3g}, {ci[1]:.3g}]" if ci else ""))
+    return "; ".join(out)
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("out")
+    ap.add_argument("--measured", default=None)
+    ap.add_argument("--folds", type=int, default=5)
+    a = ap.parse_args(argv)
+    measured = Path(a.measured or os.environ.get("BRAIN_MOTION_MEASURED") or REPO / ".." / "shared" / "data" / "measured")
+    npz = measured / "mouthguard_pairs.npz"
+    if not npz.is_file():
+        print(f"real_pairs_loop: error: {npz} not found (set BRAIN_MOTION_MEASURED)", file=sys.stderr)
+        return 2
+    out = Path(a.out)
+    bags = out / "mouthguard_bags"
+    if not bags.is_dir():
+        from brain_motion_node.importers.mouthguard import import_mouthguard_pairs
+        import_mouthguard_pairs(npz, bags)
+    imps = usable(load_impacts(bags), "sensing")
+    imps.sort(key=lambda i: i.name)  # impact_NNNN: by impact id
+    parts = {"all pairs": imps, "half A (first 50 ids)": imps[:50], "half B (last 50 ids)": imps[50:]}
+    res = {"parts": {}, "folds": {}}
+    for label, part in parts.items():
+        tr, te = split_impacts(part, 1.0 / 3.0)
+        res["parts"][label] = {}
+        for stage in ("before", "after"):
+            res["parts"][label][stage] = _one(tr, te, stage == "after")
+            x = res["parts"][label][stage]
+            print(f"{label:24s} {stage:6s} {x['selected']} test nrmse {x['baseline_test_nrmse']:.4f} -> "
+                  f"{x['test_nrmse']:.4f}, flags {x['flag_disagreements_selected']}/{x['impacts_test']}, "
+                  f"unexplained {x['unexplained']} ({x['elapsed_s']:.0f} s)", flush=True)
+    ranked = sorted(imps, key=lambda i: zlib.crc32(i.name.encode()))
+    for stage in ("before", "after"):
+        rows = []
+        for k in range(a.folds):
+            te = ranked[k::a.folds]
+            tr = [i for j, i in enumerate(ranked) if j % a.folds != k]
+            rows.append(_one(tr, te, stage == "after"))
+            print(f"fold {k} {stage:6s} {rows[-1]['selected']} {rows[-1]['baseline_test_nrmse']:.4f} -> "
+                  f"{rows[-1]['test_nrmse']:.4f} terms {len(rows[-1]['discovered'])}", flush=True)
+        freq = Counter(e for r in rows for e in r["effects"])
+        res["folds"][stage] = {"rows": rows, "frequency": {e: n / a.folds for e, n in freq.most_common()}}
+    (out / "loop.json").write_text(json.dumps(res, indent=1, default=str))
+    md = _markdown(res, a.folds)
+    (out / "loop.md").write_text(md)
+    print(md)
+    return 0
+
+
+def _markdown(res, K) -> str:
+    L = ["| part | stage | selected (list) | discovered terms | test nrmse baseline -> selected | "
+         "flag disagreements baseline -> selected | unexplained |", "|---|---|---|---|---|---|---|"]
+    keys = ("phix_rad", "phiy_rad", "phiz_rad", "fcw0_hz", "fcf0_hz", "fcw_hz", "fcf_hz", "fm_hz", "zeta_m",
+            "gain_w", "gain_f")
+    plines = []
+    for label, st in res["parts"].items():
+        for stage in ("before", "after"):
+            x = st[stage]
+            L.append(f"| {label} | {stage} | {x['selected'] or '-'} | {len(x['discovered'])} | "
+                     f"{x['baseline_test_nrmse']:.3f} -> {x['test_nrmse']:.3f} | "
+                     f"{x['flag_disagreements_baseline']} -> {x['flag_disagreements_selected']} of "
+                     f"{x['impacts_test']} | {x['unexplained']} (still predictable {x['still_predictable']:.0%}) |")
+            plines.append(f"- {label}, {stage}: {_fmt_params(x['params'], keys)}")
+    L.append("")
+    L += plines
+    L.append("")
+    L.append(f"Selection frequency over {K} folds of all pairs (by impact):\n")
+    L.append("| stage | " + " | ".join(f"fold {k}" for k in range(K)) + " | frequency |")
+    L.append("|---|" + "---|" * (K + 1))
+    for stage, f in res["folds"].items():
+        cells = [f"{r['selected'] or '-'} ({r['test_nrmse']:.3f}; {len(r['discovered'])} terms)" for r in f["rows"]]
+        fr = ", ".join(f"{e} {v:.0%}" for e, v in f["frequency"].items())
+        L.append(f"| {stage} | " + " | ".join(cells) + f" | {fr} |")
+    return "\n".join(L) + "\n"
+
+
+if __name__ == "__main__":
+    sys.exit(main())
