@@ -5,7 +5,8 @@ channels), read from the measured-data folder at test time (skipped if absent);
 realistic noise (brain 1e-3 rad, gyro 0.07 rad/s, accelerometer 0.6 m/s^2).
 Each case checks: the right effect is selected (and only it), the test error drops
 clearly, the parameters are recovered; the null case selects nothing and is not
-unexplained; the outside effect is reported as unexplained.
+unexplained; the outside effect is reported as unexplained by the list alone (and found by
+discovery, see test_identification_discovery.py).
 """
 
 import json
@@ -26,8 +27,8 @@ def cases_dir(measured_dir, tmp_path_factory):
     return out
 
 
-def _run(cases_dir, layer, case, tmp_path=None):
-    return diagnose(cases_dir / f"{layer}_{case}.mcap", tmp_path, figures=tmp_path is not None)
+def _run(cases_dir, layer, case, tmp_path=None, **kw):
+    return diagnose(cases_dir / f"{layer}_{case}.mcap", tmp_path, figures=tmp_path is not None, **kw)
 
 
 # truth parameter -> fitted name, relative tolerance
@@ -40,14 +41,15 @@ RECOVER = {
     ("sensing", "input_delay"): {"tau_s": ("tau_s", 0.1)},
     ("sensing", "sensor_mount_dynamics"): {"fm_hz": ("fm_hz", 0.1), "zeta_m": ("zeta_m", 0.3)},
     ("sensing", "sensor_gain"): {"gain_w": ("gain_w", 0.1), "gain_f": ("gain_f", 0.1)},
+    ("sensing", "sensor_bandwidth_zero_phase"): {"fcw0_hz": ("fcw0_hz", 0.1), "fcf0_hz": ("fcf0_hz", 0.1)},
 }
 VECTORS = {
     "sensor_lever_arm": ("r_m", ("rx_m", "ry_m", "rz_m"), 0.005),
     "sensor_misalignment": ("phi_rad", ("phix_rad", "phiy_rad", "phiz_rad"), 0.01),
 }
 
-EFFECT_CASES = [("brain", c) for c in BRAIN_CASES if c not in ("null", "outside")] + \
-               [("sensing", c) for c in SENSING_CASES if c not in ("null", "outside")]
+EFFECT_CASES = [("brain", c) for c in BRAIN_CASES if c != "null" and not c.startswith("outside")] + \
+               [("sensing", c) for c in SENSING_CASES if c != "null" and not c.startswith("outside")]
 
 
 @pytest.mark.parametrize("layer,case", EFFECT_CASES)
@@ -89,8 +91,14 @@ def test_null_case_selects_nothing(cases_dir, layer, tmp_path):
 
 
 @pytest.mark.parametrize("layer", ["brain", "sensing"])
-def test_outside_effect_is_reported_unexplained(cases_dir, layer):
-    r = _run(cases_dir, layer, "outside")
+def test_outside_effect_is_reported_unexplained_by_the_list_and_found_by_discovery(cases_dir, layer):
+    # the candidate list alone: structure remains (the black box predicts it)
+    r = _run(cases_dir, layer, "outside", discovery=False)
     assert r["unexplained"] is True
     if r["selected"]["effect"] is not None:
         assert r["selected"]["mimic"] is True
+    # with discovery (the default) the missing term is named and nothing remains
+    # (tests/test_identification_discovery.py checks the terms and the error)
+    r = _run(cases_dir, layer, "outside")
+    assert r["discovered"]
+    assert r["unexplained"] is False

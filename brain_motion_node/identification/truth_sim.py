@@ -78,6 +78,8 @@ SENSING_CASES = {
     "gravity_preload": ("gravity_preload", {"b_w": [0.25, -0.15, 0.1], "max_tilt_rad": 0.52}),
     "sensor_misalignment": ("sensor_misalignment", {"phi_rad": [0.06, -0.12, 0.09]}),
     "sensor_gain": ("sensor_gain", {"gain_w": 0.15, "gain_f": 0.25}),
+    # the reference is low-passed zero-phase (its channels filtered harder than the IMU's)
+    "sensor_bandwidth_zero_phase": ("sensor_bandwidth_zero_phase", {"fcw0_hz": 60.0, "fcf0_hz": 45.0}),
     # outside: gyro g-sensitivity (linear acceleration leaks into the rate channels)
     "outside": ("outside:gyro_g_sensitivity", {"G_rad_s_per_m_s2": [[4e-3, 1e-3, 0.0],
                                                                      [1e-3, 4e-3, 1e-3],
@@ -285,6 +287,11 @@ def write_case(path, layer: str, case: str, kin: list, seed: int = 0) -> dict:
             else:
                 gyro, acc = sensing_imu(k, effect, tp, rng)
                 ref_w, ref_f = k["omega"], k["acc"]
+                if effect == "sensor_bandwidth_zero_phase":
+                    from .sensing_layer import _band_limit
+                    dt = float(k["t"][1] - k["t"][0])
+                    ref_w = _band_limit(ref_w[None], tp["fcw0_hz"], dt, True)[0]
+                    ref_f = _band_limit(ref_f[None], tp["fcf0_hz"], dt, True)[0]
             gyro = gyro + rng.normal(0.0, GYRO_NOISE_RAD_S, gyro.shape)
             acc = acc + rng.normal(0.0, ACCEL_NOISE_M_S2, acc.shape)
             for i in range(n):
