@@ -59,6 +59,33 @@ def _one(train, test, after: bool) -> dict:
             "steps": s["steps"], "elapsed_s": time.perf_counter() - t}
 
 
+def transfer_table(imps, bands_hz=(4, 12, 20, 31, 51, 78, 102, 156)) -> str:
+    """H1 of reference over the baseline estimate per channel (gain, phase, coherence) at a
+    few frequencies, pooled over the impacts (Hann window, 256-point FFT): a filter on one
+    side shows as gain < 1 with (zero-phase) or without (causal) a lag."""
+    import numpy as np
+    from brain_motion_node.identification.sensing_layer import CHANNELS, prepare_sensing, predict_one
+    g = prepare_sensing(imps)[0]
+    est = predict_one(g, {})
+    ref = np.nan_to_num(g.ref)
+    nfft = 256
+    f = np.fft.rfftfreq(nfft, g.dt_s)
+    idx = [int(np.argmin(abs(f - b))) for b in bands_hz]
+    win = np.hanning(est.shape[1])[None, :]
+    L = ["| channel | " + " | ".join(f"{f[i]:.0f} Hz" for i in idx) + " |", "|---|" + "---|" * len(idx)]
+    for c, ch in enumerate(CHANNELS):
+        X = np.fft.rfft(est[..., c] * win, nfft, axis=1)
+        Y = np.fft.rfft(ref[..., c] * win, nfft, axis=1)
+        sxy = (np.conj(X) * Y).sum(0)
+        sxx = (abs(X) ** 2).sum(0)
+        syy = (abs(Y) ** 2).sum(0)
+        H = sxy / sxx
+        coh = abs(sxy) ** 2 / (sxx * syy)
+        L.append(f"| {ch} | " + " | ".join(f"{abs(H[i]):.2f} / {np.degrees(np.angle(H[i])):+.0f} deg / {coh[i]:.2f}"
+                                             for i in idx) + " |")
+    return "\n".join(L) + "\n"
+
+
 def _fmt_params(p: dict, keys) -> str:
     out = []
     for k in keys:
@@ -74,6 +101,7 @@ def main(argv=None) -> int:
     ap.add_argument("out")
     ap.add_argument("--measured", default=None)
     ap.add_argument("--folds", type=int, default=5)
+    ap.add_argument("--h1-only", action="store_true", help="only the transfer-function table")
     a = ap.parse_args(argv)
     measured = Path(a.measured or os.environ.get("BRAIN_MOTION_MEASURED") or REPO / ".." / "shared" / "data" / "measured")
     npz = measured / "mouthguard_pairs.npz"
@@ -87,6 +115,10 @@ def main(argv=None) -> int:
         import_mouthguard_pairs(npz, bags)
     imps = usable(load_impacts(bags), "sensing")
     imps.sort(key=lambda i: i.name)  # impact_NNNN: by impact id
+    h1 = transfer_table(imps)
+    print("H1 reference / baseline estimate (gain / phase / coherence):\n" + h1, flush=True)
+    if a.h1_only:
+        return 0
     parts = {"all pairs": imps, "half A (first 50 ids)": imps[:50], "half B (last 50 ids)": imps[50:]}
     res = {"parts": {}, "folds": {}}
     for label, part in parts.items():
@@ -110,7 +142,8 @@ def main(argv=None) -> int:
         freq = Counter(e for r in rows for e in r["effects"])
         res["folds"][stage] = {"rows": rows, "frequency": {e: n / a.folds for e, n in freq.most_common()}}
     (out / "loop.json").write_text(json.dumps(res, indent=1, default=str))
-    md = _markdown(res, a.folds)
+    md = "H1 reference / baseline estimate, all pairs (gain / phase / coherence):\n\n" + h1 + "\n" + \
+        _markdown(res, a.folds)
     (out / "loop.md").write_text(md)
     print(md)
     return 0

@@ -359,8 +359,28 @@ def _brain_search(train, params, exclude, method):
             "path": [{"terms": [cols[i]["text"] for i in p["support"]], "cv_nrmse": p["cv_nrmse"]}
                      for p in path[:12]]}
     if sup is None:
-        return [], info
-    # coefficients of the chosen support (unstandardised) as refit starts
+        return [], info, None
+    # several shapes of one kind (e.g. Maxwell branches at 3, 6, 12, 25 ms) often stand for
+    # one term at a shape between them: the refit (shapes free) first tries one term per
+    # kind, the shape whose single-term CV is best
+    single = {}
+    for q in path:
+        if len(q["support"]) == 1:
+            i = q["support"][0]
+            single[i] = q["cv_nrmse"]
+    best_of_kind = {}
+    for i in sup:
+        k = cols[i]["kind"]
+        if k not in best_of_kind or single.get(i, math.inf) < single.get(best_of_kind[k], math.inf):
+            best_of_kind[k] = i
+    reduced = [i for i in sup if best_of_kind[cols[i]["kind"]] == i]
+    info["reduced"] = [cols[i]["text"] for i in reduced] if len(reduced) < len(sup) else None
+    return _terms_of(cols, Xp, Xu, y, sup), info, (_terms_of(cols, Xp, Xu, y, reduced)
+                                                    if len(reduced) < len(sup) else None)
+
+
+def _terms_of(cols, Xp, Xu, y, sup):
+    """Library terms of a support with their least-squares coefficients as refit starts."""
     X = np.hstack([Xp[:, sup], Xu])
     beta = np.linalg.lstsq(X, y, rcond=None)[0][:len(sup)]
     terms, used = [], {}
@@ -369,7 +389,7 @@ def _brain_search(train, params, exclude, method):
         k = used.get(c["kind"], 0)
         used[c["kind"]] = k + 1
         terms.append({**c, "key": f"{c['kind']}#{k}", "start": float(b)})
-    return terms, info
+    return terms
 
 
 def _brain_free_for(terms):
@@ -492,10 +512,13 @@ def discover(train, test, current, chosen: list, metric_fn=None, target_nrmse: f
     runs = [_discover_from(train, test, current, chosen, target_nrmse, target_unc, method, min_drop,
                            min_daic, log)]
     runs[0]["start"] = "list selection"
-    # the baseline start only when the list start kept a list effect beside new terms
-    # (or found nothing while a list effect was selected): a possible mixture of a mimic and
-    # its correction
-    if chosen and baseline is not None and (runs[0]["chosen"] or not runs[0]["terms"]):
+    # the baseline start only when the list start kept a list effect beside new terms (a
+    # possible mixture of a mimic and its correction), or found nothing while the error
+    # stays above the noise floor (when one is given)
+    first = runs[0]
+    mixture = bool(first["chosen"] and first["terms"])
+    stuck = bool(not first["terms"] and first["reached_target"] is False)
+    if chosen and baseline is not None and (mixture or stuck):
         log("discovery from the baseline (without the list effects)")
         alt = _discover_from(train, test, baseline, [], target_nrmse, target_unc, method, min_drop,
                              min_daic, log)
@@ -537,11 +560,17 @@ def _discover_from(train, test, current, chosen, target_nrmse, target_unc, metho
             if "damping_quadratic" in cur_chosen:
                 exclude.add("damping_quadratic")
             exclude |= {t["kind"] for t in terms_all}
-            terms, info = _brain_search(train, cur.params, exclude, method)
-            for t in terms:  # unique keys across rounds
+            terms, info, reduced = _brain_search(train, cur.params, exclude, method)
+            for t in terms + (reduced or []):  # unique keys across rounds
                 k = sum(1 for u in terms_all if u["kind"] == t["kind"])
                 t["key"] = f"{t['kind']}#{k + int(t['key'].split('#')[1])}"
             free_extra, start_extra = _brain_free_for(terms)
+            if reduced:
+                fr = _refit(train, cur, *_brain_free_for(reduced))
+                te = test.metrics(fr.params)
+                if (1.0 - te["nrmse"] / cur_test["nrmse"] >= min_drop and cur.aic - fr.aic >= min_daic):
+                    log(f"discovery: one term per kind suffices: {[t['text'] for t in reduced]}")
+                    terms, free_extra, start_extra = reduced, None, (fr, te)
         else:
             terms, info = _sensing_search(train, cur.params)
             known = {t["key"] for t in terms_all}
@@ -553,8 +582,11 @@ def _discover_from(train, test, current, chosen, target_nrmse, target_unc, metho
         if not terms:
             rec["accepted"] = False
             break
-        fr = _refit(train, cur, free_extra, start_extra)
-        te = test.metrics(fr.params)
+        if free_extra is None:  # already refitted (reduced support)
+            fr, te = start_extra
+        else:
+            fr = _refit(train, cur, free_extra, start_extra)
+            te = test.metrics(fr.params)
         drop = 1.0 - te["nrmse"] / cur_test["nrmse"]
         daic = cur.aic - fr.aic
         rec.update({"test_nrmse": te["nrmse"], "test_relative_drop": drop, "delta_aic": daic})
