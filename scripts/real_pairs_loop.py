@@ -86,6 +86,47 @@ def transfer_table(imps, bands_hz=(4, 12, 20, 31, 51, 78, 102, 156)) -> str:
     return "\n".join(L) + "\n"
 
 
+COMBOS = (("sensor_misalignment", "sensor_mount_dynamics"), ("sensor_misalignment", "sensor_gain"),
+          ("sensor_misalignment", "sensor_bandwidth_zero_phase"),
+          ("sensor_misalignment", "sensor_gain", "sensor_bandwidth_zero_phase"),
+          ("sensor_misalignment", "sensor_gain", "sensor_mount_dynamics"))
+
+
+def combo_table(train_imps, test_imps) -> tuple[str, list]:
+    """Fixed combinations of effects fitted jointly on train (each effect's start from its
+    own fit, added one after the other), scored on test, with the downstream flags."""
+    from brain_motion_node.identification.candidates import candidates_for
+    from brain_motion_node.identification.downstream import downstream
+    from brain_motion_node.identification.fitting import Problem, fit_model, start_grid
+    from brain_motion_node.identification.sensing_layer import prepare_sensing
+    from brain_motion_node.model import load_params
+    C = {c.name: c for c in candidates_for("sensing")}
+    prior = load_params("default")
+    train = Problem("sensing", prepare_sensing(train_imps), prior)
+    test = Problem("sensing", prepare_sensing(test_imps), prior, scale=train.scale)
+    rows = []
+    L = ["| model | test nrmse | train AIC | parameters at a bound | flags wrong | median peak theta_b error |",
+         "|---|---|---|---|---|---|"]
+    for combo in COMBOS:
+        start = {}
+        for n in combo:
+            start = dict(fit_model(train, [(p.name, p.lo, p.hi) for p in C[n].params], dict(start),
+                                   start_grid(C[n].params), max_nfev=40).params)
+        free = [(p.name, p.lo, p.hi) for n in combo for p in C[n].params]
+        fr = fit_model(train, free, {}, [start])
+        m = test.metrics(fr.params)
+        d = downstream(test, {}, fr.params, prior)
+        rows.append({"effects": combo, "test_nrmse": m["nrmse"], "aic": fr.aic, "at_bound": fr.at_bound,
+                     "params": fr.params, "flags": d["selected"]["flag_disagreements"], "impacts": d["impacts"],
+                     "peak_error": d["selected"]["median_abs_peak_error"]})
+        ps = ", ".join(f"{k} {v:.3g}" for k, v in fr.params.items() if not k.startswith("phi"))
+        L.append(f"| {' + '.join(e.replace('sensor_', '') for e in combo)} ({ps}) | {m['nrmse']:.4f} | "
+                 f"{fr.aic:.0f} | {', '.join(fr.at_bound) or '-'} | {d['selected']['flag_disagreements']} of "
+                 f"{d['impacts']} | {d['selected']['median_abs_peak_error']:.1%} |")
+        print(L[-1], flush=True)
+    return "\n".join(L) + "\n", rows
+
+
 def _fmt_params(p: dict, keys) -> str:
     out = []
     for k in keys:
@@ -121,6 +162,8 @@ def main(argv=None) -> int:
         return 0
     parts = {"all pairs": imps, "half A (first 50 ids)": imps[:50], "half B (last 50 ids)": imps[50:]}
     res = {"parts": {}, "folds": {}}
+    tr_all, te_all = split_impacts(imps, 1.0 / 3.0)
+    combos_md, res["combos"] = combo_table(tr_all, te_all)
     for label, part in parts.items():
         tr, te = split_impacts(part, 1.0 / 3.0)
         res["parts"][label] = {}
@@ -142,8 +185,8 @@ def main(argv=None) -> int:
         freq = Counter(e for r in rows for e in r["effects"])
         res["folds"][stage] = {"rows": rows, "frequency": {e: n / a.folds for e, n in freq.most_common()}}
     (out / "loop.json").write_text(json.dumps(res, indent=1, default=str))
-    md = "H1 reference / baseline estimate, all pairs (gain / phase / coherence):\n\n" + h1 + "\n" + \
-        _markdown(res, a.folds)
+    md = ("H1 reference / baseline estimate, all pairs (gain / phase / coherence):\n\n" + h1 + "\n"
+          + "Fixed combinations, all-pairs split:\n\n" + combos_md + "\n" + _markdown(res, a.folds))
     (out / "loop.md").write_text(md)
     print(md)
     return 0
