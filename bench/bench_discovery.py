@@ -35,7 +35,7 @@ from brain_motion_node.identification.dataset import load_impacts, split_impacts
 from brain_motion_node.identification.diagnose import run_layer  # noqa: E402
 from brain_motion_node.identification.truth_sim import write_cases  # noqa: E402
 
-CASES = ("null", "outside", "outside_piecewise", "outside_coulomb", "outside_lowpass_input")
+CASES = ("null", "outside", "outside_piecewise", "outside_coulomb", "outside_lowpass_input", "outside_softening")
 
 
 def _pysindy_check(run):
@@ -51,13 +51,16 @@ def _pysindy_check(run):
     Zp = Z - Q @ (Q.T @ Z)
     yp = y - Q @ (Q.T @ y)
     agree = 0
-    lams = np.abs(np.linalg.lstsq(Zp, yp, rcond=None)[0]).max() * np.geomspace(0.9, 0.01, 8)
+    sizes = []
+    b = np.sort(np.abs(np.linalg.lstsq(Zp, yp, rcond=None)[0]))
+    lams = np.geomspace(b[-1] * 0.9, max(b[0], b[-1] * 1e-4) * 1.1, 8)  # from one term left to all
     for lam in lams:
         ours = D.stlsq(Zp, yp, lam)
         opt = ps.STLSQ(threshold=lam, alpha=0.0, max_iter=20)
         opt.fit(Zp, yp)
         agree += int(np.array_equal(ours, np.abs(np.asarray(opt.coef_).ravel()) > 0))
-    return f"{agree}/{len(lams)} thresholds give the same support"
+        sizes.append(int(ours.sum()))
+    return f"{agree}/{len(lams)} thresholds give the same support (support sizes {sizes})"
 
 
 def main(argv=None) -> int:

@@ -58,13 +58,15 @@ def cmd_diagnose(a) -> int:
             raise ValueError(f"--test-fraction must be in (0, 1), got {a.test_fraction}")
         log = None if a.quiet else (lambda s: print(s, file=sys.stderr))
         res = diagnose(a.bags, a.output, a.layer, prior, config, a.test_fraction,
-                       figures=not a.no_figures, progress=log)
+                       figures=not a.no_figures, progress=log, discovery=not a.no_discovery)
     except (DatasetError, BagError, ValueError, TypeError, OSError) as exc:
         return _err("diagnose", str(exc).splitlines()[0] if str(exc) else type(exc).__name__)
     s = res["selected"]
     print(f"diagnose ({res['layer']} layer, {res['impacts']['train']} train / {res['impacts']['test']} test "
           f"impacts): baseline test nrmse {res['baseline']['test']['nrmse']:.4f}; selected "
-          f"{s['effect'] or 'nothing'} (test nrmse {s['test']['nrmse']:.4f}); unexplained "
+          f"{s['effect'] or 'nothing'}"
+          + "".join(f" + discovered `{t['term']}`" for t in res.get("discovered") or [])
+          + f" (test nrmse {s['test']['nrmse']:.4f}); unexplained "
           f"{str(res['unexplained']).lower()} -> {a.output}/diagnosis.json, {a.output}/report.md")
     return 0
 
@@ -95,6 +97,8 @@ def add_subcommands(subparsers) -> None:
     p.add_argument("--test-fraction", type=float, default=1.0 / 3.0,
                    help="fraction of impacts held out for testing (default 1/3)")
     p.add_argument("--no-figures", action="store_true")
+    p.add_argument("--no-discovery", action="store_true",
+                   help="stop after the candidate list (no search of the term library)")
     p.set_defaults(func=cmd_diagnose)
 
 

@@ -248,7 +248,7 @@ def run_layer(layer: str, train_imps, test_imps, prior=None, config=None, progre
         elif disc["terms"] and list_sel["effect"]:
             selected["mimic"] = True
             selected["note"] = "the list selection was not complete: discovered terms were added to it"
-    if selected["mimic"]:
+    if selected["mimic"] and "note" not in selected:
         selected["note"] = ("the selected effect lowers the error but structure remains: it may be "
                             "standing in for an effect outside the candidate list")
     resid_spec = resid.pop("spectrum")  # kept for the figure, not for the json
