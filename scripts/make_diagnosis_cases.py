@@ -77,7 +77,9 @@ def main(argv=None) -> int:
                              ("brain_second_mode/residual_spectrum.png", "ident_brain_second_mode_spectrum.png"),
                              ("brain_outside/residual_time.png", "ident_brain_outside_residual.png"),
                              ("sensing_sensor_mount_dynamics/overlay.png", "ident_sensing_mount_overlay.png"),
-                             ("fit_brain_null/transmissibility.png", "ident_brain_transmissibility.png")):
+                             ("fit_brain_null/transmissibility.png", "ident_brain_transmissibility.png"),
+                             ("brain_outside_piecewise/overlay.png",
+                              "ident_brain_piecewise_discovery_overlay.png")):
                 copies.append((out / src, fig / dst))
         if a.real:
             for k in ("overlay", "residual_spectrum", "residual_time", "error_bars"):

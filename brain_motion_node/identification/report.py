@@ -53,7 +53,9 @@ def figures(run, outdir, prefix: str = "") -> list[str]:
     test = run.test
     res = run.result
     base_p, sel_p = run.baseline.params, run.selected_fit.params
-    sel_name = res["selected"]["effect"] or "baseline (nothing selected)"
+    sel_name = res["selected"]["effect"] or ("" if res.get("discovered") else "baseline (nothing selected)")
+    if res.get("discovered"):
+        sel_name = " + ".join(([sel_name] if sel_name else []) + [f"`{t['term']}`" for t in res["discovered"]])
     pb = [p[0] for p in test.predict([base_p])]
     ps = [p[0] for p in test.predict([sel_p])]
     brain = run.layer == "brain"
@@ -202,7 +204,12 @@ def report_markdown(res: dict, pngs: list[str]) -> str:
     L.append(f"Rule: add the effect with the lowest test nrmse among those that lower it by at least "
              f"{t['select_min_relative_test_drop']:.0%} and lower the train AIC by at least "
              f"{t['select_min_delta_aic']:.0f}; repeat.\n")
-    if s["effect"] is None:
+    ls = s.get("list_selection")
+    if ls is not None and ls["effect"] != s["effect"]:
+        L.append(f"List selection: **{ls['effect'] or 'nothing'}** (test nrmse {ls['test']['nrmse']:.4f}); "
+                 "after discovery (section below) the model keeps "
+                 f"**{s['effect'] or 'no list effect'}**.\n")
+    elif s["effect"] is None:
         L.append("**Selected: nothing** - no candidate beats the baseline clearly.\n")
     else:
         L.append(f"**Selected: {s['effect']}** - test {_metric_line(s['test'])} "
