@@ -57,7 +57,13 @@ def test_the_hidden_effect_is_found(cases_dir, layer, case):
     r = _run(cases_dir, layer, case)
     expected = (BRAIN_CASES if layer == "brain" else SENSING_CASES)[case][0]
     sel = r["selected"]
-    assert sel["effect"] == expected, json.dumps([(c["effect"], c["test"]["nrmse"]) for c in r["candidates"]])
+    if layer == "sensing" and sel["effects"][1:] == ["sensor_bandwidth_zero_phase"]:
+        # inverting the mount (or another correction) amplifies the IMU's noise above the
+        # motion's band; low-passing the corrected estimate is then a real second step
+        assert case == "sensor_mount_dynamics", sel["effects"]
+        assert sel["effects"][0] == expected
+    else:
+        assert sel["effect"] == expected, json.dumps([(c["effect"], c["test"]["nrmse"]) for c in r["candidates"]])
     assert sel["test"]["nrmse"] < 0.5 * r["baseline"]["test"]["nrmse"]
     assert r["unexplained"] is False
     truth = (BRAIN_CASES if layer == "brain" else SENSING_CASES)[case][1]
