@@ -62,13 +62,16 @@ def cmd_diagnose(a) -> int:
         if a.folds < 0 or a.folds == 1:
             raise ValueError(f"--folds must be 0 (off) or >= 2, got {a.folds}")
         res = diagnose(a.bags, a.output, a.layer, prior, config, a.test_fraction,
-                       figures=not a.no_figures, progress=log, folds=a.folds, workers=a.workers)
+                       figures=not a.no_figures, progress=log, folds=a.folds, workers=a.workers,
+                       discovery=not a.no_discovery, fold_discovery=a.fold_discovery)
     except (DatasetError, BagError, ValueError, TypeError, OSError) as exc:
         return _err("diagnose", str(exc).splitlines()[0] if str(exc) else type(exc).__name__)
     s = res["selected"]
     print(f"diagnose ({res['layer']} layer, {res['impacts']['train']} train / {res['impacts']['test']} test "
           f"impacts): baseline test nrmse {res['baseline']['test']['nrmse']:.4f}; selected "
-          f"{s['effect'] or 'nothing'} (test nrmse {s['test']['nrmse']:.4f}); unexplained "
+          f"{s['effect'] or 'nothing'}"
+          + "".join(f" + discovered `{t['term']}`" for t in res.get("discovered") or [])
+          + f" (test nrmse {s['test']['nrmse']:.4f}); unexplained "
           f"{str(res['unexplained']).lower()} -> {a.output}/diagnosis.json, {a.output}/report.md")
     return 0
 
@@ -107,6 +110,11 @@ def add_subcommands(subparsers) -> None:
     p.add_argument("--workers", type=int, default=None,
                    help="processes for the fold runs (default: env BRAIN_MOTION_DIAGNOSE_WORKERS, else min(2, CPUs))")
     p.add_argument("--no-figures", action="store_true")
+    p.add_argument("--no-discovery", action="store_true",
+                   help="stop after the candidate list (no search of the term library)")
+    p.add_argument("--fold-discovery", choices=("confirm", "full"), default="confirm",
+                   help="how the folds repeat discovery when the main split ran it: refit the main "
+                        "split's terms on each fold (confirm, default) or search the library on each fold (full)")
     p.set_defaults(func=cmd_diagnose)
 
 

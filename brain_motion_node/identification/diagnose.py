@@ -11,18 +11,27 @@ check the selection on K folds, compare with the noise floor.
    the test nrmse by at least ``SELECT_MIN_DROP`` (relative) AND lowers the train AIC by
    at least ``SELECT_MIN_DAIC``; the best such effect is taken, up to ``MAX_EFFECTS``.
    Steps 2, 4 and 5 are one function, :func:`select_effects` (the unit that is repeated).
-6. The noise floor of the test impacts (:func:`.noise_floor.noise_floor`).
-7. Stability (:func:`fold_stability`): :func:`select_effects` is repeated on K folds of all
-   impacts (``STABILITY_FOLDS``); an effect is reported as selected only if it is chosen
-   in at least ``STABILITY_MIN_FREQ`` of the folds (the reported model is refitted with
-   those effects if that changes the set). The final model refitted on each fold gives
-   delete-a-fold jackknife intervals (``ci95_fold``) beside the local and the
-   impact-level (``ci95_robust``) ones.
-8. ``unexplained``: the selected model's test nrmse stands above the noise floor by more
-   than its uncertainty (:func:`.noise_floor.above_floor`), OR a generic black-box model of
-   the remaining train residual (:func:`.residual.predictability`) still lowers the test
-   nrmse by at least ``UNEXPLAINED_MIN_DROP``. A selected effect with the black-box reason
-   is marked ``mimic: true`` (it may stand in for an effect outside the list).
+6. The noise floor of the test impacts (:func:`.noise_floor.noise_floor`), with the input
+   noise propagated through the list's model.
+7. Open-ended discovery (:func:`.discovery.discover`) when the list's model stays above
+   that floor by more than its uncertainty (the floor is the target): library terms found
+   by sparse regression, added and refitted; list effects they make redundant are pruned
+   (mimics). :func:`select_with_discovery` is steps 2, 4, 5 and 7 as one unit.
+8. Stability (:func:`fold_stability`): the whole selection (the list's and, when the main
+   split ran it, discovery: ``fold_discovery="full"`` repeats the search on every fold,
+   ``"confirm"`` - the default, for speed - refits the main split's discovered terms on
+   every fold, keeps them by the same acceptance rule and prunes the list effects the same
+   way) is repeated on K folds of all impacts (``STABILITY_FOLDS``); an effect or a
+   discovered term is reported only if it is in at least ``STABILITY_MIN_FREQ`` of the
+   folds' final models (the reported model is refitted if that changes the set). The
+   final model refitted on each fold gives delete-a-fold jackknife intervals
+   (``ci95_fold``) beside the local and the impact-level (``ci95_robust``) ones.
+9. ``unexplained``: the final model's test nrmse stands above the noise floor (the input
+   noise propagated through the final model) by more than its uncertainty
+   (:func:`.noise_floor.above_floor`), OR a generic black-box model of the remaining train
+   residual (:func:`.residual.predictability`) still lowers the test nrmse by at least
+   ``UNEXPLAINED_MIN_DROP``. A selected list effect with the black-box reason, or one that
+   discovery completed or replaced, is marked ``mimic: true``.
 
 Thresholds were fixed on the simulated cases (:mod:`.truth_sim`), before the real data
 were run.
@@ -34,7 +43,7 @@ import math
 import os
 import time
 import zlib
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -42,14 +51,15 @@ from ..estimation import EstimatorConfig
 from ..model import load_params
 from .brain_layer import BASE_PARAMS, prepare_brain, predict_brain, with_params
 from .candidates import BRAIN_BASE, CANDIDATES, candidates_for, not_applicable, public_name
+from .discovery import PRUNE_TOL, discover
 from .dataset import DatasetError, detect_layer, load_impacts, split_impacts, usable
 from .fitting import Problem, fit_model, start_grid
 from .noise_floor import above_floor, noise_floor
 from .residual import analyse, predictability
 from .sensing_layer import CHANNELS, prepare_sensing
 
-__all__ = ["diagnose", "run_layer", "select_effects", "Selection", "fit_effects", "fold_stability",
-           "fold_assignment", "above_floor", "SELECT_MIN_DROP", "SELECT_MIN_DAIC", "UNEXPLAINED_MIN_DROP",
+__all__ = ["diagnose", "run_layer", "select_effects", "select_with_discovery", "confirm_terms", "Selection",
+           "fit_effects", "fold_stability", "fold_assignment", "above_floor", "FOLD_DISCOVERY", "SELECT_MIN_DROP", "SELECT_MIN_DAIC", "UNEXPLAINED_MIN_DROP",
            "MAX_EFFECTS", "STABILITY_FOLDS", "STABILITY_MIN_FREQ", "fit_baseline"]
 
 SELECT_MIN_DROP = 0.10
@@ -64,6 +74,10 @@ STABILITY_MIN_FREQ = 0.8
 #: train AIC by at least this much - the screen the later greedy rounds use everywhere
 #: (speed; the main split refits every first-round candidate).
 FOLD_FIRST_SCREEN_DAIC = SELECT_MIN_DAIC
+#: How the folds repeat discovery when the main split ran it: "confirm" (refit the main
+#: split's terms on the fold, same acceptance rule, same pruning) or "full" (the whole
+#: library search on every fold).
+FOLD_DISCOVERY = "confirm"
 
 
 def _metric_summary(m: dict) -> dict:
@@ -150,13 +164,16 @@ class LayerRun:
 
 @dataclass
 class Selection:
-    """Outcome of :func:`select_effects` (one run of the whole selection on one split).
+    """Outcome of :func:`select_effects` / :func:`select_with_discovery` (one run of the
+    whole selection on one split).
 
     ``base``/``base_test``: the fitted baseline and its test metrics; ``first_round``:
     candidate name -> (FitResult, test metrics) of each effect alone on the baseline;
     ``cand_json``: their report rows; ``chosen``: internal candidate names in the order
-    added; ``steps``: report rows of the greedy steps; ``fit``/``test``: the final model
-    and its test metrics.
+    added (after discovery: the list effects kept); ``steps``: report rows of the greedy
+    steps; ``fit``/``test``: the final model and its test metrics. After discovery:
+    ``terms`` (the discovered terms, :func:`.discovery.discover`'s reports), ``disc`` (its
+    whole result) and ``list_chosen``/``list_fit``/``list_test`` (the list's selection).
     """
 
     base: object
@@ -167,20 +184,62 @@ class Selection:
     steps: list
     fit: object
     test: dict
+    terms: list = field(default_factory=list)
+    disc: dict | None = None
+    list_chosen: list | None = None
+    list_fit: object = None
+    list_test: dict | None = None
+    layer: str = "brain"
 
     @property
     def effects(self) -> list[str]:
         by = {c.name: c for c in CANDIDATES}
         return [public_name(by[n]) for n in self.chosen]
 
+    @property
+    def term_labels(self) -> list[str]:
+        return [term_label(self.layer, t) for t in self.terms]
+
     def warm_starts(self) -> dict:
         """Starts for the same selection on other impacts (the folds): the baseline's and
-        each candidate's first-round parameters."""
-        return {"base": dict(self.base.params),
-                "cands": {n: dict(fr.params) for n, (fr, _te) in self.first_round.items()}}
+        each candidate's first-round parameters (and the discovered terms, if any)."""
+        w = {"base": dict(self.base.params),
+             "cands": {n: dict(fr.params) for n, (fr, _te) in self.first_round.items()}}
+        if self.disc is not None:
+            w["discovery"] = {"terms": [term_spec(t) for t in self.terms]}
+        return w
 
 
-def select_effects(train: Problem, test: Problem, prior, log=None, warm: dict | None = None) -> Selection:
+def term_label(layer: str, t: dict) -> str:
+    """Identity of a discovered term across folds: the library kind (brain: its shape is
+    refitted, so ``maxwell_branch`` at 11.8 ms and 12.1 ms are one term) or the channel and
+    source (sensing: ``omega_x:f_x``)."""
+    if layer == "brain":
+        return t["kind"]
+    return t["param"][3:]
+
+
+def term_spec(t: dict) -> dict:
+    """A discovered term's report -> the spec :func:`confirm_terms` refits (start values:
+    its fitted coefficient and shape)."""
+    key = t["param"][3:]
+    if t.get("shape") is not None or ":" not in key:  # brain: xi:<kind>#<k>
+        return {"kind": t["kind"], "key": key, "sh": (t.get("shape") or {}).get("value"),
+                "start": float(t["coefficient"]), "text": t["term"]}
+    ch, src = key.split(":", 1)
+    return {"key": key, "channel": ch, "id": src, "text": t["term"], "start": float(t["coefficient"])}
+
+
+def _spec_free(layer: str, specs: list[dict]):
+    from .discovery import _brain_free_for, _coef_bound
+    if layer == "brain":
+        return _brain_free_for(specs)
+    return ([("xi:" + t["key"], -_coef_bound(t["start"]), _coef_bound(t["start"])) for t in specs],
+            {"xi:" + t["key"]: t["start"] for t in specs})
+
+
+def select_effects(train: Problem, test: Problem, prior, log=None, warm: dict | None = None,
+                   skip_effects=()) -> Selection:
     """The whole selection on one split: baseline fitted on ``train``, every candidate of
     the layer fitted on train and scored on ``test``, greedy forward selection
     (``SELECT_MIN_DROP`` and ``SELECT_MIN_DAIC``, at most ``MAX_EFFECTS``).
@@ -190,13 +249,15 @@ def select_effects(train: Problem, test: Problem, prior, log=None, warm: dict | 
     as ``select_fn`` (called as ``select_fn(train, test, prior, log, warm)``). ``warm``:
     :meth:`Selection.warm_starts` of a run on other impacts (the main split, for a fold):
     extra starts, so a fold costs less; the rule and the candidates are the same.
+    ``skip_effects``: internal candidate names left out of the list (e.g. the previous
+    round's list, for a before/after comparison).
     """
     log = log or (lambda s: None)
     layer = train.layer
     warm = warm or {}
     base = fit_baseline(train, prior, warm.get("base"))
     base_test = test.metrics(base.params)
-    cands = candidates_for(layer)
+    cands = [c for c in candidates_for(layer) if c.name not in skip_effects]
     first_round = {}
     cand_json = []
     # on a fold (warm starts given) the joint refit is skipped for an effect whose fit alone
@@ -244,17 +305,95 @@ def select_effects(train: Problem, test: Problem, prior, log=None, warm: dict | 
                       "delta_aic": daic})
         current, current_test = fr, te
         log(f"selected {public_name(c)} (test nrmse {te['nrmse']:.4f}, drop {drop:.1%}, dAIC {daic:.1f})")
-    return Selection(base, base_test, first_round, cand_json, chosen, steps, current, current_test)
+    return Selection(base, base_test, first_round, cand_json, chosen, steps, current, current_test, layer=layer)
 
 
-def fit_effects(problem: Problem, prior, effects: list[str], start: dict | None = None, base=None):
+def confirm_terms(train: Problem, test: Problem, current, chosen: list, specs: list[dict],
+                  min_drop: float = SELECT_MIN_DROP, min_daic: float = SELECT_MIN_DAIC, log=None) -> dict:
+    """Discovery's acceptance, refit and pruning for given terms (those another split
+    discovered), without the library search: the terms ``specs`` (:func:`term_spec`) are
+    added to ``current`` (list effects ``chosen``), refitted on train from their values and
+    kept if the test nrmse drops by ``min_drop`` and the train AIC by ``min_daic``; then,
+    as :func:`.discovery.discover` does, a term whose removal costs less than ``PRUNE_TOL``
+    of test nrmse is dropped (the smallest set), and so is a list effect (a mimic).
+    Returns the keys of :func:`.discovery.discover` that :func:`select_with_discovery` uses.
+    """
+    from .discovery import _effect_param_names, _refit, _term_report
+    log = log or (lambda s: None)
+    layer = train.layer
+    cur, cur_test = current, test.metrics(current.params)
+    cur_chosen, terms, pruned = list(chosen), [], []
+    if specs:
+        fr = _refit(train, cur, *_spec_free(layer, specs))
+        te = test.metrics(fr.params)
+        drop, daic = 1.0 - te["nrmse"] / cur_test["nrmse"], cur.aic - fr.aic
+        log(f"  terms {[t['text'] for t in specs]}: test nrmse {cur_test['nrmse']:.4f} -> {te['nrmse']:.4f}, "
+            f"dAIC {daic:.1f}")
+        if drop >= min_drop and daic >= min_daic:
+            cur, cur_test, terms = fr, te, list(specs)
+            for t in list(terms) if len(terms) > 1 else []:
+                names = ["xi:" + t["key"], "sh:" + t["key"]]
+                fr2 = _refit(train, cur, [], {}, drop_params=names)
+                te2 = test.metrics(fr2.params)
+                if te2["nrmse"] / cur_test["nrmse"] - 1.0 < PRUNE_TOL:
+                    terms.remove(t)
+                    cur, cur_test = fr2, te2
+            for eff in list(cur_chosen):
+                fr2 = _refit(train, cur, [], {}, drop_params=_effect_param_names(layer, [eff]))
+                te2 = test.metrics(fr2.params)
+                rel = te2["nrmse"] / cur_test["nrmse"] - 1.0
+                if rel < PRUNE_TOL:
+                    pruned.append({"effect": eff, "test_nrmse_without": te2["nrmse"], "relative_change": rel})
+                    cur_chosen.remove(eff)
+                    cur, cur_test = fr2, te2
+    return {"fit": cur, "test": cur_test, "chosen": cur_chosen, "pruned": pruned,
+            "terms": [_term_report(cur, t, layer) for t in terms]}
+
+
+def select_with_discovery(train: Problem, test: Problem, prior, log=None, warm: dict | None = None,
+                          skip_effects=(), fold_discovery: str = FOLD_DISCOVERY) -> Selection:
+    """The unit the folds repeat when the main split ran discovery (``select_fn`` of
+    :func:`fold_stability`): :func:`select_effects`, then discovery from its model -
+    ``fold_discovery="full"``: :func:`.discovery.discover` (the library search, the refit,
+    the pruning); ``"confirm"``: :func:`confirm_terms` with the main split's terms
+    (``warm["discovery"]["terms"]``). Without ``warm["discovery"]`` it is
+    :func:`select_effects` alone (discovery was not triggered on the main split)."""
+    sel = select_effects(train, test, prior, log, warm, skip_effects=skip_effects)
+    wd = (warm or {}).get("discovery")
+    if wd is None:
+        return sel
+    if fold_discovery == "full":
+        disc = discover(train, test, sel.fit, list(sel.chosen), min_drop=SELECT_MIN_DROP,
+                        min_daic=SELECT_MIN_DAIC, progress=log, baseline=sel.base)
+    else:
+        disc = confirm_terms(train, test, sel.fit, list(sel.chosen), wd["terms"], log=log)
+    return _with_discovery(sel, disc)
+
+
+def _with_discovery(sel: Selection, disc: dict) -> Selection:
+    """``sel`` (the list's selection) updated with a discovery result."""
+    out = Selection(sel.base, sel.base_test, sel.first_round, sel.cand_json, list(sel.chosen), sel.steps,
+                    sel.fit, sel.test, layer=sel.layer, list_chosen=list(sel.chosen), list_fit=sel.fit,
+                    list_test=sel.test, disc=disc)
+    if disc["terms"] or disc["pruned"]:
+        out.fit, out.test, out.chosen, out.terms = disc["fit"], disc["test"], list(disc["chosen"]), disc["terms"]
+    return out
+
+
+def fit_effects(problem: Problem, prior, effects: list[str], start: dict | None = None, base=None,
+                bounds: dict | None = None):
     """The baseline plus the candidate effects ``effects`` (internal names) fitted jointly
     on ``problem``: from ``start`` (e.g. the same model fitted on other impacts) in one
-    joint fit, else effect by effect from the baseline as the selection does."""
+    joint fit, else effect by effect from the baseline as the selection does. With
+    ``start``, ``bounds`` (name -> (lo, hi); a discovered model's ``FitResult.bounds``)
+    adds every other parameter of ``start`` it names (discovered terms) to the fit."""
     by = {c.name: c for c in candidates_for(problem.layer)}
     if start is not None:
         free = ([(n, lo, hi) for n, _u, lo, hi in BRAIN_BASE] if problem.layer == "brain" else [])
         free += [(p.name, p.lo, p.hi) for n in effects for p in by[n].params]
+        have = {f[0] for f in free}
+        free += [(n, *bounds[n]) for n in (bounds or {}) if n in start and n not in have
+                 and (n.startswith("xi:") or n.startswith("sh:"))]
         return fit_model(problem, free, {}, [{k: start[k] for k, *_r in free if k in start}])
     base = base or fit_baseline(problem, prior)
     if not effects:
@@ -271,16 +410,24 @@ def _internal_names(layer: str, public: list[str]) -> list[str]:
 
 
 def run_layer(layer: str, train_imps, test_imps, prior=None, config=None, progress=None,
-              folds: int = STABILITY_FOLDS, select_fn=None, workers: int | None = None) -> LayerRun:
+              folds: int = STABILITY_FOLDS, select_fn=None, workers: int | None = None,
+              discovery: bool = True, fold_discovery: str = FOLD_DISCOVERY, skip_effects=()) -> LayerRun:
     """The whole diagnosis of one layer on given train/test impacts (returns the json dict
     in ``result`` and the fitted objects for the report).
 
     ``folds``: K of the stability check (:func:`fold_stability`; 0 or 1: off, the main
-    split's selection is reported as is); ``select_fn``: the selection run on the main
-    split and on every fold (default :func:`select_effects`).
+    split's selection is reported as is); ``select_fn``: the list selection run on the main
+    split (default :func:`select_effects`; the folds run it too, extended by discovery as
+    :func:`select_with_discovery` does when the main split ran discovery);
+    ``discovery``: open-ended discovery when the list's model stays above the noise floor;
+    ``fold_discovery``: "confirm" or "full" (:func:`select_with_discovery`);
+    ``skip_effects``: internal candidate names left out of the list.
     """
+    import functools
     log = progress or (lambda s: None)
-    select_fn = select_fn or select_effects
+    if fold_discovery not in ("confirm", "full"):
+        raise ValueError(f"fold_discovery must be 'confirm' or 'full', got {fold_discovery!r}")
+    list_fn = select_fn or functools.partial(select_effects, skip_effects=tuple(skip_effects))
     t0 = time.perf_counter()
     timings = {}
     prior = load_params(prior or "default")
@@ -290,9 +437,9 @@ def run_layer(layer: str, train_imps, test_imps, prior=None, config=None, progre
     timings["prepare_s"] = time.perf_counter() - t0
     log(f"{layer} layer: {len(train_imps)} train / {len(test_imps)} test impacts")
 
-    # -- selection on the main split ---------------------------------------------------
+    # -- list selection on the main split --------------------------------------------------
     t1 = time.perf_counter()
-    sel = select_fn(train, test, prior, log, None)
+    sel = list_fn(train, test, prior, log, None)
     timings["selection_s"] = time.perf_counter() - t1
     base, base_test = sel.base, sel.base_test
     log(f"baseline test nrmse {base_test['nrmse']:.4f}")
@@ -319,52 +466,93 @@ def run_layer(layer: str, train_imps, test_imps, prior=None, config=None, progre
         baseline_json["fixed"] = {k: getattr(prior, k) for k in ("m", "I", "alpha", "beta")}
         baseline_json["linear_vs_nonlinear"] = _linear_vs_nonlinear(train, prior, base)
 
+    # -- noise floor of the test impacts (input noise through the list's model) ------------
+    t1 = time.perf_counter()
+    floor_list = noise_floor(test, test_imps, sel.fit.params, config)
+    timings["noise_floor_s"] = time.perf_counter() - t1
+    above_list = above_floor(sel.test["nrmse"], floor_list)
+    log(f"noise floor (test) nrmse {floor_list['nrmse']:.4f} +/- {floor_list['uncertainty']:.4f}; "
+        f"list model {sel.test['nrmse']:.4f}")
+
+    # -- open-ended discovery, when the list's model stays above the floor -----------------
+    list_sel = {"effect": "+".join(sel.effects) or None, "effects": sel.effects,
+                "test": _metric_summary(sel.test), "above_noise_floor": above_list}
+    triggered = bool(discovery and above_list["above"])
+    if triggered:
+        t1 = time.perf_counter()
+        log("discovery: the list's model stays above the noise floor")
+        disc = discover(train, test, sel.fit, list(sel.chosen), target_nrmse=floor_list["nrmse"],
+                        target_unc=floor_list["uncertainty"], min_drop=SELECT_MIN_DROP,
+                        min_daic=SELECT_MIN_DAIC, progress=log, baseline=sel.base)
+        sel = _with_discovery(sel, disc)
+        timings["discovery_s"] = time.perf_counter() - t1
+    main = sel  # the main split's whole selection (list + discovery)
+
     # -- stability over K folds ------------------------------------------------------------
     stab = None
-    final_internal = list(sel.chosen)
+    final_internal = list(main.chosen)
+    final_specs = [term_spec(t) for t in main.terms]
     n_all = len(train_imps) + len(test_imps)
     folds_used = min(int(folds or 0), n_all // 2)  # every fold needs >= 2 impacts... and a train set
     if folds_used >= 2:
         t1 = time.perf_counter()
+        fold_fn = functools.partial(select_with_discovery, fold_discovery=fold_discovery,
+                                    skip_effects=tuple(skip_effects)) if select_fn is None else select_fn
         stab = fold_stability(list(train_imps) + list(test_imps), layer, prior, config, folds_used,
-                              select_fn=select_fn, progress=log, workers=workers,
-                              warm=sel.warm_starts())
+                              select_fn=fold_fn, progress=log, workers=workers, warm=main.warm_starts())
         timings["stability_s"] = time.perf_counter() - t1
         stable = [e for e, f in stab["frequency"].items() if f >= STABILITY_MIN_FREQ]
         # keep the main split's order for effects it chose, then the others by frequency
-        pub_main = sel.effects
+        pub_main = main.effects
         order = [e for e in pub_main if e in stable] + sorted(
             [e for e in stable if e not in pub_main], key=lambda e: -stab["frequency"][e])
         final_internal = _internal_names(layer, order)
+        dfreq = stab.get("discovered_frequency", {})
+        final_specs = [sp for sp, lb in zip(final_specs, main.term_labels)
+                       if dfreq.get(lb, 0.0) >= STABILITY_MIN_FREQ]
+        main_labels = set(main.term_labels)
+        for lb, f in dfreq.items():  # stable in the folds but not on the main split (full mode)
+            if f >= STABILITY_MIN_FREQ and lb not in main_labels:
+                final_specs.append(stab["_fold_specs"][lb])
     # the final model: the main split's, unless stability changed the set
-    if final_internal == sel.chosen:
-        current, current_test = sel.fit, sel.test
+    final_labels = [term_label(layer, {"kind": sp.get("kind"), "param": "xi:" + sp["key"]}) for sp in final_specs]
+    if final_internal == main.chosen and final_labels == main.term_labels:
+        current, current_test = main.fit, main.test
+        term_reports = main.terms
     else:
+        from .discovery import _refit, _term_report
         current = fit_effects(train, prior, final_internal, base=base)
+        if final_specs:
+            current = _refit(train, current, *_spec_free(layer, final_specs))
         current_test = test.metrics(current.params)
-        log(f"stable effects {final_internal or 'none'}: test nrmse {current_test['nrmse']:.4f}")
+        term_reports = [_term_report(current, sp, layer) for sp in final_specs]
+        log(f"stable effects {final_internal or 'none'}, terms {final_labels or 'none'}: "
+            f"test nrmse {current_test['nrmse']:.4f}")
     if stab is not None:
         t1 = time.perf_counter()
-        stab["final_model_fold_intervals"] = _fold_intervals(stab, current, final_internal, prior,
+        stab["final_model_fold_intervals"] = _fold_intervals(stab, current, final_internal, final_labels, prior,
                                                              n_all=len(train_imps) + len(test_imps),
                                                              n_train=len(train_imps))
         timings["fold_refits_s"] = time.perf_counter() - t1
 
-    # -- noise floor of the test impacts -----------------------------------------------------
+    # -- noise floor through the final model -------------------------------------------------
     # the input noise is propagated through the reported model (an inverted mount or a
     # per-impact zeroing passes more of it than the baseline); the measurement part is the
     # same for every model
     t1 = time.perf_counter()
-    floor = noise_floor(test, test_imps, current.params, config)
-    floor["model"] = "reported" if final_internal else "baseline"
+    if current is sel.list_fit or (sel.list_fit is None and current is sel.fit):
+        floor = dict(floor_list)
+    else:
+        floor = noise_floor(test, test_imps, current.params, config)
+    reported = bool(final_internal or final_specs)
+    floor["model"] = "reported" if reported else "baseline"
     resid["noise_floor"] = floor
-    if final_internal:
+    if reported:
         fb = noise_floor(test, test_imps, base.params, config)
         resid["noise_floor_baseline_model"] = {k: fb[k] for k in ("nrmse", "uncertainty", "components")}
-    timings["noise_floor_s"] = time.perf_counter() - t1
-    log(f"noise floor (test) nrmse {floor['nrmse']:.4f} +/- {floor['uncertainty']:.4f}")
+    timings["noise_floor_s"] += time.perf_counter() - t1
 
-    # -- residual after selection, unexplained ---------------------------------------------
+    # -- residual after the final model, unexplained -----------------------------------------
     t1 = time.perf_counter()
     sel_pred_test = [p[0] for p in test.predict([current.params])]
     sel_res_test = test.residuals(current.params)
@@ -388,25 +576,48 @@ def run_layer(layer: str, train_imps, test_imps, prior=None, config=None, progre
                 "test": _metric_summary(current_test), "aic": current.aic, "steps": sel.steps,
                 "test_relative_drop": 1.0 - current_test["nrmse"] / base_test["nrmse"],
                 "test_over_noise_floor": above["ratio"],
-                "main_split_effects": sel.effects,
+                "main_split_effects": main.effects,
+                "discovered_terms": [t["term"] for t in term_reports],
+                "list_selection": list_sel,
+                "list_complete": not term_reports,
                 "mimic": bool(predictable and effect_names)}
+    for t in term_reports:
+        pr = _param_report(current, [t["param"]])[t["param"]]
+        selected["params"][t["param"]] = pr
+        t["ci95_robust"] = pr.get("ci95_robust")
     if stab is not None:
         fi = stab["final_model_fold_intervals"]
         for blk in (selected["params"], selected["baseline_params"]):
             for n, v in blk.items():
                 if n in fi:
                     v["ci95_fold"] = fi[n]["ci95_fold"]
-    if selected["mimic"]:
+        for t in term_reports:
+            t["ci95_fold"] = (fi.get(t["param"]) or {}).get("ci95_fold")
+            t["stability"] = stab.get("discovered_frequency", {}).get(term_label(layer, t))
+    pruned = (main.disc or {}).get("pruned") or []
+    if pruned and not any(p["effect"] in final_internal for p in pruned):
+        selected["mimic"] = True
+        selected["note"] = ("the list selected " + ", ".join(p["effect"] for p in pruned)
+                            + " but discovered terms explain the residual better; it was a stand-in "
+                              "(mimic) and was removed")
+    elif term_reports and list_sel["effect"] and effect_names:
+        selected["mimic"] = True
+        selected["note"] = "the list selection was not complete: discovered terms were added to it"
+    elif selected["mimic"]:
         selected["note"] = ("the selected effect lowers the error but structure remains: it may be "
                             "standing in for an effect outside the candidate list")
-    elif above["above"] and effect_names:
+    elif above["above"] and (effect_names or term_reports):
         selected["note"] = ("the selected model's test error stays above the noise floor: part of the "
                             "residual is not explained by it")
-    if sel.effects != effect_names:
-        selected["stability_note"] = (f"the main split chose {sel.effects or 'nothing'}; reported are the "
-                                      f"effects chosen in at least {STABILITY_MIN_FREQ:.0%} of the {folds_used} folds")
+    if main.effects != effect_names or main.term_labels != final_labels:
+        selected["stability_note"] = (
+            f"the main split chose {main.effects or 'nothing'}"
+            + (f" and the terms {main.term_labels}" if main.terms else "")
+            + f"; reported are the effects and terms chosen in at least {STABILITY_MIN_FREQ:.0%} "
+              f"of the {folds_used} folds")
     resid_spec = resid.pop("spectrum")  # kept for the figure, not for the json
     after_spec = after.pop("spectrum")
+    disc = main.disc
     result = {
         "layer": layer,
         "impacts": {"train": len(train_imps), "test": len(test_imps),
@@ -420,11 +631,29 @@ def run_layer(layer: str, train_imps, test_imps, prior=None, config=None, progre
         "unexplained": unexplained,
         "unexplained_reasons": {"predictable_by_black_box": predictable,
                                 "above_noise_floor": bool(above["above"])},
+        "discovered": [{k: t.get(k) for k in ("term", "coefficient", "ci95", "ci95_robust", "ci95_fold",
+                                              "physics", "unit", "param", "shape", "formula", "stability")}
+                       for t in term_reports],
+        "discovery": {
+            "enabled": bool(discovery), "triggered": triggered,
+            "trigger": ("the list's model stays above the noise floor by more than its uncertainty "
+                        f"({sel.test['nrmse'] if disc is None else main.list_test['nrmse']:.4f} vs "
+                        f"{floor_list['nrmse']:.4f} +/- {floor_list['uncertainty']:.4f})")
+                       if triggered else ("disabled" if not discovery else "the list's model is at the noise floor"),
+            "fold_mode": fold_discovery if (triggered and stab is not None) else None,
+            "method": None if disc is None else disc["method"],
+            "rounds": [] if disc is None else disc["rounds"],
+            "pruned": pruned, "alternatives": [] if disc is None else disc.get("alternatives", []),
+            "target_nrmse": floor_list["nrmse"], "target_uncertainty": floor_list["uncertainty"],
+            "reached_target": not above["above"],
+            "before": list_sel, "after": {"test": _metric_summary(current_test)},
+            "elapsed_s": timings.get("discovery_s", 0.0)},
         "thresholds": {"select_min_relative_test_drop": SELECT_MIN_DROP, "select_min_delta_aic": SELECT_MIN_DAIC,
                        "unexplained_min_relative_drop": UNEXPLAINED_MIN_DROP, "n_eff_factor_q": train.q,
                        "stability_min_frequency": STABILITY_MIN_FREQ, "stability_folds": folds_used},
     }
     if stab is not None:
+        stab.pop("_fold_specs", None)
         result["stability"] = stab
     elif folds and folds >= 2:
         result["stability"] = {"folds": 0, "note": f"too few impacts ({n_all}) for a fold check"}
@@ -436,7 +665,7 @@ def run_layer(layer: str, train_imps, test_imps, prior=None, config=None, progre
     result["elapsed_s"] = timings["total_s"]
     run = LayerRun(layer, train, test, prior, base, result)
     run.selected_fit = current
-    run.selection = sel
+    run.selection = main
     run.spectra = (resid_spec, after_spec)
     return run
 
@@ -453,7 +682,7 @@ def fold_assignment(impacts, folds: int) -> list[int]:
 
 def _fold_run(args):
     """One fold (top-level for the process pool): (chosen, params of its final model,
-    test nrmse, baseline params)."""
+    test nrmse, baseline params, discovered terms)."""
     layer, tr, te, prior, config, select_fn, warm = args
     prep = prepare_brain if layer == "brain" else prepare_sensing
     trp = Problem(layer, prep(tr, config), prior)
@@ -462,17 +691,22 @@ def _fold_run(args):
     return {"chosen": list(s.chosen), "effects": s.effects, "params": dict(s.fit.params),
             "free": list(s.fit.free), "test_nrmse": s.test["nrmse"],
             "baseline_test_nrmse": s.base_test["nrmse"], "baseline_params": dict(s.base.params),
+            "terms": s.term_labels, "term_specs": [term_spec(t) for t in s.terms],
+            "list_effects": [public_name(next(c for c in CANDIDATES if c.name == n))
+                             for n in (s.list_chosen if s.list_chosen is not None else s.chosen)],
             "train_names": [i.name for i in tr], "_train": trp}
 
 
 def fold_stability(impacts, layer: str, prior, config=None, folds: int = STABILITY_FOLDS, select_fn=None,
                    progress=None, workers: int | None = None, warm: dict | None = None) -> dict:
     """Repeat the whole selection on K folds of the impacts (fold k is the test set, the
-    others train); each effect's selection frequency and parameter spread.
+    others train); each effect's and each discovered term's selection frequency (in the
+    folds' final models) and parameter spread.
 
     ``workers``: processes for the folds (independent; default: env
     ``BRAIN_MOTION_DIAGNOSE_WORKERS``, else min(2, CPUs)); 1 runs them in this process.
-    Returns the ``stability`` block of ``diagnosis.json`` (plus ``_runs``, dropped from json).
+    Returns the ``stability`` block of ``diagnosis.json`` (plus ``_runs`` and
+    ``_fold_specs``, dropped from json).
     """
     log = progress or (lambda s: None)
     prior = load_params(prior or "default")
@@ -495,22 +729,46 @@ def fold_stability(impacts, layer: str, prior, config=None, folds: int = STABILI
         runs = [_fold_run(j) for j in jobs]
     names = [public_name(c) for c in candidates_for(layer)]
     freq = {n: sum(n in r["effects"] for r in runs) / folds for n in names}
+    list_freq = {n: sum(n in r["list_effects"] for r in runs) / folds for n in names}
+    labels = []
+    for r in runs:
+        labels += [lb for lb in r["terms"] if lb not in labels]
+    dfreq = {lb: sum(lb in r["terms"] for r in runs) / folds for lb in labels}
+    fold_specs = {}
+    for r in runs:
+        for lb, sp in zip(r["terms"], r["term_specs"]):
+            fold_specs.setdefault(lb, sp)
     by = {c.name: c for c in candidates_for(layer)}
     params = {}
     for c in candidates_for(layer):
         vals = {p.name: [r["params"][p.name] for r in runs if c.name in r["chosen"]] for p in c.params}
         params[public_name(c)] = {n: _spread(v) for n, v in vals.items() if v}
+    term_params = {}
+    for lb in labels:
+        vals = {}
+        for r in runs:
+            for lb2, sp in zip(r["terms"], r["term_specs"]):
+                if lb2 == lb:
+                    for n in ("xi:" + sp["key"], "sh:" + sp["key"]):
+                        if n in r["params"]:
+                            vals.setdefault(n.split(":")[0], []).append(r["params"][n])
+        term_params[lb] = {("coefficient" if n == "xi" else "shape"): _spread(v) for n, v in vals.items()}
     base_spread = {n: _spread([r["baseline_params"][n] for r in runs if n in r["baseline_params"]])
                    for n in (BASE_PARAMS if layer == "brain" else ())}
     per_fold = [{"fold": k, "test_impacts": sum(1 for f in fa if f == k), "effects": r["effects"],
+                 "list_effects": r["list_effects"], "discovered": r["terms"],
                  "test_nrmse": r["test_nrmse"], "baseline_test_nrmse": r["baseline_test_nrmse"]}
                 for k, r in enumerate(runs)]
     for k, r in enumerate(runs):
-        log(f"fold {k + 1}/{folds}: {'+'.join(r['effects']) or 'nothing'} (test nrmse {r['test_nrmse']:.4f})")
+        log(f"fold {k + 1}/{folds}: {'+'.join(r['effects']) or 'nothing'}"
+            + (f" + terms {r['terms']}" if r["terms"] else "") + f" (test nrmse {r['test_nrmse']:.4f})")
     return {"folds": folds, "min_frequency": STABILITY_MIN_FREQ, "frequency": freq,
-            "effect_params": params, "baseline_params": base_spread, "per_fold": per_fold,
-            "same_effects_in_every_fold": len({tuple(sorted(r["effects"])) for r in runs}) == 1,
-            "_runs": runs, "_by": by}
+            "list_frequency": list_freq, "discovered_frequency": dfreq,
+            "effect_params": params, "discovered_params": term_params, "baseline_params": base_spread,
+            "per_fold": per_fold,
+            "same_effects_in_every_fold": len({(tuple(sorted(r["effects"])), tuple(sorted(r["terms"])))
+                                               for r in runs}) == 1,
+            "_runs": runs, "_by": by, "_fold_specs": fold_specs}
 
 
 def _spread(v):
@@ -519,7 +777,7 @@ def _spread(v):
             "min": float(v.min()), "max": float(v.max())}
 
 
-def _fold_intervals(stab, final, final_internal, prior, n_all, n_train) -> dict:
+def _fold_intervals(stab, final, final_internal, final_labels, prior, n_all, n_train) -> dict:
     """95 % intervals of the final model's parameters from its refits on the K fold train
     sets (delete-a-group jackknife): ``var = (K-1)/K sum (x_k - mean)^2`` is the variance
     of the estimate on all impacts; scaled by ``n_all / n_train`` for the main split's fit
@@ -530,10 +788,12 @@ def _fold_intervals(stab, final, final_internal, prior, n_all, n_train) -> dict:
     K = len(runs)
     vals = {n: [] for n in final.free}
     for r in runs:
-        if sorted(r["chosen"]) == sorted(final_internal):
+        if (sorted(r["chosen"]) == sorted(final_internal) and sorted(r["terms"]) == sorted(final_labels)
+                and all(n in r["params"] for n in final.free)):
             p = r["params"]
         else:  # refit the final model on this fold's train impacts, from the main fit
-            p = fit_effects(r["_train"], prior, final_internal, start=final.params).params
+            p = fit_effects(r["_train"], prior, final_internal, start=final.params,
+                            bounds=getattr(final, "bounds", None)).params
         for n in final.free:
             vals[n].append(float(p[n]))
     t = float(stats.t.ppf(0.975, K - 1))
@@ -589,9 +849,11 @@ def _metric_fn(test: Problem):
 
 def diagnose(path, outdir=None, layer=None, prior="default", config: EstimatorConfig | None = None,
              test_fraction: float = 1.0 / 3.0, figures: bool = True, progress=None,
-             folds: int = STABILITY_FOLDS, workers: int | None = None) -> dict:
+             folds: int = STABILITY_FOLDS, workers: int | None = None, discovery: bool = True,
+             fold_discovery: str = FOLD_DISCOVERY) -> dict:
     """Run the diagnosis on the bags under ``path``; write ``diagnosis.json`` and
     ``report.md`` (+ PNGs) into ``outdir`` if given. Returns the json dict.
+    (``folds``, ``workers``, ``discovery``, ``fold_discovery``: :func:`run_layer`.)
 
     Raises DatasetError (one-line reason) for unusable input.
     """
@@ -599,7 +861,8 @@ def diagnose(path, outdir=None, layer=None, prior="default", config: EstimatorCo
     layer = detect_layer(impacts, layer)
     imps = usable(impacts, layer)
     train, test = split_impacts(imps, test_fraction)
-    run = run_layer(layer, train, test, prior, config, progress, folds=folds, workers=workers)
+    run = run_layer(layer, train, test, prior, config, progress, folds=folds, workers=workers,
+                    discovery=discovery, fold_discovery=fold_discovery)
     result = run.result
     result["input"] = str(path)
     if outdir is not None:

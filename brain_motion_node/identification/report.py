@@ -53,7 +53,9 @@ def figures(run, outdir, prefix: str = "") -> list[str]:
     test = run.test
     res = run.result
     base_p, sel_p = run.baseline.params, run.selected_fit.params
-    sel_name = res["selected"]["effect"] or "baseline (nothing selected)"
+    sel_name = res["selected"]["effect"] or ("" if res.get("discovered") else "baseline (nothing selected)")
+    if res.get("discovered"):
+        sel_name = " + ".join(([sel_name] if sel_name else []) + [f"`{t['term']}`" for t in res["discovered"]])
     pb = [p[0] for p in test.predict([base_p])]
     ps = [p[0] for p in test.predict([sel_p])]
     brain = run.layer == "brain"
@@ -202,7 +204,12 @@ def report_markdown(res: dict, pngs: list[str]) -> str:
     L.append(f"Rule: add the effect with the lowest test nrmse among those that lower it by at least "
              f"{t['select_min_relative_test_drop']:.0%} and lower the train AIC by at least "
              f"{t['select_min_delta_aic']:.0f}; repeat.\n")
-    if s["effect"] is None:
+    ls = s.get("list_selection")
+    if ls is not None and ls["effect"] != s["effect"]:
+        L.append(f"List selection: **{ls['effect'] or 'nothing'}** (test nrmse {ls['test']['nrmse']:.4f}); "
+                 "after discovery (section below) the model keeps "
+                 f"**{s['effect'] or 'no list effect'}**.\n")
+    elif s["effect"] is None:
         L.append("**Selected: nothing** - no candidate beats the baseline clearly.\n")
     else:
         L.append(f"**Selected: {s['effect']}** - test {_metric_line(s['test'])} "
@@ -249,6 +256,32 @@ def report_markdown(res: dict, pngs: list[str]) -> str:
                          f"{f2(v.get('ci95_fold'))} |")
     if s.get("mimic"):
         L.append(f"- note: {s['note']}")
+    dsc = res.get("discovery")
+    if dsc is not None:
+        L.append("\n## Discovery beyond the list (library terms, sparse regression)\n")
+        L.append("Method: STLSQ over a library of terms in theta_b, its rate and the inputs (powers, abs and "
+                 "signed forms, piecewise and smooth forms, products, delayed and low-passed inputs) on "
+                 "the linear sensitivities of the current model; support chosen by cross-validation by "
+                 "impact on train; terms refitted in the full model and scored on test with the list's rule.\n")
+        before, after = dsc["before"], dsc["after"]
+        L.append("| model | test nrmse |\n|---|---|")
+        L.append(f"| baseline | {res['baseline']['test']['nrmse']:.4f} |")
+        L.append(f"| list selection: {before['effect'] or 'nothing'} | {before['test']['nrmse']:.4f} |")
+        final = " + ".join(([s["effect"]] if s["effect"] else []) + [t["term"] for t in res["discovered"]]) or "nothing"
+        L.append(f"| final: {final} | {after['test']['nrmse']:.4f} |")
+        if dsc.get("target_nrmse") is not None:
+            L.append(f"\nNoise floor (target) {dsc['target_nrmse']:.4f}: reached = {dsc['reached_target']}.")
+        if res["discovered"]:
+            L.append("\n| discovered term | coefficient | 95% CI | unit | physical reading |\n|---|---|---|---|---|")
+            for t in res["discovered"]:
+                ci = t["ci95"] or [None, None]
+                L.append(f"| `{t['term']}` | {_fmt(t['coefficient'])} | [{_fmt(ci[0])}, {_fmt(ci[1])}] | "
+                         f"{t.get('unit') or '-'} | {t.get('physics') or '-'} |")
+        else:
+            L.append("\nNothing discovered: no sparse set of library terms beats the model on held-out impacts.")
+        for p_ in dsc.get("pruned", []):
+            L.append(f"- removed list effect `{p_['effect']}`: a stand-in for the discovered terms (test nrmse "
+                     f"{p_['relative_change']:+.1%} without it)")
     if "downstream" in res:
         d = res["downstream"]
         L.append("\n## Downstream: theta_b and the risk flag (test impacts)\n")

@@ -1,0 +1,223 @@
+#!/usr/bin/env python3
+"""One more turn of the loop on the measured mouthguard pairs (docs/results.md, issue 15).
+
+    python scripts/real_pairs_loop.py OUT [--measured DIR] [--folds 5]
+
+Imports ``mouthguard_pairs.npz`` into one bag per impact (``OUT/mouthguard_bags``), then
+runs the sensing-layer diagnosis
+
+- *before*: the candidate list of the previous round (without ``sensor_bandwidth`` and
+  ``sensor_bandwidth_zero_phase``) and no discovery;
+- *after*: the current list and discovery (what ``brain-motion diagnose`` does now);
+
+on all pairs (the usual hash split, 67 train / 33 test), on the two disjoint halves
+(impacts sorted by id: first 50, last 50; each split by the same hash rule) and on
+``--folds`` folds of all pairs (by impact, train on the rest). Writes ``OUT/loop.json`` and
+``OUT/loop.md`` (the tables of docs/results.md) and prints them. Nothing measured is
+written into the repository. Exit 2 with one line if the data are absent.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+import zlib
+from collections import Counter
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))
+
+from brain_motion_node.identification.dataset import load_impacts, split_impacts, usable  # noqa: E402
+from brain_motion_node.identification.diagnose import run_layer  # noqa: E402
+
+NEW = ("sensor_bandwidth", "sensor_bandwidth_zero_phase")
+
+
+def _one(train, test, after: bool) -> dict:
+    t = time.perf_counter()
+    run = run_layer("sensing", train, test, discovery=after, skip_effects=() if after else NEW)
+    r = run.result
+    s = r["selected"]
+    d = r["downstream"]
+    return {"baseline_test_nrmse": r["baseline"]["test"]["nrmse"],
+            "list_selection": (s.get("list_selection") or {"effect": s["effect"]})["effect"],
+            "list_test_nrmse": (s.get("list_selection") or {"test": s["test"]})["test"]["nrmse"],
+            "selected": s["effect"], "effects": s["effects"], "test_nrmse": s["test"]["nrmse"],
+            "channels": {k: v["nrmse"] for k, v in s["test"]["channels"].items()},
+            "params": {k: {"value": v["value"], "ci95": v["ci95"]} for k, v in s["params"].items()},
+            "discovered": r["discovered"], "pruned": (r.get("discovery") or {}).get("pruned", []),
+            "unexplained": r["unexplained"], "mimic": s["mimic"],
+            "still_predictable": r["residual_after_selection"]["predictability"]["relative_drop"],
+            "flags_reference": d["flags_reference"], "impacts_test": d["impacts"],
+            "flag_disagreements_baseline": d["baseline"]["flag_disagreements"],
+            "flag_disagreements_selected": d["selected"]["flag_disagreements"],
+            "peak_error_selected": d["selected"]["median_abs_peak_error"],
+            "steps": s["steps"], "elapsed_s": time.perf_counter() - t}
+
+
+def transfer_table(imps, bands_hz=(4, 12, 20, 31, 51, 78, 102, 156)) -> str:
+    """H1 of reference over the baseline estimate per channel (gain, phase, coherence) at a
+    few frequencies, pooled over the impacts (Hann window, 256-point FFT): a filter on one
+    side shows as gain < 1 with (zero-phase) or without (causal) a lag."""
+    import numpy as np
+    from brain_motion_node.identification.sensing_layer import CHANNELS, prepare_sensing, predict_one
+    g = prepare_sensing(imps)[0]
+    est = predict_one(g, {})
+    ref = np.nan_to_num(g.ref)
+    nfft = 256
+    f = np.fft.rfftfreq(nfft, g.dt_s)
+    idx = [int(np.argmin(abs(f - b))) for b in bands_hz]
+    win = np.hanning(est.shape[1])[None, :]
+    L = ["| channel | " + " | ".join(f"{f[i]:.0f} Hz" for i in idx) + " |", "|---|" + "---|" * len(idx)]
+    for c, ch in enumerate(CHANNELS):
+        X = np.fft.rfft(est[..., c] * win, nfft, axis=1)
+        Y = np.fft.rfft(ref[..., c] * win, nfft, axis=1)
+        sxy = (np.conj(X) * Y).sum(0)
+        sxx = (abs(X) ** 2).sum(0)
+        syy = (abs(Y) ** 2).sum(0)
+        H = sxy / sxx
+        coh = abs(sxy) ** 2 / (sxx * syy)
+        L.append(f"| {ch} | " + " | ".join(f"{abs(H[i]):.2f} / {np.degrees(np.angle(H[i])):+.0f} deg / {coh[i]:.2f}"
+                                             for i in idx) + " |")
+    return "\n".join(L) + "\n"
+
+
+COMBOS = (("sensor_misalignment", "sensor_mount_dynamics"), ("sensor_misalignment", "sensor_gain"),
+          ("sensor_misalignment", "sensor_bandwidth_zero_phase"),
+          ("sensor_misalignment", "sensor_gain", "sensor_bandwidth_zero_phase"),
+          ("sensor_misalignment", "sensor_gain", "sensor_mount_dynamics"))
+
+
+def combo_table(train_imps, test_imps) -> tuple[str, list]:
+    """Fixed combinations of effects fitted jointly on train (each effect's start from its
+    own fit, added one after the other), scored on test, with the downstream flags."""
+    from brain_motion_node.identification.candidates import candidates_for
+    from brain_motion_node.identification.downstream import downstream
+    from brain_motion_node.identification.fitting import Problem, fit_model, start_grid
+    from brain_motion_node.identification.sensing_layer import prepare_sensing
+    from brain_motion_node.model import load_params
+    C = {c.name: c for c in candidates_for("sensing")}
+    prior = load_params("default")
+    train = Problem("sensing", prepare_sensing(train_imps), prior)
+    test = Problem("sensing", prepare_sensing(test_imps), prior, scale=train.scale)
+    rows = []
+    L = ["| model | test nrmse | train AIC | parameters at a bound | flags wrong | median peak theta_b error |",
+         "|---|---|---|---|---|---|"]
+    for combo in COMBOS:
+        start = {}
+        for n in combo:
+            start = dict(fit_model(train, [(p.name, p.lo, p.hi) for p in C[n].params], dict(start),
+                                   start_grid(C[n].params), max_nfev=40).params)
+        free = [(p.name, p.lo, p.hi) for n in combo for p in C[n].params]
+        fr = fit_model(train, free, {}, [start])
+        m = test.metrics(fr.params)
+        d = downstream(test, {}, fr.params, prior)
+        rows.append({"effects": combo, "test_nrmse": m["nrmse"], "aic": fr.aic, "at_bound": fr.at_bound,
+                     "params": fr.params, "flags": d["selected"]["flag_disagreements"], "impacts": d["impacts"],
+                     "peak_error": d["selected"]["median_abs_peak_error"]})
+        ps = ", ".join(f"{k} {v:.3g}" for k, v in fr.params.items() if not k.startswith("phi"))
+        L.append(f"| {' + '.join(e.replace('sensor_', '') for e in combo)} ({ps}) | {m['nrmse']:.4f} | "
+                 f"{fr.aic:.0f} | {', '.join(fr.at_bound) or '-'} | {d['selected']['flag_disagreements']} of "
+                 f"{d['impacts']} | {d['selected']['median_abs_peak_error']:.1%} |")
+        print(L[-1], flush=True)
+    return "\n".join(L) + "\n", rows
+
+
+def _fmt_params(p: dict, keys) -> str:
+    out = []
+    for k in keys:
+        if k in p:
+            v = p[k]
+            ci = v["ci95"]
+            out.append(f"{k} {v['value']:.3g}" + (f" [{ci[0]:.3g}, {ci[1]:.3g}]" if ci else ""))
+    return "; ".join(out)
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("out")
+    ap.add_argument("--measured", default=None)
+    ap.add_argument("--folds", type=int, default=5)
+    ap.add_argument("--h1-only", action="store_true", help="only the transfer-function table")
+    a = ap.parse_args(argv)
+    measured = Path(a.measured or os.environ.get("BRAIN_MOTION_MEASURED") or REPO / ".." / "shared" / "data" / "measured")
+    npz = measured / "mouthguard_pairs.npz"
+    if not npz.is_file():
+        print(f"real_pairs_loop: error: {npz} not found (set BRAIN_MOTION_MEASURED)", file=sys.stderr)
+        return 2
+    out = Path(a.out)
+    bags = out / "mouthguard_bags"
+    if not bags.is_dir():
+        from brain_motion_node.importers.mouthguard import import_mouthguard_pairs
+        import_mouthguard_pairs(npz, bags)
+    imps = usable(load_impacts(bags), "sensing")
+    imps.sort(key=lambda i: i.name)  # impact_NNNN: by impact id
+    h1 = transfer_table(imps)
+    print("H1 reference / baseline estimate (gain / phase / coherence):\n" + h1, flush=True)
+    if a.h1_only:
+        return 0
+    parts = {"all pairs": imps, "half A (first 50 ids)": imps[:50], "half B (last 50 ids)": imps[50:]}
+    res = {"parts": {}, "folds": {}}
+    tr_all, te_all = split_impacts(imps, 1.0 / 3.0)
+    combos_md, res["combos"] = combo_table(tr_all, te_all)
+    for label, part in parts.items():
+        tr, te = split_impacts(part, 1.0 / 3.0)
+        res["parts"][label] = {}
+        for stage in ("before", "after"):
+            res["parts"][label][stage] = _one(tr, te, stage == "after")
+            x = res["parts"][label][stage]
+            print(f"{label:24s} {stage:6s} {x['selected']} test nrmse {x['baseline_test_nrmse']:.4f} -> "
+                  f"{x['test_nrmse']:.4f}, flags {x['flag_disagreements_selected']}/{x['impacts_test']}, "
+                  f"unexplained {x['unexplained']} ({x['elapsed_s']:.0f} s)", flush=True)
+    ranked = sorted(imps, key=lambda i: zlib.crc32(i.name.encode()))
+    for stage in ("before", "after"):
+        rows = []
+        for k in range(a.folds):
+            te = ranked[k::a.folds]
+            tr = [i for j, i in enumerate(ranked) if j % a.folds != k]
+            rows.append(_one(tr, te, stage == "after"))
+            print(f"fold {k} {stage:6s} {rows[-1]['selected']} {rows[-1]['baseline_test_nrmse']:.4f} -> "
+                  f"{rows[-1]['test_nrmse']:.4f} terms {len(rows[-1]['discovered'])}", flush=True)
+        freq = Counter(e for r in rows for e in r["effects"])
+        res["folds"][stage] = {"rows": rows, "frequency": {e: n / a.folds for e, n in freq.most_common()}}
+    (out / "loop.json").write_text(json.dumps(res, indent=1, default=str))
+    md = ("H1 reference / baseline estimate, all pairs (gain / phase / coherence):\n\n" + h1 + "\n"
+          + "Fixed combinations, all-pairs split:\n\n" + combos_md + "\n" + _markdown(res, a.folds))
+    (out / "loop.md").write_text(md)
+    print(md)
+    return 0
+
+
+def _markdown(res, K) -> str:
+    L = ["| part | stage | selected (list) | discovered terms | test nrmse baseline -> selected | "
+         "flag disagreements baseline -> selected | unexplained |", "|---|---|---|---|---|---|---|"]
+    keys = ("phix_rad", "phiy_rad", "phiz_rad", "fcw0_hz", "fcf0_hz", "fcw_hz", "fcf_hz", "fm_hz", "zeta_m",
+            "gain_w", "gain_f")
+    plines = []
+    for label, st in res["parts"].items():
+        for stage in ("before", "after"):
+            x = st[stage]
+            L.append(f"| {label} | {stage} | {x['selected'] or '-'} | {len(x['discovered'])} | "
+                     f"{x['baseline_test_nrmse']:.3f} -> {x['test_nrmse']:.3f} | "
+                     f"{x['flag_disagreements_baseline']} -> {x['flag_disagreements_selected']} of "
+                     f"{x['impacts_test']} | {x['unexplained']} (still predictable {x['still_predictable']:.0%}) |")
+            plines.append(f"- {label}, {stage}: {_fmt_params(x['params'], keys)}")
+    L.append("")
+    L += plines
+    L.append("")
+    L.append(f"Selection frequency over {K} folds of all pairs (by impact):\n")
+    L.append("| stage | " + " | ".join(f"fold {k}" for k in range(K)) + " | frequency |")
+    L.append("|---|" + "---|" * (K + 1))
+    for stage, f in res["folds"].items():
+        cells = [f"{r['selected'] or '-'} ({r['test_nrmse']:.3f}; {len(r['discovered'])} terms)" for r in f["rows"]]
+        fr = ", ".join(f"{e} {v:.0%}" for e, v in f["frequency"].items())
+        L.append(f"| {stage} | " + " | ".join(cells) + f" | {fr} |")
+    return "\n".join(L) + "\n"
+
+
+if __name__ == "__main__":
+    sys.exit(main())
