@@ -6,13 +6,16 @@
 Imports ``mouthguard_pairs.npz`` into one bag per impact (``OUT/mouthguard_bags``), then
 runs the sensing-layer diagnosis
 
-- *before*: the candidate list of the previous round (without ``sensor_bandwidth`` and
-  ``sensor_bandwidth_zero_phase``) and no discovery;
-- *after*: the current list and discovery (what ``brain-motion diagnose`` does now);
+- *before*: what ``diagnose`` did in the previous round: the candidate list without
+  ``sensor_bandwidth`` and ``sensor_bandwidth_zero_phase``, the main split only, no
+  discovery;
+- *after*: what ``brain-motion diagnose`` does now: the current list, the noise floor,
+  discovery when the list's model stays above it, the ``--folds``-fold stability of the
+  whole selection (an effect or a term reported only if in >= 80 % of the folds);
 
-on all pairs (the usual hash split, 67 train / 33 test), on the two disjoint halves
-(impacts sorted by id: first 50, last 50; each split by the same hash rule) and on
-``--folds`` folds of all pairs (by impact, train on the rest). Writes ``OUT/loop.json`` and
+on all pairs (the usual hash split, 67 train / 33 test) and on the two disjoint halves
+(impacts sorted by id: first 50, last 50; each split by the same hash rule); the per-fold
+answers of the *after* runs come from their stability check. Writes ``OUT/loop.json`` and
 ``OUT/loop.md`` (the tables of docs/results.md) and prints them. Nothing measured is
 written into the repository. Exit 2 with one line if the data are absent.
 """
@@ -24,8 +27,6 @@ import json
 import os
 import sys
 import time
-import zlib
-from collections import Counter
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
@@ -37,26 +38,34 @@ from brain_motion_node.identification.diagnose import run_layer  # noqa: E402
 NEW = ("sensor_bandwidth", "sensor_bandwidth_zero_phase")
 
 
-def _one(train, test, after: bool) -> dict:
+def _one(train, test, after: bool, folds: int = 5) -> dict:
     t = time.perf_counter()
-    run = run_layer("sensing", train, test, discovery=after, skip_effects=() if after else NEW)
+    run = run_layer("sensing", train, test, discovery=after, skip_effects=() if after else NEW,
+                    folds=folds if after else 0)
     r = run.result
     s = r["selected"]
     d = r["downstream"]
+    st = r.get("stability") or {}
     return {"baseline_test_nrmse": r["baseline"]["test"]["nrmse"],
-            "list_selection": (s.get("list_selection") or {"effect": s["effect"]})["effect"],
-            "list_test_nrmse": (s.get("list_selection") or {"test": s["test"]})["test"]["nrmse"],
+            "list_selection": s["list_selection"]["effect"],
+            "list_test_nrmse": s["list_selection"]["test"]["nrmse"],
+            "main_split_effects": s["main_split_effects"],
             "selected": s["effect"], "effects": s["effects"], "test_nrmse": s["test"]["nrmse"],
             "channels": {k: v["nrmse"] for k, v in s["test"]["channels"].items()},
-            "params": {k: {"value": v["value"], "ci95": v["ci95"]} for k, v in s["params"].items()},
-            "discovered": r["discovered"], "pruned": (r.get("discovery") or {}).get("pruned", []),
-            "unexplained": r["unexplained"], "mimic": s["mimic"],
+            "params": {k: {"value": v["value"], "ci95": v["ci95"], "ci95_robust": v.get("ci95_robust"),
+                           "ci95_fold": v.get("ci95_fold")} for k, v in s["params"].items()},
+            "discovered": r["discovered"], "pruned": r["discovery"]["pruned"],
+            "discovery_triggered": r["discovery"]["triggered"],
+            "noise_floor": r["residual"]["noise_floor"]["nrmse"],
+            "noise_floor_uncertainty": r["residual"]["noise_floor"]["uncertainty"],
+            "unexplained": r["unexplained"], "unexplained_reasons": r["unexplained_reasons"], "mimic": s["mimic"],
             "still_predictable": r["residual_after_selection"]["predictability"]["relative_drop"],
+            "stability": {k: st.get(k) for k in ("frequency", "list_frequency", "discovered_frequency", "per_fold")},
             "flags_reference": d["flags_reference"], "impacts_test": d["impacts"],
             "flag_disagreements_baseline": d["baseline"]["flag_disagreements"],
             "flag_disagreements_selected": d["selected"]["flag_disagreements"],
             "peak_error_selected": d["selected"]["median_abs_peak_error"],
-            "steps": s["steps"], "elapsed_s": time.perf_counter() - t}
+            "steps": s["steps"], "timings": r["timings"], "elapsed_s": time.perf_counter() - t}
 
 
 def transfer_table(imps, bands_hz=(4, 12, 20, 31, 51, 78, 102, 156)) -> str:
@@ -168,54 +177,62 @@ def main(argv=None) -> int:
         tr, te = split_impacts(part, 1.0 / 3.0)
         res["parts"][label] = {}
         for stage in ("before", "after"):
-            res["parts"][label][stage] = _one(tr, te, stage == "after")
+            res["parts"][label][stage] = _one(tr, te, stage == "after", a.folds)
             x = res["parts"][label][stage]
-            print(f"{label:24s} {stage:6s} {x['selected']} test nrmse {x['baseline_test_nrmse']:.4f} -> "
-                  f"{x['test_nrmse']:.4f}, flags {x['flag_disagreements_selected']}/{x['impacts_test']}, "
+            print(f"{label:24s} {stage:6s} {x['selected']} + {len(x['discovered'])} terms, test nrmse "
+                  f"{x['baseline_test_nrmse']:.4f} -> {x['test_nrmse']:.4f} (floor {x['noise_floor']:.4f}), flags "
+                  f"{x['flag_disagreements_baseline']} -> {x['flag_disagreements_selected']}/{x['impacts_test']}, "
                   f"unexplained {x['unexplained']} ({x['elapsed_s']:.0f} s)", flush=True)
-    ranked = sorted(imps, key=lambda i: zlib.crc32(i.name.encode()))
-    for stage in ("before", "after"):
-        rows = []
-        for k in range(a.folds):
-            te = ranked[k::a.folds]
-            tr = [i for j, i in enumerate(ranked) if j % a.folds != k]
-            rows.append(_one(tr, te, stage == "after"))
-            print(f"fold {k} {stage:6s} {rows[-1]['selected']} {rows[-1]['baseline_test_nrmse']:.4f} -> "
-                  f"{rows[-1]['test_nrmse']:.4f} terms {len(rows[-1]['discovered'])}", flush=True)
-        freq = Counter(e for r in rows for e in r["effects"])
-        res["folds"][stage] = {"rows": rows, "frequency": {e: n / a.folds for e, n in freq.most_common()}}
+            (out / "loop.json").write_text(json.dumps(res, indent=1, default=str))  # partial results
     (out / "loop.json").write_text(json.dumps(res, indent=1, default=str))
     md = ("H1 reference / baseline estimate, all pairs (gain / phase / coherence):\n\n" + h1 + "\n"
-          + "Fixed combinations, all-pairs split:\n\n" + combos_md + "\n" + _markdown(res, a.folds))
+          + "Fixed combinations, all-pairs split:\n\n" + combos_md + "\n" + _markdown(res))
     (out / "loop.md").write_text(md)
     print(md)
     return 0
 
 
-def _markdown(res, K) -> str:
-    L = ["| part | stage | selected (list) | discovered terms | test nrmse baseline -> selected | "
-         "flag disagreements baseline -> selected | unexplained |", "|---|---|---|---|---|---|---|"]
+def _markdown(res) -> str:
+    L = ["| part | stage | list selection (main split) | reported: effects + discovered terms (>= 80 % of folds) | "
+         "test nrmse baseline -> list -> final | noise floor | flag disagreements baseline -> final | "
+         "unexplained (reason) |", "|---|---|---|---|---|---|---|---|"]
     keys = ("phix_rad", "phiy_rad", "phiz_rad", "fcw0_hz", "fcf0_hz", "fcw_hz", "fcf_hz", "fm_hz", "zeta_m",
             "gain_w", "gain_f")
-    plines = []
+    plines, flines = [], []
     for label, st in res["parts"].items():
         for stage in ("before", "after"):
             x = st[stage]
-            L.append(f"| {label} | {stage} | {x['selected'] or '-'} | {len(x['discovered'])} | "
-                     f"{x['baseline_test_nrmse']:.3f} -> {x['test_nrmse']:.3f} | "
+            why = [k for k, v in x["unexplained_reasons"].items() if v]
+            terms = ", ".join(f"`{t['term']}`" for t in x["discovered"]) or "no term"
+            L.append(f"| {label} | {stage} | {x['list_selection'] or '-'} | {x['selected'] or '-'}; {terms} | "
+                     f"{x['baseline_test_nrmse']:.3f} -> {x['list_test_nrmse']:.3f} -> {x['test_nrmse']:.3f} | "
+                     f"{x['noise_floor']:.4f} +/- {x['noise_floor_uncertainty']:.4f} | "
                      f"{x['flag_disagreements_baseline']} -> {x['flag_disagreements_selected']} of "
-                     f"{x['impacts_test']} | {x['unexplained']} (still predictable {x['still_predictable']:.0%}) |")
+                     f"{x['impacts_test']} | {x['unexplained']} ({', '.join(why) or '-'}; black box "
+                     f"{x['still_predictable']:.0%}) |")
             plines.append(f"- {label}, {stage}: {_fmt_params(x['params'], keys)}")
+            for t in x["discovered"]:
+                plines.append(f"  - `{t['term']}`: {t['coefficient']:.4g} [{t['ci95'][0]:.4g}, {t['ci95'][1]:.4g}] "
+                              f"(robust {t.get('ci95_robust')}, folds {t.get('stability')}) - {t.get('physics')}")
+            sb = x["stability"]
+            if stage == "after" and sb.get("per_fold"):
+                cells = [f"{'+'.join(p['effects']) or '-'}" + (f" + {len(p['discovered'])} terms" if p["discovered"] else "")
+                         + f" ({p['test_nrmse']:.3f})" for p in sb["per_fold"]]
+                fr = ", ".join(f"{e} {v:.0%}" for e, v in sb["frequency"].items() if v > 0)
+                lf = ", ".join(f"{e} {v:.0%}" for e, v in sb["list_frequency"].items() if v > 0)
+                df = ", ".join(f"{e} {v:.0%}" for e, v in sb["discovered_frequency"].items())
+                flines.append(f"| {label} | " + " | ".join(cells) + f" | list: {lf or '-'}; final: {fr or '-'}; "
+                              f"terms: {df or '-'} |")
     L.append("")
     L += plines
-    L.append("")
-    L.append(f"Selection frequency over {K} folds of all pairs (by impact):\n")
-    L.append("| stage | " + " | ".join(f"fold {k}" for k in range(K)) + " | frequency |")
-    L.append("|---|" + "---|" * (K + 1))
-    for stage, f in res["folds"].items():
-        cells = [f"{r['selected'] or '-'} ({r['test_nrmse']:.3f}; {len(r['discovered'])} terms)" for r in f["rows"]]
-        fr = ", ".join(f"{e} {v:.0%}" for e, v in f["frequency"].items())
-        L.append(f"| {stage} | " + " | ".join(cells) + f" | {fr} |")
+    if flines:
+        K = len(res["parts"]["all pairs"]["after"]["stability"]["per_fold"])
+        L.append("")
+        L.append(f"Stability of the *after* runs ({K} folds of each part, by impact; final model of each fold, "
+                 "and the frequencies):\n")
+        L.append("| part | " + " | ".join(f"fold {k}" for k in range(K)) + " | frequency |")
+        L.append("|---|" + "---|" * (K + 1))
+        L += flines
     return "\n".join(L) + "\n"
 
 

@@ -63,7 +63,12 @@ def test_diagnose_cli_runs_and_reports(small_bags, tmp_path, capsys):
     out = capsys.readouterr().out
     assert "selected sensor_lever_arm" in out
     d = json.loads((tmp_path / "diagnosis.json").read_text())
-    assert d["layer"] == "sensing" and d["selected"]["effect"] == "sensor_lever_arm"
+    assert d["layer"] == "sensing" and d["selected"]["effects"][0] == "sensor_lever_arm"
+    # the lever-arm correction adds r x alpha, alpha differentiated from the noisy gyro: a
+    # zero-phase low-pass of the corrected estimate is a real second step (a denoiser, see
+    # docs/identification.md), the only one allowed
+    assert set(d["selected"]["effects"][1:]) <= {"sensor_bandwidth_zero_phase"}, d["selected"]["effects"]
+    assert d["stability"]["frequency"]["sensor_lever_arm"] >= 0.8 and d["discovery"]["enabled"] is True
 
 
 @pytest.mark.parametrize("args,msg", [

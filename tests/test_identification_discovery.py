@@ -135,7 +135,8 @@ def _run(cases_dir, runs, layer, case, **kw):
     key = (layer, case, tuple(sorted(kw.items())))
     if key not in runs:
         path = cases_dir / f"brain_{case}.mcap" if layer == "brain" else cases_dir / "s" / f"sensing_{case}.mcap"
-        runs[key] = diagnose(path, None, figures=False, **kw)
+        # the main split only (folds=0; the folds repeat discovery in test_identification_loop.py)
+        runs[key] = diagnose(path, None, figures=False, **{"folds": 0, **kw})
     return runs[key]
 
 
@@ -150,7 +151,9 @@ def test_null_case_discovers_nothing(cases_dir, runs, layer):
     assert r["discovered"] == []
     assert r["selected"]["effect"] is None
     assert r["unexplained"] is False
-    assert r["discovery"]["rounds"][0]["proposed"] == []
+    # the list's model is at the noise floor: discovery is not triggered
+    assert r["discovery"]["triggered"] is False
+    assert r["discovery"]["before"]["above_noise_floor"]["above"] is False
 
 
 # case -> (library kind, shape truth key, relative tolerance on the shape)
@@ -206,10 +209,14 @@ def test_a_mimic_is_not_called_complete(cases_dir, runs, case, mimic):
 
 def test_outside_list_and_library_is_unexplained_against_the_floor(cases_dir, runs):
     floor = _floor(cases_dir, runs, "brain")
-    r = _run(cases_dir, runs, "brain", "outside_softening", noise_floor_nrmse=1.1 * floor)
+    r = _run(cases_dir, runs, "brain", "outside_softening")
     assert r["baseline"]["test"]["nrmse"] > 2.0 * floor
     assert r["selected"]["test"]["nrmse"] > 1.1 * floor
+    # discovery ran (the list's model stays above the case's own noise floor) and did not
+    # bring the error back to it: unexplained by the floor rule
+    assert r["discovery"]["triggered"] is True
     assert r["discovery"]["reached_target"] is False
+    assert r["unexplained_reasons"]["above_noise_floor"] is True
     assert r["unexplained"] is True
 
 
@@ -230,7 +237,7 @@ def test_sensing_outside_gyro_g_sensitivity_is_discovered(cases_dir, runs):
 
 
 def test_report_shows_before_and_after(cases_dir, tmp_path):
-    r = diagnose(cases_dir / "brain_outside_coulomb.mcap", tmp_path, figures=False)
+    r = diagnose(cases_dir / "brain_outside_coulomb.mcap", tmp_path, figures=False, folds=0)
     md = (tmp_path / "report.md").read_text()
     assert "## Discovery beyond the list" in md
     assert "tanh(theta'" in md

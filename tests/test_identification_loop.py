@@ -50,7 +50,7 @@ def test_hf_noise_ignores_a_smooth_signal():
 def cases(measured_dir, tmp_path_factory):
     out = tmp_path_factory.mktemp("loop_cases")
     write_cases(out, layers=("brain", "sensing"), cases=["null", "second_mode", "outside",
-                                                          "sensor_misalignment"],
+                                                          "sensor_misalignment", "outside_piecewise"],
                 measured_dir=measured_dir, n_impacts=N_IMPACTS)
     return out
 
@@ -120,13 +120,43 @@ def test_effect_in_the_list_is_chosen_in_every_fold_and_reaches_the_floor(result
 
 
 @pytest.mark.parametrize("layer", ["brain", "sensing"])
-def test_effect_outside_the_list_is_unexplained(results, layer):
+def test_effect_outside_the_list_is_unexplained_by_the_list_and_discovered_in_every_fold(results, cases, layer):
+    # the candidate list alone (no discovery): the noise floor rule says unexplained
+    r0 = diagnose(cases / f"{layer}_outside.mcap", None, figures=False, folds=0, discovery=False)
+    assert r0["unexplained"] is True
+    assert r0["unexplained_reasons"]["above_noise_floor"] is True
+    assert r0["discovery"]["triggered"] is False and r0["discovered"] == []
+    # the whole loop: the list's model stays above the floor, so discovery runs; the folds
+    # repeat it and every reported term is in >= 80 % of the folds' final models
     r = results(f"{layer}_outside")
-    assert r["unexplained"] is True
-    # the noise floor rule alone says so (whatever the black box says)
-    assert r["unexplained_reasons"]["above_noise_floor"] is True
-    if r["selected"]["effect"] is not None:
-        assert r["selected"]["test_over_noise_floor"] > 1.0
+    assert r["discovery"]["triggered"] is True
+    assert r["discovered"], r["stability"]
+    st = r["stability"]
+    for t in r["discovered"]:
+        assert t["stability"] >= 0.8, (t["term"], st["discovered_frequency"])
+        for kind in ("ci95", "ci95_robust", "ci95_fold"):
+            lo, hi = t[kind]
+            assert lo < t["coefficient"] < hi, (kind, t)
+    assert all(f < 0.8 for f in st["frequency"].values()), st["frequency"]
+    assert r["selected"]["test"]["nrmse"] < 0.5 * r["baseline"]["test"]["nrmse"]
+    # the final model is closer to the floor than the list's
+    assert r["selected"]["test_over_noise_floor"] < 0.5 * r["discovery"]["before"]["above_noise_floor"]["ratio"]
+
+
+def test_a_mimic_chosen_by_the_list_in_every_fold_is_pruned_in_every_fold(results):
+    """Outside the list: a tether beyond a knee angle; the list picks stiffness_cubic (the
+    effect that resembles it) on the main split and on every fold, discovery finds the
+    piecewise term and prunes the cubic on every fold: the cubic is not reported."""
+    r = results("brain_outside_piecewise")
+    st = r["stability"]
+    assert st["list_frequency"]["stiffness_cubic"] >= 0.8, st["list_frequency"]
+    assert st["frequency"]["stiffness_cubic"] < 0.8, st["frequency"]
+    assert r["selected"]["effect"] is None
+    assert st["discovered_frequency"]["stiffness_piecewise"] >= 0.8, st["discovered_frequency"]
+    assert [t["param"].split("#")[0] for t in r["discovered"]] == ["xi:stiffness_piecewise"]
+    assert r["selected"]["mimic"] is True
+    assert r["residual_after_selection"]["above_noise_floor"]["above"] is False
+    assert r["unexplained"] is False
 
 
 def _write_lowpassed_imu(path, kin, fc_hz, seed=0):

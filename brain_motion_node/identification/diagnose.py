@@ -582,9 +582,12 @@ def run_layer(layer: str, train_imps, test_imps, prior=None, config=None, progre
                 "list_complete": not term_reports,
                 "mimic": bool(predictable and effect_names)}
     for t in term_reports:
-        pr = _param_report(current, [t["param"]])[t["param"]]
-        selected["params"][t["param"]] = pr
-        t["ci95_robust"] = pr.get("ci95_robust")
+        shp = "sh:" + t["param"][3:]
+        pr = _param_report(current, [t["param"]] + ([shp] if shp in current.free else []))
+        selected["params"].update(pr)
+        t["ci95_robust"] = pr[t["param"]].get("ci95_robust")
+        if t.get("shape") is not None and shp in pr:
+            t["shape"]["ci95_robust"] = pr[shp].get("ci95_robust")
     if stab is not None:
         fi = stab["final_model_fold_intervals"]
         for blk in (selected["params"], selected["baseline_params"]):
@@ -593,6 +596,8 @@ def run_layer(layer: str, train_imps, test_imps, prior=None, config=None, progre
                     v["ci95_fold"] = fi[n]["ci95_fold"]
         for t in term_reports:
             t["ci95_fold"] = (fi.get(t["param"]) or {}).get("ci95_fold")
+            if t.get("shape") is not None:
+                t["shape"]["ci95_fold"] = (fi.get("sh:" + t["param"][3:]) or {}).get("ci95_fold")
             t["stability"] = stab.get("discovered_frequency", {}).get(term_label(layer, t))
     pruned = (main.disc or {}).get("pruned") or []
     if pruned and not any(p["effect"] in final_internal for p in pruned):

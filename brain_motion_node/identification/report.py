@@ -232,15 +232,23 @@ def report_markdown(res: dict, pngs: list[str]) -> str:
     st = res.get("stability")
     if st and st.get("folds"):
         L.append(f"\n## Stability over {st['folds']} folds of the impacts\n")
-        L.append(f"The whole selection repeated with each fold as the test set; an effect is reported only if "
-                 f"chosen in at least {st['min_frequency']:.0%} of the folds.\n")
-        L.append("| effect | chosen in | parameters over the folds (mean, sd) |\n|---|---|---|")
+        L.append(f"The whole selection (the list and, when it ran, discovery) repeated with each fold as the "
+                 f"test set; an effect or a discovered term is reported only if it is in at least "
+                 f"{st['min_frequency']:.0%} of the folds' final models.\n")
+        L.append("| effect / discovered term | in the final model of | chosen by the list alone in | "
+                 "parameters over the folds (mean, sd) |\n|---|---|---|---|")
+        lf = st.get("list_frequency", {})
         for e, f in st["frequency"].items():
             ps = "; ".join(f"{n} {v['mean']:.4g} ({v['sd']:.2g})" for n, v in st["effect_params"].get(e, {}).items())
-            L.append(f"| {e} | {f:.0%} | {ps} |")
+            L.append(f"| {e} | {f:.0%} | {lf.get(e, f):.0%} | {ps} |")
+        for e, f in st.get("discovered_frequency", {}).items():
+            ps = "; ".join(f"{n} {v['mean']:.4g} ({v['sd']:.2g})"
+                           for n, v in st.get("discovered_params", {}).get(e, {}).items())
+            L.append(f"| discovered: {e} | {f:.0%} | - | {ps} |")
         L.append("")
-        L.append("Per fold: " + "; ".join(f"{p['fold'] + 1}: {'+'.join(p['effects']) or 'nothing'} "
-                                        f"({p['test_nrmse']:.4f})" for p in st["per_fold"]))
+        L.append("Per fold: " + "; ".join(f"{p['fold'] + 1}: {'+'.join(p['effects']) or 'nothing'}"
+                                        + (f" + {', '.join(p['discovered'])}" if p.get("discovered") else "")
+                                        + f" ({p['test_nrmse']:.4f})" for p in st["per_fold"]))
         if s.get("stability_note"):
             L.append(f"\n{s['stability_note']}.")
         fi = st.get("final_model_fold_intervals", {})
@@ -263,6 +271,7 @@ def report_markdown(res: dict, pngs: list[str]) -> str:
                  "signed forms, piecewise and smooth forms, products, delayed and low-passed inputs) on "
                  "the linear sensitivities of the current model; support chosen by cross-validation by "
                  "impact on train; terms refitted in the full model and scored on test with the list's rule.\n")
+        L.append(f"Run: {dsc['triggered']} ({dsc.get('trigger')}).\n")
         before, after = dsc["before"], dsc["after"]
         L.append("| model | test nrmse |\n|---|---|")
         L.append(f"| baseline | {res['baseline']['test']['nrmse']:.4f} |")
@@ -272,13 +281,18 @@ def report_markdown(res: dict, pngs: list[str]) -> str:
         if dsc.get("target_nrmse") is not None:
             L.append(f"\nNoise floor (target) {dsc['target_nrmse']:.4f}: reached = {dsc['reached_target']}.")
         if res["discovered"]:
-            L.append("\n| discovered term | coefficient | 95% CI | unit | physical reading |\n|---|---|---|---|---|")
+            L.append("\n| discovered term | coefficient | 95% CI local | impact-level | fold | in folds | unit | "
+                     "physical reading |\n|---|---|---|---|---|---|---|---|")
             for t in res["discovered"]:
-                ci = t["ci95"] or [None, None]
-                L.append(f"| `{t['term']}` | {_fmt(t['coefficient'])} | [{_fmt(ci[0])}, {_fmt(ci[1])}] | "
-                         f"{t.get('unit') or '-'} | {t.get('physics') or '-'} |")
-        else:
-            L.append("\nNothing discovered: no sparse set of library terms beats the model on held-out impacts.")
+                def f2(ci):
+                    return f"[{_fmt(ci[0])}, {_fmt(ci[1])}]" if ci else "-"
+                fq = t.get("stability")
+                L.append(f"| `{t['term']}` | {_fmt(t['coefficient'])} | {f2(t.get('ci95'))} | "
+                         f"{f2(t.get('ci95_robust'))} | {f2(t.get('ci95_fold'))} | "
+                         f"{'-' if fq is None else f'{fq:.0%}'} | {t.get('unit') or '-'} | {t.get('physics') or '-'} |")
+        elif dsc.get("triggered"):
+            L.append("\nNothing discovered: no sparse set of library terms beats the model on held-out impacts "
+                     "(or none is in enough folds).")
         for p_ in dsc.get("pruned", []):
             L.append(f"- removed list effect `{p_['effect']}`: a stand-in for the discovered terms (test nrmse "
                      f"{p_['relative_change']:+.1%} without it)")
