@@ -58,9 +58,10 @@ def test_the_hidden_effect_is_found(cases_dir, layer, case):
     expected = (BRAIN_CASES if layer == "brain" else SENSING_CASES)[case][0]
     sel = r["selected"]
     if layer == "sensing" and sel["effects"][1:] == ["sensor_bandwidth_zero_phase"]:
-        # inverting the mount (or another correction) amplifies the IMU's noise above the
-        # motion's band; low-passing the corrected estimate is then a real second step
-        assert case == "sensor_mount_dynamics", sel["effects"]
+        # the simulated reference is noise-free: once the effect is corrected, low-passing the
+        # estimate removes the IMU's own noise (amplified by a mount inversion or a lever-arm
+        # correction) - a real second step of "the IMU carries content above the reference's
+        # band", reported after the truth's effect
         assert sel["effects"][0] == expected
     else:
         assert sel["effect"] == expected, json.dumps([(c["effect"], c["test"]["nrmse"]) for c in r["candidates"]])

@@ -57,7 +57,10 @@ def test_diagnose_cli_runs_and_reports(small_bags, tmp_path, capsys):
     out = capsys.readouterr().out
     assert "selected sensor_lever_arm" in out
     d = json.loads((tmp_path / "diagnosis.json").read_text())
-    assert d["layer"] == "sensing" and d["selected"]["effect"] == "sensor_lever_arm"
+    # the truth's effect first; a band limit may follow (the simulated reference is noise-free,
+    # see test_identification_cases.py)
+    assert d["layer"] == "sensing" and d["selected"]["effects"][0] == "sensor_lever_arm"
+    assert set(d["selected"]["effects"][1:]) <= {"sensor_bandwidth_zero_phase"}
 
 
 @pytest.mark.parametrize("args,msg", [

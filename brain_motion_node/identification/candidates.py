@@ -92,7 +92,8 @@ CANDIDATES = (
               (Param("fcw0_hz", "Hz", 20.0, 450.0, (60.0, 150.0, 400.0)),
                Param("fcf0_hz", "Hz", 20.0, 450.0, (60.0, 150.0, 400.0))),
               "as sensor_bandwidth but zero-phase (forward-backward, as SAE J211 CFC filtering "
-              "of crash-test channels)"),
+              "of crash-test channels); equally: the IMU carries content above that band (noise, "
+              "mount vibration) that the reference does not"),
     Candidate("sensor_gain", ("sensing",),
               (Param("gain_w", "-", -0.6, 2.0, (0.0,)), Param("gain_f", "-", -0.6, 2.0, (0.0,))),
               "sensitivity (scale-factor) errors of the gyro and the accelerometer"),
