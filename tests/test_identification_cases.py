@@ -119,8 +119,16 @@ def test_outside_effect_is_reported_unexplained_by_the_list_and_found_by_discove
     assert r["unexplained"] is True
     if r["selected"]["effect"] is not None:
         assert r["selected"]["mimic"] is True
-    # with discovery (the default) the missing term is named and nothing remains
-    # (tests/test_identification_discovery.py checks the terms and the error)
+    # with discovery (the default) the missing term is named and the error comes most of the
+    # way back to the noise floor (tests/test_identification_discovery.py checks the terms;
+    # the brain's Maxwell refit ends ~1.1-1.2x the floor, so its `unexplained` follows the
+    # floor rule: docs/identification.md)
     r = _run(cases_dir, layer, "outside")
+    assert r["discovery"]["triggered"] is True
     assert r["discovered"]
-    assert r["unexplained"] is False
+    assert r["selected"]["test"]["nrmse"] < 0.3 * r["discovery"]["before"]["test"]["nrmse"]
+    assert r["selected"]["test_over_noise_floor"] < 1.3
+    assert r["unexplained_reasons"]["predictable_by_black_box"] is False
+    assert r["unexplained"] is r["unexplained_reasons"]["above_noise_floor"]
+    if layer == "sensing":
+        assert r["unexplained"] is False

@@ -182,7 +182,19 @@ def test_an_effect_outside_the_list_is_discovered_and_the_error_is_back_at_the_f
     final = r["selected"]["test"]["nrmse"]
     assert base > 2.0 * floor  # the effect is there
     assert final <= 1.3 * floor, (final, floor)
-    assert r["unexplained"] is False
+    # against this case's own noise floor (residual.noise_floor): at it for the terms that are
+    # the truth's form; the Maxwell and low-passed-input refits end 1.1-1.25x above it (the
+    # refit's optimum trades k, c against the branch; the input term is the linearised
+    # form), and the floor rule then says unexplained - whatever the black box says
+    nf = r["residual"]["noise_floor"]
+    assert r["selected"]["test_over_noise_floor"] < 1.3, (final, nf["nrmse"])
+    assert r["unexplained_reasons"]["predictable_by_black_box"] is False
+    assert r["unexplained"] is r["unexplained_reasons"]["above_noise_floor"]
+    if case in EXACT_FORM:
+        assert r["unexplained"] is False, (final, nf["nrmse"], nf["uncertainty"])
+
+
+EXACT_FORM = ("outside_piecewise", "outside_coulomb")
 
 
 def test_the_coulomb_moment_is_recovered(cases_dir, runs):
