@@ -56,6 +56,7 @@ def _one(train, test, after: bool, folds: int = 5) -> dict:
                            "ci95_fold": v.get("ci95_fold")} for k, v in s["params"].items()},
             "discovered": r["discovered"], "pruned": r["discovery"]["pruned"],
             "discovery_triggered": r["discovery"]["triggered"],
+            "main_split_terms": r["discovery"]["main_split_terms"],
             "noise_floor": r["residual"]["noise_floor"]["nrmse"],
             "noise_floor_uncertainty": r["residual"]["noise_floor"]["uncertainty"],
             "unexplained": r["unexplained"], "unexplained_reasons": r["unexplained_reasons"], "mimic": s["mimic"],
@@ -204,6 +205,9 @@ def _markdown(res) -> str:
             x = st[stage]
             why = [k for k, v in x["unexplained_reasons"].items() if v]
             terms = ", ".join(f"`{t['term']}`" for t in x["discovered"]) or "no term"
+            ms = x.get("main_split_terms") or []
+            if len(ms) > len(x["discovered"]):
+                terms += f" ({len(ms)} discovered on the main split, not confirmed in >= 80 % of the folds)"
             L.append(f"| {label} | {stage} | {x['list_selection'] or '-'} | {x['selected'] or '-'}; {terms} | "
                      f"{x['baseline_test_nrmse']:.3f} -> {x['list_test_nrmse']:.3f} -> {x['test_nrmse']:.3f} | "
                      f"{x['noise_floor']:.4f} +/- {x['noise_floor_uncertainty']:.4f} | "

@@ -507,7 +507,9 @@ def run_layer(layer: str, train_imps, test_imps, prior=None, config=None, progre
         order = [e for e in pub_main if e in stable] + sorted(
             [e for e in stable if e not in pub_main], key=lambda e: -stab["frequency"][e])
         final_internal = _internal_names(layer, order)
-        dfreq = stab.get("discovered_frequency", {})
+        dfreq = stab.setdefault("discovered_frequency", {})
+        for lb in main.term_labels:  # the main split's terms, also when no fold confirms them
+            dfreq.setdefault(lb, 0.0)
         final_specs = [sp for sp, lb in zip(final_specs, main.term_labels)
                        if dfreq.get(lb, 0.0) >= STABILITY_MIN_FREQ]
         main_labels = set(main.term_labels)
@@ -649,6 +651,7 @@ def run_layer(layer: str, train_imps, test_imps, prior=None, config=None, progre
             "method": None if disc is None else disc["method"],
             "rounds": [] if disc is None else disc["rounds"],
             "pruned": pruned, "alternatives": [] if disc is None else disc.get("alternatives", []),
+            "main_split_terms": [t["term"] for t in main.terms],
             "target_nrmse": floor_list["nrmse"], "target_uncertainty": floor_list["uncertainty"],
             "reached_target": not above["above"],
             "before": list_sel, "after": {"test": _metric_summary(current_test)},
