@@ -77,7 +77,7 @@ def main(argv=None) -> int:
     for case in CASES:
         imps = usable(load_impacts(out / f"brain_{case}.mcap"), "brain")
         train, test = split_impacts(imps, 1.0 / 3.0)
-        run = run_layer("brain", train, test, discovery=False)
+        run = run_layer("brain", train, test, discovery=False, folds=0)  # the list on the main split only
         chosen = list(run.result["selected"]["effects"])
         list_test = run.result["selected"]["test"]["nrmse"]
         if case == "null":
