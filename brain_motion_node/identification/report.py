@@ -53,7 +53,9 @@ def figures(run, outdir, prefix: str = "") -> list[str]:
     test = run.test
     res = run.result
     base_p, sel_p = run.baseline.params, run.selected_fit.params
-    sel_name = res["selected"]["effect"] or "baseline (nothing selected)"
+    sel_name = res["selected"]["effect"] or ("" if res.get("discovered") else "baseline (nothing selected)")
+    if res.get("discovered"):
+        sel_name = " + ".join(([sel_name] if sel_name else []) + [f"`{t['term']}`" for t in res["discovered"]])
     pb = [p[0] for p in test.predict([base_p])]
     ps = [p[0] for p in test.predict([sel_p])]
     brain = run.layer == "brain"
@@ -202,7 +204,12 @@ def report_markdown(res: dict, pngs: list[str]) -> str:
     L.append(f"Rule: add the effect with the lowest test nrmse among those that lower it by at least "
              f"{t['select_min_relative_test_drop']:.0%} and lower the train AIC by at least "
              f"{t['select_min_delta_aic']:.0f}; repeat.\n")
-    if s["effect"] is None:
+    ls = s.get("list_selection")
+    if ls is not None and ls["effect"] != s["effect"]:
+        L.append(f"List selection: **{ls['effect'] or 'nothing'}** (test nrmse {ls['test']['nrmse']:.4f}); "
+                 "after discovery (section below) the model keeps "
+                 f"**{s['effect'] or 'no list effect'}**.\n")
+    elif s["effect"] is None:
         L.append("**Selected: nothing** - no candidate beats the baseline clearly.\n")
     else:
         L.append(f"**Selected: {s['effect']}** - test {_metric_line(s['test'])} "
@@ -213,10 +220,82 @@ def report_markdown(res: dict, pngs: list[str]) -> str:
     L.append(f"\n## Residual after the selection\n\n- white: {a['white']}; spectrum peak "
              f"{_fmt(a['spectrum_peak_hz'], 3)} Hz; still predictable: {a['predictability']['relative_drop']:.1%}"
              f" (threshold {t['unexplained_min_relative_drop']:.0%})")
+    nf = res["residual"].get("noise_floor")
+    if nf:
+        ab = a.get("above_noise_floor", {})
+        L.append(f"- noise floor (test impacts): nrmse {nf['nrmse']:.4f} +/- {nf['uncertainty']:.4f} "
+                 f"(measurement noise alone {nf['components']['measurement']:.4f}, input noise "
+                 f"{nf['components']['input']:.4f}); selected model {ab.get('ratio', math.nan):.2f}x the floor"
+                 + (" - **above it**" if ab.get("above") else " - at the floor"))
     L.append(f"- **unexplained: {res['unexplained']}**"
              + (" - structure remains that no candidate explains" if res["unexplained"] else ""))
+    st = res.get("stability")
+    if st and st.get("folds"):
+        L.append(f"\n## Stability over {st['folds']} folds of the impacts\n")
+        L.append(f"The whole selection (the list and, when it ran, discovery) repeated with each fold as the "
+                 f"test set; an effect or a discovered term is reported only if it is in at least "
+                 f"{st['min_frequency']:.0%} of the folds' final models.\n")
+        L.append("| effect / discovered term | in the final model of | chosen by the list alone in | "
+                 "parameters over the folds (mean, sd) |\n|---|---|---|---|")
+        lf = st.get("list_frequency", {})
+        for e, f in st["frequency"].items():
+            ps = "; ".join(f"{n} {v['mean']:.4g} ({v['sd']:.2g})" for n, v in st["effect_params"].get(e, {}).items())
+            L.append(f"| {e} | {f:.0%} | {lf.get(e, f):.0%} | {ps} |")
+        for e, f in st.get("discovered_frequency", {}).items():
+            ps = "; ".join(f"{n} {v['mean']:.4g} ({v['sd']:.2g})"
+                           for n, v in st.get("discovered_params", {}).get(e, {}).items())
+            L.append(f"| discovered: {e} | {f:.0%} | - | {ps} |")
+        L.append("")
+        L.append("Per fold: " + "; ".join(f"{p['fold'] + 1}: {'+'.join(p['effects']) or 'nothing'}"
+                                        + (f" + {', '.join(p['discovered'])}" if p.get("discovered") else "")
+                                        + f" ({p['test_nrmse']:.4f})" for p in st["per_fold"]))
+        if s.get("stability_note"):
+            L.append(f"\n{s['stability_note']}.")
+        fi = st.get("final_model_fold_intervals", {})
+        if fi:
+            L.append("\nIntervals of the reported model's parameters (95 %: local Jacobian / impact-level "
+                     "jackknife / fold jackknife):\n")
+            L.append("| parameter | value | local | robust | fold |\n|---|---|---|---|---|")
+            allp = {**s.get("baseline_params", {}), **s.get("params", {})}
+            for n, v in allp.items():
+                def f2(ci):
+                    return f"[{_fmt(ci[0])}, {_fmt(ci[1])}]" if ci else "-"
+                L.append(f"| {n} | {_fmt(v['value'])} | {f2(v.get('ci95'))} | {f2(v.get('ci95_robust'))} | "
+                         f"{f2(v.get('ci95_fold'))} |")
     if s.get("mimic"):
         L.append(f"- note: {s['note']}")
+    dsc = res.get("discovery")
+    if dsc is not None:
+        L.append("\n## Discovery beyond the list (library terms, sparse regression)\n")
+        L.append("Method: STLSQ over a library of terms in theta_b, its rate and the inputs (powers, abs and "
+                 "signed forms, piecewise and smooth forms, products, delayed and low-passed inputs) on "
+                 "the linear sensitivities of the current model; support chosen by cross-validation by "
+                 "impact on train; terms refitted in the full model and scored on test with the list's rule.\n")
+        L.append(f"Run: {dsc['triggered']} ({dsc.get('trigger')}).\n")
+        before, after = dsc["before"], dsc["after"]
+        L.append("| model | test nrmse |\n|---|---|")
+        L.append(f"| baseline | {res['baseline']['test']['nrmse']:.4f} |")
+        L.append(f"| list selection: {before['effect'] or 'nothing'} | {before['test']['nrmse']:.4f} |")
+        final = " + ".join(([s["effect"]] if s["effect"] else []) + [t["term"] for t in res["discovered"]]) or "nothing"
+        L.append(f"| final: {final} | {after['test']['nrmse']:.4f} |")
+        if dsc.get("target_nrmse") is not None:
+            L.append(f"\nNoise floor (target) {dsc['target_nrmse']:.4f}: reached = {dsc['reached_target']}.")
+        if res["discovered"]:
+            L.append("\n| discovered term | coefficient | 95% CI local | impact-level | fold | in folds | unit | "
+                     "physical reading |\n|---|---|---|---|---|---|---|---|")
+            for t in res["discovered"]:
+                def f2(ci):
+                    return f"[{_fmt(ci[0])}, {_fmt(ci[1])}]" if ci else "-"
+                fq = t.get("stability")
+                L.append(f"| `{t['term']}` | {_fmt(t['coefficient'])} | {f2(t.get('ci95'))} | "
+                         f"{f2(t.get('ci95_robust'))} | {f2(t.get('ci95_fold'))} | "
+                         f"{'-' if fq is None else f'{fq:.0%}'} | {t.get('unit') or '-'} | {t.get('physics') or '-'} |")
+        elif dsc.get("triggered"):
+            L.append("\nNothing discovered: no sparse set of library terms beats the model on held-out impacts "
+                     "(or none is in enough folds).")
+        for p_ in dsc.get("pruned", []):
+            L.append(f"- removed list effect `{p_['effect']}`: a stand-in for the discovered terms (test nrmse "
+                     f"{p_['relative_change']:+.1%} without it)")
     if "downstream" in res:
         d = res["downstream"]
         L.append("\n## Downstream: theta_b and the risk flag (test impacts)\n")

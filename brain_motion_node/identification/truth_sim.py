@@ -58,6 +58,16 @@ BRAIN_CASES = {
     "gravity_preload": ("gravity_preload", {"theta0_rad": 0.006}),
     # outside the candidate list: a Maxwell (spring-dashpot in series) viscoelastic branch
     "outside": ("outside:maxwell_viscoelastic", {"k_v": 40.0, "tau_v_s": 0.012}),
+    # outside, mimic-prone: a tether that engages beyond a knee angle (stiffness_cubic resembles it)
+    "outside_piecewise": ("outside:stiffness_piecewise", {"k_p": 60.0, "theta_knee_rad": 0.12}),
+    # outside: dry (Coulomb) friction, smoothed over 0.5 rad/s
+    "outside_coulomb": ("outside:damping_coulomb", {"M_f_Nm": 0.6, "omega_eps_rad_s": 0.5}),
+    # outside, mimic-prone: the brain feels the skull's rotational acceleration low-passed
+    # (2nd-order Butterworth; input_delay resembles it)
+    "outside_lowpass_input": ("outside:accel_lowpass", {"fc_hz": 30.0}),
+    # outside the list AND the discovery library: the interface softens for good (damage) once
+    # abs(theta_b) first exceeds a strain threshold (history-dependent stiffness)
+    "outside_softening": ("outside:damage_softening", {"softening": 0.4, "theta_damage_rad": 0.15}),
 }
 SENSING_CASES = {
     "null": (None, {}),
@@ -68,6 +78,8 @@ SENSING_CASES = {
     "gravity_preload": ("gravity_preload", {"b_w": [0.25, -0.15, 0.1], "max_tilt_rad": 0.52}),
     "sensor_misalignment": ("sensor_misalignment", {"phi_rad": [0.06, -0.12, 0.09]}),
     "sensor_gain": ("sensor_gain", {"gain_w": 0.15, "gain_f": 0.25}),
+    # the reference is low-passed zero-phase (its channels filtered harder than the IMU's)
+    "sensor_bandwidth_zero_phase": ("sensor_bandwidth_zero_phase", {"fcw0_hz": 60.0, "fcf0_hz": 45.0}),
     # outside: gyro g-sensitivity (linear acceleration leaks into the rate channels)
     "outside": ("outside:gyro_g_sensitivity", {"G_rad_s_per_m_s2": [[4e-3, 1e-3, 0.0],
                                                                      [1e-3, 4e-3, 1e-3],
@@ -75,11 +87,12 @@ SENSING_CASES = {
 }
 
 
-def load_skull_kinematics(measured_dir=None, n_impacts: int = 36):
+def load_skull_kinematics(measured_dir=None, n_impacts: int = 36, stride: int = 2):
     """Measured skull kinematics: list of dicts ``t, omega (N,3), alpha (N,3), acc (N,3)``
     (head frame, SI, gravity-free acceleration), or None if the data are absent.
 
-    Uses impacts 0, 2, 4, ... of ``mouthguard_pairs.npz`` (a fixed, evenly spread subset).
+    Uses impacts 0, 2, 4, ... of ``mouthguard_pairs.npz`` (a fixed, evenly spread subset;
+    ``stride=1``: 0, 1, 2, ... e.g. all 100 for a benchmark).
     """
     if measured_dir is None:
         measured_dir = os.environ.get("BRAIN_MOTION_MEASURED") or str(
@@ -90,7 +103,7 @@ def load_skull_kinematics(measured_dir=None, n_impacts: int = 36):
     d = np.load(path, allow_pickle=False)
     flip = np.array([1.0, -1.0, -1.0])  # SAE J211 (x fwd, y right, z down) -> head frame
     out = []
-    idx = list(range(0, d["Y_vel_x"].shape[0], 2))[:n_impacts]
+    idx = list(range(0, d["Y_vel_x"].shape[0], stride))[:n_impacts]
     dt = 1e-3
     for i in idx:
         w = np.stack([d["Y_vel_x"][i], d["Y_vel_y"][i], d["Y_vel_z"][i]], axis=1) * flip
@@ -146,11 +159,28 @@ def brain_truth(k, effect: str | None, tp: dict, params=TRUTH_PARAMS, substeps: 
     maxwell = effect == "outside:maxwell_viscoelastic"
     kv = tp.get("k_v", 0.0)
     tv = tp.get("tau_v_s", 1.0)
+    kp = tp.get("k_p", 0.0) if effect == "outside:stiffness_piecewise" else 0.0
+    knee = tp.get("theta_knee_rad", 0.0)
+    mf = tp.get("M_f_Nm", 0.0) if effect == "outside:damping_coulomb" else 0.0
+    eps = tp.get("omega_eps_rad_s", 1.0)
+    soft = tp.get("softening", 0.0) if effect == "outside:damage_softening" else 0.0
+    th_dmg = tp.get("theta_damage_rad", math.inf)
+    damaged = [False]
+    if effect == "outside:accel_lowpass":
+        from .terms import lowpass2
+        a = lowpass2(a, tp["fc_hz"], dt)
 
     def rhs(x, u):
         th, om, qv = x
         acc = theta_b_ddot(p, th, om, u[0], u[1], u[2], u[3])
         extra = k3 * th ** 3 + c2 * abs(om) * om
+        if kp:
+            dth = th - th_eq  # the tether is slack at the pre-impact rest
+            extra += kp * math.copysign(max(abs(dth) - knee, 0.0), dth)
+        if mf:
+            extra += mf * math.tanh(om / eps)
+        if soft and damaged[0]:
+            extra -= soft * p.k * (th - th_eq)  # the spring has lost a fraction of its stiffness
         dq = 0.0
         if maxwell:
             extra += kv * (th - qv)
@@ -184,6 +214,8 @@ def brain_truth(k, effect: str | None, tp: dict, params=TRUTH_PARAMS, substeps: 
             k3_ = rhs(tuple(x[j] + 0.5 * h * k2[j] for j in range(3)), um)
             k4 = rhs(tuple(x[j] + h * k3_[j] for j in range(3)), ub)
             x = tuple(x[j] + h / 6.0 * (k1[j] + 2 * k2[j] + 2 * k3_[j] + k4[j]) for j in range(3))
+            if soft and abs(x[0] - th_eq) > th_dmg:
+                damaged[0] = True
         out[i] = x[0] - th_eq
     if effect == "second_mode":
         w2 = 2.0 * math.pi * tp["f2_hz"]
@@ -256,6 +288,11 @@ def write_case(path, layer: str, case: str, kin: list, seed: int = 0) -> dict:
             else:
                 gyro, acc = sensing_imu(k, effect, tp, rng)
                 ref_w, ref_f = k["omega"], k["acc"]
+                if effect == "sensor_bandwidth_zero_phase":
+                    from .sensing_layer import _band_limit
+                    dt = float(k["t"][1] - k["t"][0])
+                    ref_w = _band_limit(ref_w[None], tp["fcw0_hz"], dt, True)[0]
+                    ref_f = _band_limit(ref_f[None], tp["fcf0_hz"], dt, True)[0]
             gyro = gyro + rng.normal(0.0, GYRO_NOISE_RAD_S, gyro.shape)
             acc = acc + rng.normal(0.0, ACCEL_NOISE_M_S2, acc.shape)
             for i in range(n):
