@@ -1,4 +1,5 @@
-"""``diagnose``: split, fit the baseline, analyse the residual, try the candidates, select.
+"""``diagnose``: split, fit the baseline, analyse the residual, try the candidates, select,
+check the selection on K folds, compare with the noise floor.
 
 1. Impacts are split by impact (:func:`.dataset.split_impacts`), never by sample.
 2. The baseline is fitted on train (brain: k, c, d_x, d_z; sensing: nothing to fit).
@@ -9,12 +10,28 @@
 5. Greedy forward selection: an effect is added to the current model only if it lowers
    the test nrmse by at least ``SELECT_MIN_DROP`` (relative) AND lowers the train AIC by
    at least ``SELECT_MIN_DAIC``; the best such effect is taken, up to ``MAX_EFFECTS``.
-   ``selected.effect`` is null when nothing qualifies.
-6. ``unexplained``: a generic black-box model of the remaining train residual
-   (:func:`.residual.predictability`) still lowers the test nrmse by at least
-   ``UNEXPLAINED_MIN_DROP``: the residual holds structure no selected effect explains.
-   A selected effect with ``unexplained`` true is marked ``mimic: true`` (it may stand
-   in for an effect outside the list).
+   Steps 2, 4 and 5 are one function, :func:`select_effects` (the unit that is repeated).
+6. The noise floor of the test impacts (:func:`.noise_floor.noise_floor`), with the input
+   noise propagated through the list's model.
+7. Open-ended discovery (:func:`.discovery.discover`) when the list's model stays above
+   that floor by more than its uncertainty (the floor is the target): library terms found
+   by sparse regression, added and refitted; list effects they make redundant are pruned
+   (mimics). :func:`select_with_discovery` is steps 2, 4, 5 and 7 as one unit.
+8. Stability (:func:`fold_stability`): the whole selection (the list's and, when the main
+   split ran it, discovery: ``fold_discovery="full"`` repeats the search on every fold,
+   ``"confirm"`` - the default, for speed - refits the main split's discovered terms on
+   every fold, keeps them by the same acceptance rule and prunes the list effects the same
+   way) is repeated on K folds of all impacts (``STABILITY_FOLDS``); an effect or a
+   discovered term is reported only if it is in at least ``STABILITY_MIN_FREQ`` of the
+   folds' final models (the reported model is refitted if that changes the set). The
+   final model refitted on each fold gives delete-a-fold jackknife intervals
+   (``ci95_fold``) beside the local and the impact-level (``ci95_robust``) ones.
+9. ``unexplained``: the final model's test nrmse stands above the noise floor (the input
+   noise propagated through the final model) by more than its uncertainty
+   (:func:`.noise_floor.above_floor`), OR a generic black-box model of the remaining train
+   residual (:func:`.residual.predictability`) still lowers the test nrmse by at least
+   ``UNEXPLAINED_MIN_DROP``. A selected list effect with the black-box reason, or one that
+   discovery completed or replaced, is marked ``mimic: true``.
 
 Thresholds were fixed on the simulated cases (:mod:`.truth_sim`), before the real data
 were run.
@@ -23,27 +40,44 @@ were run.
 from __future__ import annotations
 
 import math
+import os
 import time
-from dataclasses import dataclass
+import zlib
+from dataclasses import dataclass, field
 
 import numpy as np
 
 from ..estimation import EstimatorConfig
 from ..model import load_params
 from .brain_layer import BASE_PARAMS, prepare_brain, predict_brain, with_params
-from .candidates import BRAIN_BASE, candidates_for, not_applicable, public_name
-from .dataset import detect_layer, load_impacts, split_impacts, usable
+from .candidates import BRAIN_BASE, CANDIDATES, candidates_for, not_applicable, public_name
+from .discovery import PRUNE_TOL, discover
+from .dataset import DatasetError, detect_layer, load_impacts, split_impacts, usable
 from .fitting import Problem, fit_model, start_grid
+from .noise_floor import above_floor, noise_floor
 from .residual import analyse, predictability
 from .sensing_layer import CHANNELS, prepare_sensing
 
-__all__ = ["diagnose", "run_layer", "SELECT_MIN_DROP", "SELECT_MIN_DAIC", "UNEXPLAINED_MIN_DROP",
-           "MAX_EFFECTS", "fit_baseline"]
+__all__ = ["diagnose", "run_layer", "select_effects", "select_with_discovery", "confirm_terms", "Selection",
+           "fit_effects", "fold_stability", "fold_assignment", "above_floor", "FOLD_DISCOVERY", "SELECT_MIN_DROP", "SELECT_MIN_DAIC", "UNEXPLAINED_MIN_DROP",
+           "MAX_EFFECTS", "STABILITY_FOLDS", "STABILITY_MIN_FREQ", "fit_baseline"]
 
 SELECT_MIN_DROP = 0.10
 SELECT_MIN_DAIC = 10.0
 UNEXPLAINED_MIN_DROP = 0.10
 MAX_EFFECTS = 3
+#: K of the stability check (folds of the impacts) and the share of folds an effect must
+#: be chosen in to be reported as selected.
+STABILITY_FOLDS = 5
+STABILITY_MIN_FREQ = 0.8
+#: On a fold, the joint refit of a first-round candidate needs its fit alone to lower the
+#: train AIC by at least this much - the screen the later greedy rounds use everywhere
+#: (speed; the main split refits every first-round candidate).
+FOLD_FIRST_SCREEN_DAIC = SELECT_MIN_DAIC
+#: How the folds repeat discovery when the main split ran it: "confirm" (refit the main
+#: split's terms on the fold, same acceptance rule, same pruning) or "full" (the whole
+#: library search on every fold).
+FOLD_DISCOVERY = "confirm"
 
 
 def _metric_summary(m: dict) -> dict:
@@ -53,26 +87,38 @@ def _metric_summary(m: dict) -> dict:
     return {"rmse": m["rmse"], "nrmse": m["nrmse"]}
 
 
-def fit_baseline(problem: Problem, prior):
-    """Fit the layer's baseline on ``problem``; returns a FitResult."""
+def fit_baseline(problem: Problem, prior, warm: dict | None = None):
+    """Fit the layer's baseline on ``problem``; returns a FitResult.
+
+    ``warm``: the same model fitted on other impacts (e.g. the main split, for a fold):
+    added to the starts, and only the best start (screened in one batch) is refined."""
     if problem.layer == "sensing":
         return fit_model(problem, [], {}, [{}])
     free = [(n, lo, hi) for n, _u, lo, hi in BRAIN_BASE]
     base = {n: getattr(prior, n) for n in BASE_PARAMS}
     starts = [dict(base), {**base, "k": base["k"] * 0.4, "c": base["c"] * 0.6},
               {**base, "k": base["k"] * 2.5, "c": base["c"] * 1.6}]
+    if warm:
+        return fit_model(problem, free, {}, [{n: warm[n] for n in BASE_PARAMS}] + starts, keep=1)
     return fit_model(problem, free, {}, starts)
 
 
-def _fit_candidate(problem: Problem, current, cand, screen=None):
+def _fit_candidate(problem: Problem, current, cand, screen=None, warm: dict | None = None):
     """Fit ``cand`` added to the model ``current`` (a FitResult).
 
     ``screen(fit) -> bool``: if given, the joint fit is only done when the stage-1 fit
     (the effect alone, the rest held) passes it; otherwise the stage-1 fit is returned.
+    ``warm``: the effect's parameters fitted on other impacts: added to the start grid
+    (screened in one batch with it) and only the best start is refined.
     """
     cfree = [(p.name, p.lo, p.hi) for p in cand.params]
     # stage 1: the effect alone from each start, the rest held at the current fit
-    best = fit_model(problem, cfree, dict(current.params), start_grid(cand.params), max_nfev=40)
+    starts = start_grid(cand.params)
+    keep, nfev = 2, 40
+    if warm and all(p.name in warm for p in cand.params):
+        starts = [{p.name: warm[p.name] for p in cand.params}] + starts
+        keep, nfev = 1, 20
+    best = fit_model(problem, cfree, dict(current.params), starts, max_nfev=nfev, keep=keep)
     if screen is not None and not screen(best):
         return best
     start = best.params if math.isfinite(best.rss) else dict(current.params)
@@ -88,10 +134,21 @@ def _free_of(problem, fit):
     return [(n, *bounds[n]) for n in fit.free]
 
 
-def _param_report(fit, names=None) -> dict:
+def _param_report(fit, names=None, robust: bool = True, fold_params=None) -> dict:
+    """{name: {value, ci95 (local), stderr, ci95_robust (impact-level jackknife), ci95_fold}}."""
+    from scipy import stats
     out = {}
     for n in (names if names is not None else fit.free):
         out[n] = {"value": float(fit.params[n]), "ci95": fit.ci95.get(n), "stderr": fit.stderr.get(n)}
+        if robust and n in fit.ci95_robust:
+            out[n]["ci95_robust"] = fit.ci95_robust[n]
+            out[n]["stderr_robust"] = fit.stderr_robust[n]
+        if fold_params:
+            K = len(fold_params)
+            v = np.array([fp[n] for fp in fold_params])
+            sd = math.sqrt((K - 1) / K * float(np.sum((v - v.mean()) ** 2)))
+            t = float(stats.t.ppf(0.975, K - 1))
+            out[n]["ci95_fold"] = [float(fit.params[n] - t * sd), float(fit.params[n] + t * sd)]
     return out
 
 
@@ -105,60 +162,109 @@ class LayerRun:
     result: dict
 
 
-def run_layer(layer: str, train_imps, test_imps, prior=None, config=None, progress=None) -> LayerRun:
-    """The whole diagnosis of one layer on given train/test impacts (returns the json dict
-    in ``result`` and the fitted objects for the report)."""
-    log = progress or (lambda s: None)
-    t0 = time.perf_counter()
-    prior = load_params(prior or "default")
-    prep = prepare_brain if layer == "brain" else prepare_sensing
-    train = Problem(layer, prep(train_imps, config), prior)
-    test = Problem(layer, prep(test_imps, config), prior, scale=train.scale)
-    log(f"{layer} layer: {len(train_imps)} train / {len(test_imps)} test impacts")
-    base = fit_baseline(train, prior)
-    base_train = train.metrics(base.params)
-    base_test = test.metrics(base.params)
-    log(f"baseline test nrmse {base_test['nrmse']:.4f}")
-    base_pred_test = [p[0] for p in test.predict([base.params])]
-    base_res_test = test.residuals(base.params)
-    base_res_train = train.residuals(base.params)
-    base_pred_train = [p[0] for p in train.predict([base.params])]
-    metric = _metric_fn(test)
-    resid = analyse(test, base_res_test, base_pred_test)
-    resid["predictability"] = predictability(train, test, base_pred_train, base_pred_test,
-                                             base_res_train, base_res_test, metric)
-    baseline_json = {
-        "model": ("constrained 1-DOF brain model (Laksari et al. 2015), nonlinear, driven by the "
-                  "RTS-smoothed skull kinematics; k, c, d_x, d_z fitted, m, I, alpha, beta from "
-                  f"the prior set {prior.name!r}") if layer == "brain" else
-                 ("rigid sensor at its declared placement: RTS-smoothed gyro and the specific force "
-                  "transferred to the CG taken as the reference"),
-        "params": _param_report(base),
-        "train": _metric_summary(base_train), "test": _metric_summary(base_test),
-        "aic": base.aic,
-    }
-    if layer == "brain":
-        baseline_json["fixed"] = {k: getattr(prior, k) for k in ("m", "I", "alpha", "beta")}
-        lin_pred = [predict_brain(g, with_params(prior, base.params), [{}], model="linear")[0]
-                    for g in train.groups]
-        nl_pred = [p[0] for p in train.predict([base.params])]
-        diffs = []
-        for g, lp, npd in zip(train.groups, lin_pred, nl_pred):
-            for j in range(lp.shape[0]):
-                n = int(g.n[j])
-                pk = float(np.max(np.abs(npd[j, :n]))) or 1.0
-                diffs.append(float(np.max(np.abs(lp[j, :n] - npd[j, :n]))) / pk)
-        baseline_json["linear_vs_nonlinear"] = {
-            "median_max_abs_diff_over_peak": float(np.median(diffs)), "max": float(np.max(diffs)),
-            "note": "the linearised model is not used for the fits; this says how much the "
-                    "nonlinearity of the constrained model matters on these impacts"}
+@dataclass
+class Selection:
+    """Outcome of :func:`select_effects` / :func:`select_with_discovery` (one run of the
+    whole selection on one split).
 
-    # candidates (first round: each alone on the baseline)
-    cands = candidates_for(layer)
+    ``base``/``base_test``: the fitted baseline and its test metrics; ``first_round``:
+    candidate name -> (FitResult, test metrics) of each effect alone on the baseline;
+    ``cand_json``: their report rows; ``chosen``: internal candidate names in the order
+    added (after discovery: the list effects kept); ``steps``: report rows of the greedy
+    steps; ``fit``/``test``: the final model and its test metrics. After discovery:
+    ``terms`` (the discovered terms, :func:`.discovery.discover`'s reports), ``disc`` (its
+    whole result) and ``list_chosen``/``list_fit``/``list_test`` (the list's selection).
+    """
+
+    base: object
+    base_test: dict
+    first_round: dict
+    cand_json: list
+    chosen: list
+    steps: list
+    fit: object
+    test: dict
+    terms: list = field(default_factory=list)
+    disc: dict | None = None
+    list_chosen: list | None = None
+    list_fit: object = None
+    list_test: dict | None = None
+    layer: str = "brain"
+
+    @property
+    def effects(self) -> list[str]:
+        by = {c.name: c for c in CANDIDATES}
+        return [public_name(by[n]) for n in self.chosen]
+
+    @property
+    def term_labels(self) -> list[str]:
+        return [term_label(self.layer, t) for t in self.terms]
+
+    def warm_starts(self) -> dict:
+        """Starts for the same selection on other impacts (the folds): the baseline's and
+        each candidate's first-round parameters (and the discovered terms, if any)."""
+        w = {"base": dict(self.base.params),
+             "cands": {n: dict(fr.params) for n, (fr, _te) in self.first_round.items()}}
+        if self.disc is not None:
+            w["discovery"] = {"terms": [term_spec(t) for t in self.terms]}
+        return w
+
+
+def term_label(layer: str, t: dict) -> str:
+    """Identity of a discovered term across folds: the library kind (brain: its shape is
+    refitted, so ``maxwell_branch`` at 11.8 ms and 12.1 ms are one term) or the channel and
+    source (sensing: ``omega_x:f_x``)."""
+    if layer == "brain":
+        return t["kind"]
+    return t["param"][3:]
+
+
+def term_spec(t: dict) -> dict:
+    """A discovered term's report -> the spec :func:`confirm_terms` refits (start values:
+    its fitted coefficient and shape)."""
+    key = t["param"][3:]
+    if t.get("shape") is not None or ":" not in key:  # brain: xi:<kind>#<k>
+        return {"kind": t["kind"], "key": key, "sh": (t.get("shape") or {}).get("value"),
+                "start": float(t["coefficient"]), "text": t["term"]}
+    ch, src = key.split(":", 1)
+    return {"key": key, "channel": ch, "id": src, "text": t["term"], "start": float(t["coefficient"])}
+
+
+def _spec_free(layer: str, specs: list[dict]):
+    from .discovery import _brain_free_for, _coef_bound
+    if layer == "brain":
+        return _brain_free_for(specs)
+    return ([("xi:" + t["key"], -_coef_bound(t["start"]), _coef_bound(t["start"])) for t in specs],
+            {"xi:" + t["key"]: t["start"] for t in specs})
+
+
+def select_effects(train: Problem, test: Problem, prior, log=None, warm: dict | None = None,
+                   skip_effects=()) -> Selection:
+    """The whole selection on one split: baseline fitted on ``train``, every candidate of
+    the layer fitted on train and scored on ``test``, greedy forward selection
+    (``SELECT_MIN_DROP`` and ``SELECT_MIN_DAIC``, at most ``MAX_EFFECTS``).
+
+    This is the unit :func:`fold_stability` repeats on every fold; a later stage (e.g.
+    open-ended discovery) extends it by wrapping this function and passing the wrapper
+    as ``select_fn`` (called as ``select_fn(train, test, prior, log, warm)``). ``warm``:
+    :meth:`Selection.warm_starts` of a run on other impacts (the main split, for a fold):
+    extra starts, so a fold costs less; the rule and the candidates are the same.
+    ``skip_effects``: internal candidate names left out of the list (e.g. the previous
+    round's list, for a before/after comparison).
+    """
+    log = log or (lambda s: None)
+    layer = train.layer
+    warm = warm or {}
+    base = fit_baseline(train, prior, warm.get("base"))
+    base_test = test.metrics(base.params)
+    cands = [c for c in candidates_for(layer) if c.name not in skip_effects]
     first_round = {}
     cand_json = []
+    # on a fold (warm starts given) the joint refit is skipped for an effect whose fit alone
+    # does not pass the rule's dAIC (as in the later rounds): null effects cost one small fit
+    first_screen = (lambda f, b=base: b.aic - f.aic >= FOLD_FIRST_SCREEN_DAIC) if warm else None
     for c in cands:
-        fr = _fit_candidate(train, base, c)
+        fr = _fit_candidate(train, base, c, screen=first_screen, warm=warm.get("cands", {}).get(c.name))
         te = test.metrics(fr.params)
         first_round[c.name] = (fr, te)
         cand_json.append({"effect": public_name(c), "physics": c.physics,
@@ -199,7 +305,257 @@ def run_layer(layer: str, train_imps, test_imps, prior=None, config=None, progre
                       "delta_aic": daic})
         current, current_test = fr, te
         log(f"selected {public_name(c)} (test nrmse {te['nrmse']:.4f}, drop {drop:.1%}, dAIC {daic:.1f})")
+    return Selection(base, base_test, first_round, cand_json, chosen, steps, current, current_test, layer=layer)
 
+
+def confirm_terms(train: Problem, test: Problem, current, chosen: list, specs: list[dict],
+                  min_drop: float = SELECT_MIN_DROP, min_daic: float = SELECT_MIN_DAIC, log=None) -> dict:
+    """Discovery's acceptance, refit and pruning for given terms (those another split
+    discovered), without the library search: the terms ``specs`` (:func:`term_spec`) are
+    added to ``current`` (list effects ``chosen``), refitted on train from their values and
+    kept if the test nrmse drops by ``min_drop`` and the train AIC by ``min_daic``; then,
+    as :func:`.discovery.discover` does, a term whose removal costs less than ``PRUNE_TOL``
+    of test nrmse is dropped (the smallest set), and so is a list effect (a mimic).
+    Returns the keys of :func:`.discovery.discover` that :func:`select_with_discovery` uses.
+    """
+    from .discovery import _effect_param_names, _refit, _term_report
+    log = log or (lambda s: None)
+    layer = train.layer
+    cur, cur_test = current, test.metrics(current.params)
+    cur_chosen, terms, pruned = list(chosen), [], []
+    if specs:
+        fr = _refit(train, cur, *_spec_free(layer, specs))
+        te = test.metrics(fr.params)
+        drop, daic = 1.0 - te["nrmse"] / cur_test["nrmse"], cur.aic - fr.aic
+        log(f"  terms {[t['text'] for t in specs]}: test nrmse {cur_test['nrmse']:.4f} -> {te['nrmse']:.4f}, "
+            f"dAIC {daic:.1f}")
+        if drop >= min_drop and daic >= min_daic:
+            cur, cur_test, terms = fr, te, list(specs)
+            for t in list(terms) if len(terms) > 1 else []:
+                names = ["xi:" + t["key"], "sh:" + t["key"]]
+                fr2 = _refit(train, cur, [], {}, drop_params=names)
+                te2 = test.metrics(fr2.params)
+                if te2["nrmse"] / cur_test["nrmse"] - 1.0 < PRUNE_TOL:
+                    terms.remove(t)
+                    cur, cur_test = fr2, te2
+            for eff in list(cur_chosen):
+                fr2 = _refit(train, cur, [], {}, drop_params=_effect_param_names(layer, [eff]))
+                te2 = test.metrics(fr2.params)
+                rel = te2["nrmse"] / cur_test["nrmse"] - 1.0
+                if rel < PRUNE_TOL:
+                    pruned.append({"effect": eff, "test_nrmse_without": te2["nrmse"], "relative_change": rel})
+                    cur_chosen.remove(eff)
+                    cur, cur_test = fr2, te2
+    return {"fit": cur, "test": cur_test, "chosen": cur_chosen, "pruned": pruned,
+            "terms": [_term_report(cur, t, layer) for t in terms]}
+
+
+def select_with_discovery(train: Problem, test: Problem, prior, log=None, warm: dict | None = None,
+                          skip_effects=(), fold_discovery: str = FOLD_DISCOVERY) -> Selection:
+    """The unit the folds repeat when the main split ran discovery (``select_fn`` of
+    :func:`fold_stability`): :func:`select_effects`, then discovery from its model -
+    ``fold_discovery="full"``: :func:`.discovery.discover` (the library search, the refit,
+    the pruning); ``"confirm"``: :func:`confirm_terms` with the main split's terms
+    (``warm["discovery"]["terms"]``). Without ``warm["discovery"]`` it is
+    :func:`select_effects` alone (discovery was not triggered on the main split)."""
+    sel = select_effects(train, test, prior, log, warm, skip_effects=skip_effects)
+    wd = (warm or {}).get("discovery")
+    if wd is None:
+        return sel
+    if fold_discovery == "full":
+        disc = discover(train, test, sel.fit, list(sel.chosen), min_drop=SELECT_MIN_DROP,
+                        min_daic=SELECT_MIN_DAIC, progress=log, baseline=sel.base)
+    else:
+        disc = confirm_terms(train, test, sel.fit, list(sel.chosen), wd["terms"], log=log)
+    return _with_discovery(sel, disc)
+
+
+def _with_discovery(sel: Selection, disc: dict) -> Selection:
+    """``sel`` (the list's selection) updated with a discovery result."""
+    out = Selection(sel.base, sel.base_test, sel.first_round, sel.cand_json, list(sel.chosen), sel.steps,
+                    sel.fit, sel.test, layer=sel.layer, list_chosen=list(sel.chosen), list_fit=sel.fit,
+                    list_test=sel.test, disc=disc)
+    if disc["terms"] or disc["pruned"]:
+        out.fit, out.test, out.chosen, out.terms = disc["fit"], disc["test"], list(disc["chosen"]), disc["terms"]
+    return out
+
+
+def fit_effects(problem: Problem, prior, effects: list[str], start: dict | None = None, base=None,
+                bounds: dict | None = None):
+    """The baseline plus the candidate effects ``effects`` (internal names) fitted jointly
+    on ``problem``: from ``start`` (e.g. the same model fitted on other impacts) in one
+    joint fit, else effect by effect from the baseline as the selection does. With
+    ``start``, ``bounds`` (name -> (lo, hi); a discovered model's ``FitResult.bounds``)
+    adds every other parameter of ``start`` it names (discovered terms) to the fit."""
+    by = {c.name: c for c in candidates_for(problem.layer)}
+    if start is not None:
+        free = ([(n, lo, hi) for n, _u, lo, hi in BRAIN_BASE] if problem.layer == "brain" else [])
+        free += [(p.name, p.lo, p.hi) for n in effects for p in by[n].params]
+        have = {f[0] for f in free}
+        free += [(n, *bounds[n]) for n in (bounds or {}) if n in start and n not in have
+                 and (n.startswith("xi:") or n.startswith("sh:"))]
+        return fit_model(problem, free, {}, [{k: start[k] for k, *_r in free if k in start}])
+    base = base or fit_baseline(problem, prior)
+    if not effects:
+        return base
+    cur = base
+    for n in effects:
+        cur = _fit_candidate(problem, cur, by[n])
+    return cur
+
+
+def _internal_names(layer: str, public: list[str]) -> list[str]:
+    by = {public_name(c): c.name for c in candidates_for(layer)}
+    return [by[p] for p in public]
+
+
+def run_layer(layer: str, train_imps, test_imps, prior=None, config=None, progress=None,
+              folds: int = STABILITY_FOLDS, select_fn=None, workers: int | None = None,
+              discovery: bool = True, fold_discovery: str = FOLD_DISCOVERY, skip_effects=()) -> LayerRun:
+    """The whole diagnosis of one layer on given train/test impacts (returns the json dict
+    in ``result`` and the fitted objects for the report).
+
+    ``folds``: K of the stability check (:func:`fold_stability`; 0 or 1: off, the main
+    split's selection is reported as is); ``select_fn``: the list selection run on the main
+    split (default :func:`select_effects`; the folds run it too, extended by discovery as
+    :func:`select_with_discovery` does when the main split ran discovery);
+    ``discovery``: open-ended discovery when the list's model stays above the noise floor;
+    ``fold_discovery``: "confirm" or "full" (:func:`select_with_discovery`);
+    ``skip_effects``: internal candidate names left out of the list.
+    """
+    import functools
+    log = progress or (lambda s: None)
+    if fold_discovery not in ("confirm", "full"):
+        raise ValueError(f"fold_discovery must be 'confirm' or 'full', got {fold_discovery!r}")
+    list_fn = select_fn or functools.partial(select_effects, skip_effects=tuple(skip_effects))
+    t0 = time.perf_counter()
+    timings = {}
+    prior = load_params(prior or "default")
+    prep = prepare_brain if layer == "brain" else prepare_sensing
+    train = Problem(layer, prep(train_imps, config), prior)
+    test = Problem(layer, prep(test_imps, config), prior, scale=train.scale)
+    timings["prepare_s"] = time.perf_counter() - t0
+    log(f"{layer} layer: {len(train_imps)} train / {len(test_imps)} test impacts")
+
+    # -- list selection on the main split --------------------------------------------------
+    t1 = time.perf_counter()
+    sel = list_fn(train, test, prior, log, None)
+    timings["selection_s"] = time.perf_counter() - t1
+    base, base_test = sel.base, sel.base_test
+    log(f"baseline test nrmse {base_test['nrmse']:.4f}")
+    base_train = train.metrics(base.params)
+    base_pred_test = [p[0] for p in test.predict([base.params])]
+    base_res_test = test.residuals(base.params)
+    base_res_train = train.residuals(base.params)
+    base_pred_train = [p[0] for p in train.predict([base.params])]
+    metric = _metric_fn(test)
+    resid = analyse(test, base_res_test, base_pred_test)
+    resid["predictability"] = predictability(train, test, base_pred_train, base_pred_test,
+                                             base_res_train, base_res_test, metric)
+    baseline_json = {
+        "model": ("constrained 1-DOF brain model (Laksari et al. 2015), nonlinear, driven by the "
+                  "RTS-smoothed skull kinematics; k, c, d_x, d_z fitted, m, I, alpha, beta from "
+                  f"the prior set {prior.name!r}") if layer == "brain" else
+                 ("rigid sensor at its declared placement: RTS-smoothed gyro and the specific force "
+                  "transferred to the CG taken as the reference"),
+        "params": _param_report(base),
+        "train": _metric_summary(base_train), "test": _metric_summary(base_test),
+        "aic": base.aic,
+    }
+    if layer == "brain":
+        baseline_json["fixed"] = {k: getattr(prior, k) for k in ("m", "I", "alpha", "beta")}
+        baseline_json["linear_vs_nonlinear"] = _linear_vs_nonlinear(train, prior, base)
+
+    # -- noise floor of the test impacts (input noise through the list's model) ------------
+    t1 = time.perf_counter()
+    floor_list = noise_floor(test, test_imps, sel.fit.params, config)
+    timings["noise_floor_s"] = time.perf_counter() - t1
+    above_list = above_floor(sel.test["nrmse"], floor_list)
+    log(f"noise floor (test) nrmse {floor_list['nrmse']:.4f} +/- {floor_list['uncertainty']:.4f}; "
+        f"list model {sel.test['nrmse']:.4f}")
+
+    # -- open-ended discovery, when the list's model stays above the floor -----------------
+    list_sel = {"effect": "+".join(sel.effects) or None, "effects": sel.effects,
+                "test": _metric_summary(sel.test), "above_noise_floor": above_list}
+    triggered = bool(discovery and above_list["above"])
+    if triggered:
+        t1 = time.perf_counter()
+        log("discovery: the list's model stays above the noise floor")
+        disc = discover(train, test, sel.fit, list(sel.chosen), target_nrmse=floor_list["nrmse"],
+                        target_unc=floor_list["uncertainty"], min_drop=SELECT_MIN_DROP,
+                        min_daic=SELECT_MIN_DAIC, progress=log, baseline=sel.base)
+        sel = _with_discovery(sel, disc)
+        timings["discovery_s"] = time.perf_counter() - t1
+    main = sel  # the main split's whole selection (list + discovery)
+
+    # -- stability over K folds ------------------------------------------------------------
+    stab = None
+    final_internal = list(main.chosen)
+    final_specs = [term_spec(t) for t in main.terms]
+    n_all = len(train_imps) + len(test_imps)
+    folds_used = min(int(folds or 0), n_all // 2)  # every fold needs >= 2 impacts... and a train set
+    if folds_used >= 2:
+        t1 = time.perf_counter()
+        fold_fn = functools.partial(select_with_discovery, fold_discovery=fold_discovery,
+                                    skip_effects=tuple(skip_effects)) if select_fn is None else select_fn
+        stab = fold_stability(list(train_imps) + list(test_imps), layer, prior, config, folds_used,
+                              select_fn=fold_fn, progress=log, workers=workers, warm=main.warm_starts())
+        timings["stability_s"] = time.perf_counter() - t1
+        stable = [e for e, f in stab["frequency"].items() if f >= STABILITY_MIN_FREQ]
+        # keep the main split's order for effects it chose, then the others by frequency
+        pub_main = main.effects
+        order = [e for e in pub_main if e in stable] + sorted(
+            [e for e in stable if e not in pub_main], key=lambda e: -stab["frequency"][e])
+        final_internal = _internal_names(layer, order)
+        dfreq = stab.setdefault("discovered_frequency", {})
+        for lb in main.term_labels:  # the main split's terms, also when no fold confirms them
+            dfreq.setdefault(lb, 0.0)
+        final_specs = [sp for sp, lb in zip(final_specs, main.term_labels)
+                       if dfreq.get(lb, 0.0) >= STABILITY_MIN_FREQ]
+        main_labels = set(main.term_labels)
+        for lb, f in dfreq.items():  # stable in the folds but not on the main split (full mode)
+            if f >= STABILITY_MIN_FREQ and lb not in main_labels:
+                final_specs.append(stab["_fold_specs"][lb])
+    # the final model: the main split's, unless stability changed the set
+    final_labels = [term_label(layer, {"kind": sp.get("kind"), "param": "xi:" + sp["key"]}) for sp in final_specs]
+    if final_internal == main.chosen and final_labels == main.term_labels:
+        current, current_test = main.fit, main.test
+        term_reports = main.terms
+    else:
+        from .discovery import _refit, _term_report
+        current = fit_effects(train, prior, final_internal, base=base)
+        if final_specs:
+            current = _refit(train, current, *_spec_free(layer, final_specs))
+        current_test = test.metrics(current.params)
+        term_reports = [_term_report(current, sp, layer) for sp in final_specs]
+        log(f"stable effects {final_internal or 'none'}, terms {final_labels or 'none'}: "
+            f"test nrmse {current_test['nrmse']:.4f}")
+    if stab is not None:
+        t1 = time.perf_counter()
+        stab["final_model_fold_intervals"] = _fold_intervals(stab, current, final_internal, final_labels, prior,
+                                                             n_all=len(train_imps) + len(test_imps),
+                                                             n_train=len(train_imps))
+        timings["fold_refits_s"] = time.perf_counter() - t1
+
+    # -- noise floor through the final model -------------------------------------------------
+    # the input noise is propagated through the reported model (an inverted mount or a
+    # per-impact zeroing passes more of it than the baseline); the measurement part is the
+    # same for every model
+    t1 = time.perf_counter()
+    if current is sel.list_fit or (sel.list_fit is None and current is sel.fit):
+        floor = dict(floor_list)
+    else:
+        floor = noise_floor(test, test_imps, current.params, config)
+    reported = bool(final_internal or final_specs)
+    floor["model"] = "reported" if reported else "baseline"
+    resid["noise_floor"] = floor
+    if reported:
+        fb = noise_floor(test, test_imps, base.params, config)
+        resid["noise_floor_baseline_model"] = {k: fb[k] for k in ("nrmse", "uncertainty", "components")}
+    timings["noise_floor_s"] += time.perf_counter() - t1
+
+    # -- residual after the final model, unexplained -----------------------------------------
+    t1 = time.perf_counter()
     sel_pred_test = [p[0] for p in test.predict([current.params])]
     sel_res_test = test.residuals(current.params)
     sel_res_train = train.residuals(current.params)
@@ -207,43 +563,271 @@ def run_layer(layer: str, train_imps, test_imps, prior=None, config=None, progre
     after = analyse(test, sel_res_test, sel_pred_test)
     after["predictability"] = predictability(train, test, sel_pred_train, sel_pred_test,
                                              sel_res_train, sel_res_test, metric)
-    unexplained = bool(after["predictability"]["relative_drop"] >= UNEXPLAINED_MIN_DROP)
-    effect_names = [public_name(next(c for c in cands if c.name == n)) for n in chosen]
-    sel_param_names = [p.name for n in chosen for p in next(c for c in cands if c.name == n).params]
+    above = above_floor(current_test["nrmse"], floor)
+    after["above_noise_floor"] = above
+    predictable = bool(after["predictability"]["relative_drop"] >= UNEXPLAINED_MIN_DROP)
+    unexplained = bool(predictable or above["above"])
+    timings["residual_after_s"] = time.perf_counter() - t1
+    by = {c.name: c for c in candidates_for(layer)}
+    effect_names = [public_name(by[n]) for n in final_internal]
+    sel_param_names = [p.name for n in final_internal for p in by[n].params]
     selected = {"effect": "+".join(effect_names) if effect_names else None, "effects": effect_names,
                 "params": _param_report(current, sel_param_names),
                 "baseline_params": _param_report(current, [n for n in current.free if n in BASE_PARAMS]),
                 "train": _metric_summary(train.metrics(current.params)),
-                "test": _metric_summary(current_test), "aic": current.aic, "steps": steps,
+                "test": _metric_summary(current_test), "aic": current.aic, "steps": sel.steps,
                 "test_relative_drop": 1.0 - current_test["nrmse"] / base_test["nrmse"],
-                "mimic": bool(unexplained and effect_names)}
-    if selected["mimic"]:
+                "test_over_noise_floor": above["ratio"],
+                "main_split_effects": main.effects,
+                "discovered_terms": [t["term"] for t in term_reports],
+                "list_selection": list_sel,
+                "list_complete": not term_reports,
+                "mimic": bool(predictable and effect_names)}
+    for t in term_reports:
+        shp = "sh:" + t["param"][3:]
+        pr = _param_report(current, [t["param"]] + ([shp] if shp in current.free else []))
+        selected["params"].update(pr)
+        t["ci95_robust"] = pr[t["param"]].get("ci95_robust")
+        if t.get("shape") is not None and shp in pr:
+            t["shape"]["ci95_robust"] = pr[shp].get("ci95_robust")
+    if stab is not None:
+        fi = stab["final_model_fold_intervals"]
+        for blk in (selected["params"], selected["baseline_params"]):
+            for n, v in blk.items():
+                if n in fi:
+                    v["ci95_fold"] = fi[n]["ci95_fold"]
+        for t in term_reports:
+            t["ci95_fold"] = (fi.get(t["param"]) or {}).get("ci95_fold")
+            if t.get("shape") is not None:
+                t["shape"]["ci95_fold"] = (fi.get("sh:" + t["param"][3:]) or {}).get("ci95_fold")
+            t["stability"] = stab.get("discovered_frequency", {}).get(term_label(layer, t))
+    pruned = (main.disc or {}).get("pruned") or []
+    if pruned and not any(p["effect"] in final_internal for p in pruned):
+        selected["mimic"] = True
+        selected["note"] = ("the list selected " + ", ".join(p["effect"] for p in pruned)
+                            + " but discovered terms explain the residual better; it was a stand-in "
+                              "(mimic) and was removed")
+    elif term_reports and list_sel["effect"] and effect_names:
+        selected["mimic"] = True
+        selected["note"] = "the list selection was not complete: discovered terms were added to it"
+    elif selected["mimic"]:
         selected["note"] = ("the selected effect lowers the error but structure remains: it may be "
                             "standing in for an effect outside the candidate list")
+    elif above["above"] and (effect_names or term_reports):
+        selected["note"] = ("the selected model's test error stays above the noise floor: part of the "
+                            "residual is not explained by it")
+    if main.effects != effect_names or main.term_labels != final_labels:
+        selected["stability_note"] = (
+            f"the main split chose {main.effects or 'nothing'}"
+            + (f" and the terms {main.term_labels}" if main.terms else "")
+            + f"; reported are the effects and terms chosen in at least {STABILITY_MIN_FREQ:.0%} "
+              f"of the {folds_used} folds")
     resid_spec = resid.pop("spectrum")  # kept for the figure, not for the json
     after_spec = after.pop("spectrum")
+    disc = main.disc
     result = {
         "layer": layer,
         "impacts": {"train": len(train_imps), "test": len(test_imps),
                     "train_names": [i.name for i in train_imps], "test_names": [i.name for i in test_imps]},
         "baseline": baseline_json,
         "residual": resid,
-        "candidates": cand_json,
+        "candidates": sel.cand_json,
         "not_applicable": not_applicable(layer),
         "selected": selected,
         "residual_after_selection": after,
         "unexplained": unexplained,
+        "unexplained_reasons": {"predictable_by_black_box": predictable,
+                                "above_noise_floor": bool(above["above"])},
+        "discovered": [{k: t.get(k) for k in ("term", "coefficient", "ci95", "ci95_robust", "ci95_fold",
+                                              "physics", "unit", "param", "shape", "formula", "stability")}
+                       for t in term_reports],
+        "discovery": {
+            "enabled": bool(discovery), "triggered": triggered,
+            "trigger": ("the list's model stays above the noise floor by more than its uncertainty "
+                        f"({sel.test['nrmse'] if disc is None else main.list_test['nrmse']:.4f} vs "
+                        f"{floor_list['nrmse']:.4f} +/- {floor_list['uncertainty']:.4f})")
+                       if triggered else ("disabled" if not discovery else "the list's model is at the noise floor"),
+            "fold_mode": fold_discovery if (triggered and stab is not None) else None,
+            "method": None if disc is None else disc["method"],
+            "rounds": [] if disc is None else disc["rounds"],
+            "pruned": pruned, "alternatives": [] if disc is None else disc.get("alternatives", []),
+            "main_split_terms": [t["term"] for t in main.terms],
+            "target_nrmse": floor_list["nrmse"], "target_uncertainty": floor_list["uncertainty"],
+            "reached_target": not above["above"],
+            "before": list_sel, "after": {"test": _metric_summary(current_test)},
+            "elapsed_s": timings.get("discovery_s", 0.0)},
         "thresholds": {"select_min_relative_test_drop": SELECT_MIN_DROP, "select_min_delta_aic": SELECT_MIN_DAIC,
-                       "unexplained_min_relative_drop": UNEXPLAINED_MIN_DROP, "n_eff_factor_q": train.q},
-        "elapsed_s": time.perf_counter() - t0,
+                       "unexplained_min_relative_drop": UNEXPLAINED_MIN_DROP, "n_eff_factor_q": train.q,
+                       "stability_min_frequency": STABILITY_MIN_FREQ, "stability_folds": folds_used},
     }
+    if stab is not None:
+        stab.pop("_fold_specs", None)
+        result["stability"] = stab
+    elif folds and folds >= 2:
+        result["stability"] = {"folds": 0, "note": f"too few impacts ({n_all}) for a fold check"}
     if layer == "sensing":
         from .downstream import downstream
         result["downstream"] = downstream(test, base.params, current.params, prior, config=config)
+    timings["total_s"] = time.perf_counter() - t0
+    result["timings"] = timings
+    result["elapsed_s"] = timings["total_s"]
     run = LayerRun(layer, train, test, prior, base, result)
     run.selected_fit = current
+    run.selection = main
     run.spectra = (resid_spec, after_spec)
     return run
+
+
+def fold_assignment(impacts, folds: int) -> list[int]:
+    """Fold index of every impact: ranked by ``crc32(name)`` (as the main split), dealt
+    round-robin, so each fold is an even spread and depends on names only."""
+    keys = sorted(range(len(impacts)), key=lambda i: (zlib.crc32(impacts[i].name.encode()), impacts[i].name))
+    out = [0] * len(impacts)
+    for r, i in enumerate(keys):
+        out[i] = r % folds
+    return out
+
+
+def _fold_run(args):
+    """One fold (top-level for the process pool): (chosen, params of its final model,
+    test nrmse, baseline params, discovered terms)."""
+    layer, tr, te, prior, config, select_fn, warm = args
+    prep = prepare_brain if layer == "brain" else prepare_sensing
+    trp = Problem(layer, prep(tr, config), prior)
+    tep = Problem(layer, prep(te, config), prior, scale=trp.scale)
+    s = (select_fn or select_effects)(trp, tep, prior, None, warm)
+    return {"chosen": list(s.chosen), "effects": s.effects, "params": dict(s.fit.params),
+            "free": list(s.fit.free), "test_nrmse": s.test["nrmse"],
+            "baseline_test_nrmse": s.base_test["nrmse"], "baseline_params": dict(s.base.params),
+            "terms": s.term_labels, "term_specs": [term_spec(t) for t in s.terms],
+            "list_effects": [public_name(next(c for c in CANDIDATES if c.name == n))
+                             for n in (s.list_chosen if s.list_chosen is not None else s.chosen)],
+            "train_names": [i.name for i in tr], "_train": trp}
+
+
+def fold_stability(impacts, layer: str, prior, config=None, folds: int = STABILITY_FOLDS, select_fn=None,
+                   progress=None, workers: int | None = None, warm: dict | None = None) -> dict:
+    """Repeat the whole selection on K folds of the impacts (fold k is the test set, the
+    others train); each effect's and each discovered term's selection frequency (in the
+    folds' final models) and parameter spread.
+
+    ``workers``: processes for the folds (independent; default: env
+    ``BRAIN_MOTION_DIAGNOSE_WORKERS``, else min(2, CPUs)); 1 runs them in this process.
+    Returns the ``stability`` block of ``diagnosis.json`` (plus ``_runs`` and
+    ``_fold_specs``, dropped from json).
+    """
+    log = progress or (lambda s: None)
+    prior = load_params(prior or "default")
+    if len(impacts) < 2 * folds:
+        raise DatasetError(f"{folds}-fold stability needs at least {2 * folds} impacts, got {len(impacts)}")
+    fa = fold_assignment(impacts, folds)
+    jobs = []
+    for k in range(folds):
+        tr = [imp for imp, f in zip(impacts, fa) if f != k]
+        te = [imp for imp, f in zip(impacts, fa) if f == k]
+        jobs.append((layer, tr, te, prior, config, select_fn, warm))
+    if workers is None:
+        workers = int(os.environ.get("BRAIN_MOTION_DIAGNOSE_WORKERS", "0")) or min(2, os.cpu_count() or 1)
+    if workers > 1:
+        import multiprocessing as mp
+        from concurrent.futures import ProcessPoolExecutor
+        with ProcessPoolExecutor(max_workers=min(workers, folds), mp_context=mp.get_context("fork")) as ex:
+            runs = list(ex.map(_fold_run, jobs))
+    else:
+        runs = [_fold_run(j) for j in jobs]
+    names = [public_name(c) for c in candidates_for(layer)]
+    freq = {n: sum(n in r["effects"] for r in runs) / folds for n in names}
+    list_freq = {n: sum(n in r["list_effects"] for r in runs) / folds for n in names}
+    labels = []
+    for r in runs:
+        labels += [lb for lb in r["terms"] if lb not in labels]
+    dfreq = {lb: sum(lb in r["terms"] for r in runs) / folds for lb in labels}
+    fold_specs = {}
+    for r in runs:
+        for lb, sp in zip(r["terms"], r["term_specs"]):
+            fold_specs.setdefault(lb, sp)
+    by = {c.name: c for c in candidates_for(layer)}
+    params = {}
+    for c in candidates_for(layer):
+        vals = {p.name: [r["params"][p.name] for r in runs if c.name in r["chosen"]] for p in c.params}
+        params[public_name(c)] = {n: _spread(v) for n, v in vals.items() if v}
+    term_params = {}
+    for lb in labels:
+        vals = {}
+        for r in runs:
+            for lb2, sp in zip(r["terms"], r["term_specs"]):
+                if lb2 == lb:
+                    for n in ("xi:" + sp["key"], "sh:" + sp["key"]):
+                        if n in r["params"]:
+                            vals.setdefault(n.split(":")[0], []).append(r["params"][n])
+        term_params[lb] = {("coefficient" if n == "xi" else "shape"): _spread(v) for n, v in vals.items()}
+    base_spread = {n: _spread([r["baseline_params"][n] for r in runs if n in r["baseline_params"]])
+                   for n in (BASE_PARAMS if layer == "brain" else ())}
+    per_fold = [{"fold": k, "test_impacts": sum(1 for f in fa if f == k), "effects": r["effects"],
+                 "list_effects": r["list_effects"], "discovered": r["terms"],
+                 "test_nrmse": r["test_nrmse"], "baseline_test_nrmse": r["baseline_test_nrmse"]}
+                for k, r in enumerate(runs)]
+    for k, r in enumerate(runs):
+        log(f"fold {k + 1}/{folds}: {'+'.join(r['effects']) or 'nothing'}"
+            + (f" + terms {r['terms']}" if r["terms"] else "") + f" (test nrmse {r['test_nrmse']:.4f})")
+    return {"folds": folds, "min_frequency": STABILITY_MIN_FREQ, "frequency": freq,
+            "list_frequency": list_freq, "discovered_frequency": dfreq,
+            "effect_params": params, "discovered_params": term_params, "baseline_params": base_spread,
+            "per_fold": per_fold,
+            "same_effects_in_every_fold": len({(tuple(sorted(r["effects"])), tuple(sorted(r["terms"])))
+                                               for r in runs}) == 1,
+            "_runs": runs, "_by": by, "_fold_specs": fold_specs}
+
+
+def _spread(v):
+    v = np.asarray(v, dtype=float)
+    return {"values": v.tolist(), "mean": float(v.mean()), "sd": float(v.std(ddof=1)) if v.size > 1 else 0.0,
+            "min": float(v.min()), "max": float(v.max())}
+
+
+def _fold_intervals(stab, final, final_internal, final_labels, prior, n_all, n_train) -> dict:
+    """95 % intervals of the final model's parameters from its refits on the K fold train
+    sets (delete-a-group jackknife): ``var = (K-1)/K sum (x_k - mean)^2`` is the variance
+    of the estimate on all impacts; scaled by ``n_all / n_train`` for the main split's fit
+    (fitted on n_train impacts), centred on it, Student t with K-1 degrees of freedom."""
+    from scipy import stats
+    runs = stab.pop("_runs")
+    stab.pop("_by", None)
+    K = len(runs)
+    vals = {n: [] for n in final.free}
+    for r in runs:
+        if (sorted(r["chosen"]) == sorted(final_internal) and sorted(r["terms"]) == sorted(final_labels)
+                and all(n in r["params"] for n in final.free)):
+            p = r["params"]
+        else:  # refit the final model on this fold's train impacts, from the main fit
+            p = fit_effects(r["_train"], prior, final_internal, start=final.params,
+                            bounds=getattr(final, "bounds", None)).params
+        for n in final.free:
+            vals[n].append(float(p[n]))
+    t = float(stats.t.ppf(0.975, K - 1))
+    out = {}
+    for n, v in vals.items():
+        v = np.asarray(v)
+        var_j = (K - 1) / K * float(np.sum((v - v.mean()) ** 2))
+        sd = math.sqrt(var_j * n_all / max(n_train, 1))
+        x = float(final.params[n])
+        out[n] = {"values": v.tolist(), "sd_jackknife": sd, "ci95_fold": [x - t * sd, x + t * sd]}
+    return out
+
+
+def _linear_vs_nonlinear(train, prior, base) -> dict:
+    lin_pred = [predict_brain(g, with_params(prior, base.params), [{}], model="linear")[0]
+                for g in train.groups]
+    nl_pred = [p[0] for p in train.predict([base.params])]
+    diffs = []
+    for g, lp, npd in zip(train.groups, lin_pred, nl_pred):
+        for j in range(lp.shape[0]):
+            n = int(g.n[j])
+            pk = float(np.max(np.abs(npd[j, :n]))) or 1.0
+            diffs.append(float(np.max(np.abs(lp[j, :n] - npd[j, :n]))) / pk)
+    return {"median_max_abs_diff_over_peak": float(np.median(diffs)), "max": float(np.max(diffs)),
+            "note": "the linearised model is not used for the fits; this says how much the "
+                    "nonlinearity of the constrained model matters on these impacts"}
 
 
 def _metric_fn(test: Problem):
@@ -272,9 +856,12 @@ def _metric_fn(test: Problem):
 
 
 def diagnose(path, outdir=None, layer=None, prior="default", config: EstimatorConfig | None = None,
-             test_fraction: float = 1.0 / 3.0, figures: bool = True, progress=None) -> dict:
+             test_fraction: float = 1.0 / 3.0, figures: bool = True, progress=None,
+             folds: int = STABILITY_FOLDS, workers: int | None = None, discovery: bool = True,
+             fold_discovery: str = FOLD_DISCOVERY) -> dict:
     """Run the diagnosis on the bags under ``path``; write ``diagnosis.json`` and
     ``report.md`` (+ PNGs) into ``outdir`` if given. Returns the json dict.
+    (``folds``, ``workers``, ``discovery``, ``fold_discovery``: :func:`run_layer`.)
 
     Raises DatasetError (one-line reason) for unusable input.
     """
@@ -282,7 +869,8 @@ def diagnose(path, outdir=None, layer=None, prior="default", config: EstimatorCo
     layer = detect_layer(impacts, layer)
     imps = usable(impacts, layer)
     train, test = split_impacts(imps, test_fraction)
-    run = run_layer(layer, train, test, prior, config, progress)
+    run = run_layer(layer, train, test, prior, config, progress, folds=folds, workers=workers,
+                    discovery=discovery, fold_discovery=fold_discovery)
     result = run.result
     result["input"] = str(path)
     if outdir is not None:

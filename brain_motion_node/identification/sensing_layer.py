@@ -42,6 +42,7 @@ from scipy import signal
 
 from .brain_layer import shift
 from .kinematics import skull_kinematics
+from .terms import sensing_term_signal, sensing_terms_in
 
 __all__ = ["SensingData", "prepare_sensing", "predict_sensing", "CHANNELS", "CHANNEL_UNITS"]
 
@@ -104,6 +105,16 @@ def _highpass(x: np.ndarray, p: float, h: float) -> np.ndarray:
     return signal.lfilter(b, a, x, axis=1)
 
 
+def _band_limit(x: np.ndarray, fc_hz: float, dt: float, zero_phase: bool) -> np.ndarray:
+    """2nd-order Butterworth low-pass along the time axis (1) of (M, N, 3): causal
+    (``lfilter``, from rest) or zero-phase (``filtfilt``: 4th-order magnitude, no lag, the
+    way crash-test channels are filtered under SAE J211)."""
+    b, a = signal.butter(2, min(fc_hz, 0.45 / dt), fs=1.0 / dt)
+    if zero_phase:
+        return signal.filtfilt(b, a, x, axis=1, padtype="constant" if x.shape[1] > 9 else None)
+    return signal.lfilter(b, a, x, axis=1)
+
+
 def predict_one(data: SensingData, p: dict) -> np.ndarray:
     """Predicted reference channels (M, N, 6) for one parameter dict."""
     e = data.est
@@ -132,6 +143,17 @@ def predict_one(data: SensingData, p: dict) -> np.ndarray:
         w = w * (1.0 + float(p["gain_w"]))
         f = f * (1.0 + float(p["gain_f"]))
     out = np.concatenate([w, f], axis=-1)
+    for kw, kf, zero_phase in (("fcw_hz", "fcf_hz", False), ("fcw0_hz", "fcf0_hz", True)):
+        if kw in p:
+            # the reference is band-limited relative to the IMU: its filter applied to the prediction
+            out = np.concatenate([_band_limit(out[..., :3], float(p[kw]), dt, zero_phase),
+                                  _band_limit(out[..., 3:], float(p[kf]), dt, zero_phase)], axis=-1)
+    terms = sensing_terms_in(p)
+    if terms:
+        # discovered library terms (:mod:`.terms`), additive per channel, on the raw estimate
+        out = out.copy()
+        for c, term, name in terms:
+            out[..., c] += float(p[name]) * sensing_term_signal(e, term, dt)
     if "bwx" in p:
         npre = max(1, int(round(ZERO_WINDOW_S / dt)))
         out = out - out[:, :npre].mean(axis=1, keepdims=True)

@@ -1,0 +1,327 @@
+"""The statistics of the loop: noise floor, fold stability, intervals that cover the truth.
+
+- ``noise_floor``: the high-frequency white-noise estimate against white noise of known
+  level (alone, and under a smooth signal), and on simulated brain impacts against the
+  exact floor of the measurement noise the simulation added.
+- ``diagnose`` with the 5-fold stability check on cases built with truth_sim (measured
+  skull kinematics, undeclared effects): the effect inside the list is chosen in every
+  fold, its test error is back at the noise floor, nothing else is reported; the null case
+  selects nothing in any fold and is at the floor; the effect outside the list is
+  ``unexplained``.
+- The same effects on the two disjoint halves of the measured mouthguard pairs.
+- Interval coverage on replicate datasets with a known truth (f_n 15.0 Hz, zeta 0.25):
+  the impact-level intervals hold where the local ones fail (the full study is a script).
+"""
+
+import math
+import zlib
+
+import numpy as np
+import pytest
+
+from brain_motion_node.identification.diagnose import diagnose, fold_assignment, run_layer
+from brain_motion_node.identification.noise_floor import above_floor, hf_noise
+from brain_motion_node.identification.truth_sim import BRAIN_NOISE_RAD, write_cases
+
+N_IMPACTS = 30
+
+
+# -- the noise estimate itself ------------------------------------------------------------
+
+def test_hf_noise_recovers_white_noise_level():
+    rng = np.random.default_rng(1)
+    est = [hf_noise(rng.normal(0.0, 0.37, 200), 1e-3)["sigma"] for _ in range(400)]
+    # 2 x 19 bins per record: the mean of sigma^2 is unbiased
+    assert abs(math.sqrt(np.mean(np.square(est))) - 0.37) < 0.01
+
+
+def test_hf_noise_ignores_a_smooth_signal():
+    rng = np.random.default_rng(2)
+    t = np.arange(200) * 1e-3
+    # an impact-like pulse 1000x the noise level, band-limited far below the HF band
+    sig = 0.3 * np.exp(-((t - 0.06) / 0.01) ** 2) * np.sin(2 * np.pi * 15 * t) + 0.05 * t
+    est = [hf_noise(sig + rng.normal(0.0, 3e-4, t.size), 1e-3)["sigma"] for _ in range(200)]
+    assert abs(math.sqrt(np.mean(np.square(est))) / 3e-4 - 1.0) < 0.05
+
+
+# -- diagnose with the stability check on built cases ----------------------------------
+
+@pytest.fixture(scope="module")
+def cases(measured_dir, tmp_path_factory):
+    out = tmp_path_factory.mktemp("loop_cases")
+    write_cases(out, layers=("brain", "sensing"), cases=["null", "second_mode", "outside",
+                                                          "sensor_misalignment", "outside_piecewise"],
+                measured_dir=measured_dir, n_impacts=N_IMPACTS)
+    return out
+
+
+@pytest.fixture(scope="module")
+def results(cases):
+    memo = {}
+
+    def get(name):
+        if name not in memo:
+            memo[name] = diagnose(cases / f"{name}.mcap", None, figures=False, folds=5)
+        return memo[name]
+    return get
+
+
+def test_noise_floor_matches_the_simulated_measurement_noise(results):
+    r = results("brain_null")
+    nf = r["residual"]["noise_floor"]
+    # exact floor of the added measurement noise: median over test impacts of sigma / peak
+    from brain_motion_node.identification.dataset import load_impacts
+    assert set(nf) >= {"nrmse", "uncertainty", "uncertainty_method", "components"}
+    assert nf["uncertainty"] > 0
+    # the measurement part estimates sigma = 1e-3 rad from the data alone
+    names = set(r["impacts"]["test_names"])
+    # (peaks from the same bag)
+    imps = [i for i in load_impacts(r["input"]) if i.name in names]
+    exact = float(np.median([BRAIN_NOISE_RAD / np.nanmax(np.abs(i.brain)) for i in imps]))
+    assert abs(nf["components"]["measurement"] / exact - 1.0) < 0.10, (nf["components"], exact)
+    # the floor (true model's expected test error) is not below the measurement part
+    assert nf["nrmse"] >= nf["components"]["measurement"]
+
+
+@pytest.mark.parametrize("layer", ["brain", "sensing"])
+def test_null_case_is_stable_and_at_the_floor(results, layer):
+    r = results(f"{layer}_null")
+    st = r["stability"]
+    assert st["folds"] == 5
+    assert r["selected"]["effect"] is None
+    assert all(f < 0.8 for f in st["frequency"].values()), st["frequency"]
+    # nothing in more than one fold
+    assert all(f <= 0.2 for f in st["frequency"].values()), st["frequency"]
+    assert r["residual_after_selection"]["above_noise_floor"]["above"] is False
+    assert r["unexplained"] is False
+
+
+@pytest.mark.parametrize("layer,case,effect", [("brain", "second_mode", "second_mode"),
+                                               ("sensing", "sensor_misalignment", "sensor_misalignment")])
+def test_effect_in_the_list_is_chosen_in_every_fold_and_reaches_the_floor(results, layer, case, effect):
+    r = results(f"{layer}_{case}")
+    st = r["stability"]
+    assert r["selected"]["effects"] == [effect]
+    assert st["frequency"][effect] == 1.0
+    assert st["same_effects_in_every_fold"] is True
+    assert all(f == 0.0 for e, f in st["frequency"].items() if e != effect), st["frequency"]
+    nf = r["residual"]["noise_floor"]
+    # the baseline stands far above the floor, the selected model is back at it
+    assert above_floor(r["baseline"]["test"]["nrmse"], nf)["above"] is True
+    assert r["residual_after_selection"]["above_noise_floor"]["above"] is False
+    assert r["unexplained"] is False
+    # parameter spread over the folds and the fold intervals are reported
+    ps = st["effect_params"][effect]
+    assert all(len(v["values"]) == 5 for v in ps.values())
+    for n, v in r["selected"]["params"].items():
+        lo, hi = v["ci95_fold"]
+        assert lo < v["value"] < hi
+        assert "ci95_robust" in v
+
+
+@pytest.mark.parametrize("layer", ["brain", "sensing"])
+def test_effect_outside_the_list_is_unexplained_by_the_list_and_discovered_in_every_fold(results, cases, layer):
+    # the candidate list alone (no discovery): the noise floor rule says unexplained
+    r0 = diagnose(cases / f"{layer}_outside.mcap", None, figures=False, folds=0, discovery=False)
+    assert r0["unexplained"] is True
+    assert r0["unexplained_reasons"]["above_noise_floor"] is True
+    assert r0["discovery"]["triggered"] is False and r0["discovered"] == []
+    # the whole loop: the list's model stays above the floor, so discovery runs; the folds
+    # repeat it and every reported term is in >= 80 % of the folds' final models
+    r = results(f"{layer}_outside")
+    assert r["discovery"]["triggered"] is True
+    assert r["discovered"], r["stability"]
+    st = r["stability"]
+    for t in r["discovered"]:
+        assert t["stability"] >= 0.8, (t["term"], st["discovered_frequency"])
+        for kind in ("ci95", "ci95_robust", "ci95_fold"):
+            lo, hi = t[kind]
+            assert lo < t["coefficient"] < hi, (kind, t)
+    assert all(f < 0.8 for f in st["frequency"].values()), st["frequency"]
+    assert r["selected"]["test"]["nrmse"] < 0.5 * r["baseline"]["test"]["nrmse"]
+    # the final model is closer to the floor than the list's
+    assert r["selected"]["test_over_noise_floor"] < 0.5 * r["discovery"]["before"]["above_noise_floor"]["ratio"]
+
+
+def test_a_mimic_chosen_by_the_list_in_every_fold_is_pruned_in_every_fold(results):
+    """Outside the list: a tether beyond a knee angle; the list picks stiffness_cubic (the
+    effect that resembles it) on the main split and on every fold, discovery finds the
+    piecewise term and prunes the cubic on every fold: the cubic is not reported."""
+    r = results("brain_outside_piecewise")
+    st = r["stability"]
+    assert st["list_frequency"]["stiffness_cubic"] >= 0.8, st["list_frequency"]
+    assert st["frequency"]["stiffness_cubic"] < 0.8, st["frequency"]
+    assert r["selected"]["effect"] is None
+    assert st["discovered_frequency"]["stiffness_piecewise"] >= 0.8, st["discovered_frequency"]
+    assert [t["param"].split("#")[0] for t in r["discovered"]] == ["xi:stiffness_piecewise"]
+    assert r["selected"]["mimic"] is True
+    assert r["residual_after_selection"]["above_noise_floor"]["above"] is False
+    assert r["unexplained"] is False
+
+
+def _write_lowpassed_imu(path, kin, fc_hz, seed=0):
+    """Sensing bags whose IMU is low-passed (2nd-order Butterworth, causal) before its noise:
+    the two sensors are filtered differently, an effect not in the candidate list."""
+    from scipy import signal
+
+    from brain_motion_node import cdr
+    from brain_motion_node.bags import IMU_TOPIC, IMU_TYPE, REFERENCE_TOPIC, BagWriter
+    from brain_motion_node.identification.truth_sim import ACCEL_NOISE_M_S2, GYRO_NOISE_RAD_S, sensing_imu
+    rng = np.random.default_rng(seed)
+    start = 1_700_000_000_000_000_000
+    with BagWriter(path) as wr:
+        for k in kin:
+            dt = float(k["t"][1] - k["t"][0])
+            dt_ns = int(round(dt * 1e9))
+            w, f = sensing_imu(k, None, {})
+            b, a = signal.butter(2, fc_hz, fs=1.0 / dt)
+            w = signal.lfilter(b, a, w, axis=0) + rng.normal(0, GYRO_NOISE_RAD_S, w.shape)
+            f = signal.lfilter(b, a, f, axis=0) + rng.normal(0, ACCEL_NOISE_M_S2, f.shape)
+            for i in range(k["t"].size):
+                st = start + i * dt_ns
+                wr.write(IMU_TOPIC, IMU_TYPE, st, cdr.encode_imu(st, "mouthguard", w[i], f[i]))
+                wr.write(REFERENCE_TOPIC, IMU_TYPE, st, cdr.encode_imu(st, "head", k["omega"][i], k["acc"][i]))
+            start += k["t"].size * dt_ns + 1_000_000_000
+
+
+def test_a_mimic_the_black_box_misses_is_caught_by_the_floor(measured_dir, tmp_path):
+    """The IMU low-passed at 150 Hz (outside the list): a list effect (a delay) lowers the
+    error a lot and the black box finds little left (< 10 %), but the error stays far
+    above the noise floor: unexplained."""
+    from brain_motion_node.identification.truth_sim import load_skull_kinematics
+    kin = load_skull_kinematics(measured_dir, N_IMPACTS)
+    _write_lowpassed_imu(tmp_path / "lp.mcap", kin, 150.0)
+    r = diagnose(tmp_path / "lp.mcap", None, figures=False, folds=0)
+    assert r["selected"]["effect"] is not None
+    assert r["selected"]["test_relative_drop"] > 0.5
+    assert r["unexplained_reasons"]["predictable_by_black_box"] is False
+    assert r["unexplained_reasons"]["above_noise_floor"] is True
+    assert r["unexplained"] is True
+    assert r["selected"]["test_over_noise_floor"] > 1.5
+
+
+def test_fold_assignment_is_by_name_and_even():
+    class I:
+        def __init__(self, n):
+            self.name = n
+    imps = [I(f"bag#{i}") for i in range(23)]
+    fa = fold_assignment(imps, 5)
+    counts = np.bincount(fa)
+    assert counts.size == 5 and counts.max() - counts.min() <= 1
+    # an impact's fold depends on its name, not on its position
+    assert fold_assignment(list(reversed(imps)), 5) == list(reversed(fa))
+
+
+# -- real data: disjoint halves of one sensor give the same effects -------------------
+
+@pytest.fixture(scope="module")
+def mouthguard_halves(measured_dir, tmp_path_factory):
+    """The whole diagnosis (list, floor, discovery, 5-fold stability) on two disjoint halves
+    of the 100 measured mouthguard pairs (alternate impacts in crc32(name) order)."""
+    from pathlib import Path
+
+    from brain_motion_node.identification.dataset import load_impacts, split_impacts, usable
+    from brain_motion_node.importers.mouthguard import import_mouthguard_pairs
+    src = Path(measured_dir) / "mouthguard_pairs.npz"
+    if not src.is_file():
+        pytest.skip("mouthguard_pairs.npz not in the measured-data folder")
+    bags = tmp_path_factory.mktemp("mouthguard") / "bags"
+    import_mouthguard_pairs(src, bags)
+    imps = usable(load_impacts(bags), "sensing")
+    order = sorted(range(len(imps)), key=lambda i: zlib.crc32(imps[i].name.encode()))
+    halves = [[imps[i] for i in order[0::2]], [imps[i] for i in order[1::2]]]
+    got = []
+    for h in halves:
+        tr, te = split_impacts(h)
+        got.append(run_layer("sensing", tr, te, folds=5).result)
+    return got
+
+
+def test_mouthguard_halves_agree_on_the_misalignment_and_stay_unexplained(mouthguard_halves):
+    """What holds on the real pairs: the sensor misalignment is chosen in every fold of both
+    halves and reported on both; no discovered term survives the folds; both halves stay far
+    above their noise floor (unexplained)."""
+    for r in mouthguard_halves:
+        assert "sensor_misalignment" in r["selected"]["effects"], r["selected"]["effects"]
+        assert r["stability"]["frequency"]["sensor_misalignment"] == 1.0
+        assert all(f < 0.8 for f in r["stability"]["discovered_frequency"].values())
+        assert r["discovered"] == []
+        assert r["unexplained"] is True and r["unexplained_reasons"]["above_noise_floor"] is True
+
+
+@pytest.mark.xfail(strict=True, reason=(
+    "with the band-limit candidates in the list the second effect is a near-tie between "
+    "sensor_gain and sensor_bandwidth_zero_phase that the greedy rule resolves differently on "
+    "the two halves (half 0: gain 3/5, band limit 2/5 -> only the misalignment reported; "
+    "docs/results.md, 'What remains'); strict: passes -> this marker must go"))
+def test_mouthguard_halves_give_the_same_effects(mouthguard_halves):
+    effects = [sorted(r["selected"]["effects"]) for r in mouthguard_halves]
+    assert effects[0] == effects[1], [(r["selected"]["effects"], r["stability"]["frequency"])
+                                      for r in mouthguard_halves]
+
+
+# -- intervals that cover the truth --------------------------------------------------
+
+def _coverage_study():
+    import importlib.util
+    from pathlib import Path
+    spec = importlib.util.spec_from_file_location(
+        "coverage_study", Path(__file__).resolve().parents[1] / "scripts" / "coverage_study.py")
+    cs = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(cs)
+    return cs
+
+
+def test_impact_level_intervals_hold_where_the_local_ones_fail(measured_dir):
+    """The issue's failure, reproduced and measured: a brain truth with f_n 15.0 Hz and
+    zeta 0.25 driven by the reference kinematics, while the IMU is the mouthguard of the
+    same impacts (real sensor errors: the model is not right). The first 12 replicates
+    (24 of the 100 impacts each) of the documented study (scripts/coverage_study.py
+    --imu mouthguard, seed 0: local 6 of 40 = 15 %, impact-level 29 of 40; these 12: 1 and
+    9): the local intervals of f_n mostly exclude the truth, the impact-level ones mostly
+    hold it. The shortfall from 95 % (estimator bias) is in docs/identification.md."""
+    cs = _coverage_study()
+    truth = cs.truth_params()
+    kin, theta = cs.make_truth_bank(truth, n_kin=100)
+    imu = cs.mouthguard_imu(kin)
+    hits = {"ci95": 0, "ci95_robust": 0}
+    for r in range(12):
+        d = cs.replicate(r, kin, theta, truth, 24, 0, seed=0, imu=imu)
+        for kind in hits:
+            lo, hi = d["f_n_hz"][kind]
+            hits[kind] += int(lo <= cs.F_N_HZ <= hi)
+    assert hits["ci95"] <= 3, hits
+    assert hits["ci95_robust"] >= hits["ci95"] + 6, hits
+
+
+def test_impact_level_intervals_cover_when_the_model_is_right(measured_dir):
+    """20 replicates of 12 impacts (from 40 measured kinematics, new white noise each): the
+    impact-level 95 % intervals of f_n and zeta hold the truth in >= 17 of 20 (a 95 %
+    procedure fails this with probability 1.6 %). With 24 impacts the zeta intervals
+    cover less (70 %, docs): the estimator's small bias then exceeds its spread."""
+    cs = _coverage_study()
+    truth = cs.truth_params()
+    kin, theta = cs.make_truth_bank(truth, n_kin=40)
+    hits = {"f_n_hz": 0, "zeta": 0}
+    for r in range(20):
+        d = cs.replicate(r, kin, theta, truth, 12, 0, seed=11)
+        for q, tv in (("f_n_hz", cs.F_N_HZ), ("zeta", cs.ZETA)):
+            lo, hi = d[q]["ci95_robust"]
+            hits[q] += int(lo <= tv <= hi)
+    assert hits["f_n_hz"] >= 17 and hits["zeta"] >= 17, hits
+
+
+def test_robust_cov_is_the_delete_one_impact_jackknife():
+    """On a linear least-squares problem with residuals correlated within impacts the
+    linearised jackknife is exact: it equals refitting without each impact."""
+    from brain_motion_node.identification.fitting import robust_cov
+    rng = np.random.default_rng(0)
+    G, m, p = 15, 40, 3
+    idx = np.repeat(np.arange(G), m)
+    J = rng.normal(size=(G * m, p))
+    y = J @ np.array([1.0, -2.0, 0.5]) + rng.normal(size=G)[idx] * 0.5 + rng.normal(size=G * m)
+    x = np.linalg.lstsq(J, y, rcond=None)[0]
+    C = robust_cov(J, J @ x - y, idx, G)
+    jk = np.array([np.linalg.lstsq(J[idx != g], y[idx != g], rcond=None)[0] for g in range(G)])
+    Cj = (G - 1) / G * (jk - jk.mean(0)).T @ (jk - jk.mean(0))
+    np.testing.assert_allclose(C, Cj, rtol=1e-10)
