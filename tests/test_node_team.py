@@ -62,6 +62,24 @@ def test_team_file(tmp_path):
         load_team(f)
 
 
+def test_imu_topics_validated_and_imu_topic_still_read():
+    """param_check (node and evaluate): imu_topics is a list of topic names (a plain string
+    is one sensor), state_batch a bool; imu_topic, the old name in users' params files and
+    launch files, means imu_topics: [value]; both at once is one clear error."""
+    from brain_motion_node import param_check as pc
+    assert pc.validate({"imu_topic": "/mg/imu"})[1]["imu_topics"] == ["/mg/imu"]
+    assert pc.validate({})[1]["imu_topics"] == ["/head/imu"]
+    assert pc.validate({"imu_topics": "/a/head/imu"})[1]["imu_topics"] == ["/a/head/imu"]
+    assert pc.validate({"state_batch": True})[1]["state_batch"] is True
+    for raw, why in (({"imu_topic": "/a/imu", "imu_topics": ["/b/imu"]}, "give only imu_topics"),
+                     ({"imu_topics": []}, "empty"), ({"imu_topics": [3]}, "list of strings"),
+                     ({"imu_topics": ["/a/head/imu", "/a/imu"]}, "same"),
+                     ({"imu_topics": ["rel/imu"]}, "absolute"), ({"state_batch": 1}, "true or false")):
+        with pytest.raises(pc.ParamError, match=why) as e:
+            pc.validate(raw)
+        assert "\n" not in str(e.value)
+
+
 def test_sequence_loss_counter():
     """Exact counting from publication sequence numbers, with samples whose number is not
     known (the executor's own take) in between, and a restarted writer."""
