@@ -1,6 +1,6 @@
 """Wall time of ``brain-motion diagnose`` per stage on 100 brain-layer impacts.
 
-Run: ``python bench/bench_diagnose.py [--impacts 100] [--folds 5] [--case outside]
+Run: ``.venv/bin/python bench/bench_diagnose.py [--impacts 100] [--folds 5] [--case outside]
 [--fold-discovery confirm|full] [--workers 1] [--out DIR]`` (from the repository root).
 Writes one bag of brain-layer impacts (1 kHz, the skull kinematics of the measured
 mouthguard pairs' reference channels, 195 samples each; without the measured data seeded

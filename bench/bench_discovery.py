@@ -1,6 +1,6 @@
 """Discovery: output-error sensitivities (ours) vs the SINDy equation-error form, and the cost.
 
-Run: ``python bench/bench_discovery.py [OUT] [--impacts 36]`` (from the repository root;
+Run: ``.venv/bin/python bench/bench_discovery.py [OUT] [--impacts 36]`` (from the repository root;
 needs the measured skull kinematics, BRAIN_MOTION_MEASURED or ../shared/data/measured).
 
 For each brain case of :mod:`identification.truth_sim` with an effect outside the list

@@ -1,7 +1,7 @@
 #!/usr/bin/env python3
 """Do the 95 % intervals of ``brain-motion fit`` cover the truth? A simulation study.
 
-    python scripts/coverage_study.py [--replicates 40] [--impacts 24] [--folds 5] [--seed 0] [--out FILE.json]
+    .venv/bin/python scripts/coverage_study.py [--replicates 40] [--impacts 24] [--folds 5] [--seed 0] [--out FILE.json]
 
 Truth: the constrained nonlinear brain model with subject1's geometry (m, I, d_x, d_z,
 alpha, beta) and k, c set so that f_n = 15.0 Hz and zeta = 0.25 exactly, no effect

@@ -1,7 +1,7 @@
 #!/usr/bin/env python3
 """One more turn of the loop on the measured mouthguard pairs (docs/results.md, issue 15).
 
-    python scripts/real_pairs_loop.py OUT [--measured DIR] [--folds 5]
+    .venv/bin/python scripts/real_pairs_loop.py OUT [--measured DIR] [--folds 5]
 
 Imports ``mouthguard_pairs.npz`` into one bag per impact (``OUT/mouthguard_bags``), then
 runs the sensing-layer diagnosis

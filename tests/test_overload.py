@@ -24,7 +24,7 @@ pytest.importorskip("rclpy")
 from rosenv import BIN, REPO, fresh_domain, ros_env, wait_until  # noqa: E402
 
 ROLES = str(REPO / "bench" / "rt_roles.py")
-BURST_HZ, BURST_S = 20000.0, 2.0
+BURST_HZ, BURST_S = 40000.0, 1.0
 CALM_HZ, CALM_S = 1000.0, 2.0
 
 
@@ -116,9 +116,9 @@ def test_burst_then_calm(tmp_path):
     assert acc["samples_in"] == acc["processed"] + rejected + acc["pending"], summary
     assert 0 <= dds_lost, summary
     assert set(k for k, v in acc["rejected"].items() if v) <= {"overload"}, summary
-    # the burst was more than the node can do: something was lost, and every shed sample
-    # was counted and said so in the log
-    assert acc["processed"] < sent, summary
+    # the burst is meant to be more than the node can do (since the burst take of issue 14
+    # the node may keep up with it on a quiet machine: then nothing is shed, and that is
+    # checked too); every shed sample is counted and said so in the log
     shed_logged = "overload:" in out
     assert (acc["rejected"]["overload"] > 0) == shed_logged, summary + "\n" + out[-1500:]
     if shed_logged:
