@@ -51,13 +51,9 @@ def _note(cmd: str, msg: str) -> None:
 
 
 def load_params_file(path: str | None) -> dict:
-    """Validated flat pipeline parameters of a params file: the ROS params-file form
-    (``<node>: {ros__parameters: {...}}``, ``/**`` wildcards, nested groups) or a plain
-    mapping, read and checked by ``param_check`` exactly as the node reads and checks it
-    (node-only parameters are checked too, then left out)."""
-    from .param_check import read_params_file, validate
-    pipe, _node = validate(read_params_file(path), node=False)
-    return pipe
+    """Validated flat pipeline parameters of a params file (param_check.load_pipeline_params)."""
+    from .param_check import load_pipeline_params
+    return load_pipeline_params(path)
 
 
 def _diagnostics_period(params_file: str | None) -> float:

@@ -301,3 +301,14 @@ def pipeline_config(raw: dict):
 def config_from_file(path, node_fqn: str = NODE_FQN):
     """``evaluate`` / ``live`` / ``fit``: the validated PipelineConfig of a params file."""
     return pipeline_config(read_params_file(path, node_fqn))
+
+
+def load_pipeline_params(path) -> dict:
+    """Validated flat pipeline parameters of a params file (``{}`` without one): the ROS
+    params-file form (sections, ``/**`` wildcards, nested groups) or a plain mapping, read
+    and checked exactly as the node reads and checks it (node-only parameters are checked
+    too, then left out). Used by every command that takes ``--params``."""
+    if not path:
+        return {}
+    pipe, _node = validate(read_params_file(path), node=False)
+    return pipe

@@ -206,6 +206,16 @@ def test_a_folder_of_unrelated_bags_is_not_one_bag(tmp_path):
     assert len(load_impacts(d)) == 4
 
 
+def _what(j):
+    """A result without where and how long (paths, timings): what was found."""
+    if isinstance(j, dict):
+        return {k: _what(v) for k, v in j.items()
+                if k not in ("params_file", "input", "elapsed_s", "timings")}
+    if isinstance(j, list):
+        return [_what(v) for v in j]
+    return j
+
+
 def test_fit_and_diagnose_read_sqlite3_and_compressed_bags(tmp_path):
     """The same identification from the two measured Zhan impacts as MCAP originals and as
     a sqlite3 rosbag2 directory plus a lone zstd-compressed .mcap.zstd."""
@@ -230,10 +240,7 @@ def test_fit_and_diagnose_read_sqlite3_and_compressed_bags(tmp_path):
             assert r.returncode == 0, r.stderr
             res = {}
             for f in sorted(o.glob("*.json")):
-                j = json.loads(f.read_text())
-                for k in ("params_file", "input", "elapsed_s"):  # where and how long, not what
-                    j.pop(k, None)
-                res[f.name] = j
+                res[f.name] = _what(json.loads(f.read_text()))
             assert res, f"{cmd} wrote no JSON"
             out[(name, cmd)] = res
     for cmd in ("fit", "diagnose"):

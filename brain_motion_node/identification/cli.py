@@ -21,7 +21,7 @@ def _setup(cmd, a):
     config = None
     prior = a.prior
     if a.params:
-        from ..cli import load_params_file
+        from ..param_check import load_pipeline_params as load_params_file
         from ..pipeline import PipelineConfig
         flat = load_params_file(a.params)
         pc = PipelineConfig.from_flat(flat)
