@@ -73,7 +73,7 @@ def one(a) -> int:
     from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
     from sensor_msgs.msg import Imu
     sys.path.insert(0, str(REPO))
-    from brain_motion_node import cdr
+    from brain_motion_node.io import cdr
     node = subprocess.Popen([str(BIN / "brain_motion_node"), "--ros-args", "-p", "overload_max_lag_s:=60.0"],
                             env=nenv, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     rate, dur = a.rate, a.duration

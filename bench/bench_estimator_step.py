@@ -22,11 +22,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 from filterpy.common import Q_continuous_white_noise  # noqa: E402
 from filterpy.kalman import KalmanFilter  # noqa: E402
 
-from brain_motion_node.estimation import (  # noqa: E402
-    EstimatorConfig,
-    SkullKinematicsEstimator,
-    SkullKinematicsFilter,
-)
+from brain_motion_node.core.estimation import (EstimatorConfig, SkullKinematicsEstimator,
+                                               SkullKinematicsFilter)
 
 
 from _timing import Floor, per_sample_us  # noqa: E402  (bench/ on sys.path)

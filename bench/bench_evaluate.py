@@ -3,11 +3,11 @@
 Run: ``.venv/bin/python bench/bench_evaluate.py [--reps 3] [--long-s 60] [--long-hz 4000]``
 (from the repository root). In one process, on one core (``evaluate(..., jobs=1)``), for
 ``bags/demo.mcap`` and a longer simulated bag written to a temporary folder with
-``brain_motion_node.synth``, interleaving the repetitions so that both see the same load:
+``brain_motion_node.evaluation.synth``, interleaving the repetitions so that both see the same load:
 
 1. baseline: rosbags ``AnyReader`` reads and deserializes every ``/head/imu`` message
    (``reader.deserialize``), nothing else: the decode-only rate;
-2. ``brain_motion_node.evaluate.evaluate`` on the same bag (``jobs=1``, no resume, no
+2. ``brain_motion_node.evaluation.evaluate.evaluate`` on the same bag (``jobs=1``, no resume, no
    report figures): read, the node's per-sample pipeline, the output bag, summary.json.
 
 Prints samples/s of both (best repetition, wall clock and process CPU time), the ratio
@@ -37,11 +37,12 @@ from pathlib import Path  # noqa: E402
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-from brain_motion_node import evaluate as ev  # noqa: E402
-from brain_motion_node import fastread, fastwrite, kernels  # noqa: E402
-from brain_motion_node.bags import IMU_TOPIC, ReadReport  # noqa: E402
-from brain_motion_node.pipeline import PipelineConfig  # noqa: E402
-from brain_motion_node.synth import ImpactSpec, StreamSpec, write_stream_bag  # noqa: E402
+from brain_motion_node.evaluation import evaluate as ev  # noqa: E402
+from brain_motion_node.io import fastread, fastwrite
+from brain_motion_node.core import kernels  # noqa: E402
+from brain_motion_node.io.bags import IMU_TOPIC, ReadReport  # noqa: E402
+from brain_motion_node.core.pipeline import PipelineConfig  # noqa: E402
+from brain_motion_node.evaluation.synth import ImpactSpec, StreamSpec, write_stream_bag  # noqa: E402
 
 
 def rosbags_decode(bag: Path) -> int:
@@ -83,8 +84,8 @@ def jittered_bag(folder: Path, n: int, rate: float, jitter_ns: int) -> Path:
     """A quiet stream whose stamps jitter by +-jitter_ns (a real sensor clock)."""
     import random
 
-    from brain_motion_node import cdr
-    from brain_motion_node.bags import IMU_TYPE, BagWriter
+    from brain_motion_node.io import cdr
+    from brain_motion_node.io.bags import IMU_TYPE, BagWriter
 
     rnd = random.Random(7)
     path = folder / f"jitter_{jitter_ns}ns.mcap"

@@ -6,7 +6,7 @@ Run (from the repository root)::
     .venv/bin/python bench/bench_evaluate_whole.py --reps 5 --skip-memory
 
 Speed, in one run with interleaved repetitions (best of ``--reps``), for a simulated bag of
-50 s at 4 kHz with 10 impacts (``brain_motion_node.synth``, written once to a temporary
+50 s at 4 kHz with 10 impacts (``brain_motion_node.evaluation.synth``, written once to a temporary
 folder):
 
 - baseline: the rosbags decode-only rate (``AnyReader``, every ``/head/imu`` message
@@ -54,7 +54,7 @@ def make_bag(path: Path, seconds: float, rate: float, n_impacts: int) -> Path:
 
 
 def _make_bag(path: Path, seconds: float, rate: float, n_impacts: int) -> None:
-    from brain_motion_node.synth import ImpactSpec, StreamSpec, write_stream_bag
+    from brain_motion_node.evaluation.synth import ImpactSpec, StreamSpec, write_stream_bag
     gap = (seconds - 2.0) / max(n_impacts, 1)
     impacts = [ImpactSpec(t0_s=1.5 + gap * i, peak_alpha_rad_s2=1500.0 + 1800.0 * (i % 5),
                           duration_s=0.010, peak_lin_g=20.0 + 10.0 * (i % 4)) for i in range(n_impacts)]

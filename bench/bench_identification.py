@@ -22,7 +22,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from brain_motion_node.estimation import EstimatorConfig, smooth_offline  # noqa: E402
+from brain_motion_node.core.estimation import EstimatorConfig, smooth_offline  # noqa: E402
 from brain_motion_node.identification.brain_layer import BrainData, predict_brain  # noqa: E402
 from brain_motion_node.identification.kinematics import rts_smooth_uniform  # noqa: E402
 from brain_motion_node.model import NonlinearBrainModel, load_params  # noqa: E402

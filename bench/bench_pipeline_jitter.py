@@ -19,9 +19,9 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from brain_motion_node import cdr  # noqa: E402
-from brain_motion_node.pipeline import Pipeline, PipelineConfig  # noqa: E402
-from brain_motion_node.synth import ImpactSpec, StreamSpec, kinematics  # noqa: E402
+from brain_motion_node.io import cdr  # noqa: E402
+from brain_motion_node.core.pipeline import Pipeline, PipelineConfig  # noqa: E402
+from brain_motion_node.evaluation.synth import ImpactSpec, StreamSpec, kinematics  # noqa: E402
 
 
 def run(jitter_ns: int, seconds: float, rate: float = 4000.0) -> tuple[float, float]:

@@ -18,8 +18,8 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from brain_motion_node.impacts import ImpactSegmenter  # noqa: E402
-from brain_motion_node.risk import OnlineDamage, OnlineHic15, RiskFlag  # noqa: E402
+from brain_motion_node.core.impacts import ImpactSegmenter  # noqa: E402
+from brain_motion_node.core.risk import OnlineDamage, OnlineHic15, RiskFlag  # noqa: E402
 
 
 from _timing import Floor, per_sample_us  # noqa: E402  (bench/ on sys.path)

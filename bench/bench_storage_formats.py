@@ -24,9 +24,9 @@ from rosbags.rosbag2 import Writer  # noqa: E402
 from rosbags.rosbag2.enums import CompressionFormat, CompressionMode, StoragePlugin  # noqa: E402
 from rosbags.typesys import Stores, get_typestore  # noqa: E402
 
-from brain_motion_node import bags  # noqa: E402
-from brain_motion_node.evaluate import evaluate_bag  # noqa: E402
-from brain_motion_node.pipeline import PipelineConfig  # noqa: E402
+from brain_motion_node.io import bags  # noqa: E402
+from brain_motion_node.evaluation.evaluate import evaluate_bag  # noqa: E402
+from brain_motion_node.core.pipeline import PipelineConfig  # noqa: E402
 
 
 def rosbags_copy(src: Path, dst: Path, storage, compression=None) -> None:

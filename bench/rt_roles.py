@@ -3,7 +3,7 @@
 Run as ``.venv/bin/python bench/rt_roles.py ROLE ...``:
 
 ``publish``  a mouthguard-like IMU source: ``sensor_msgs/Imu`` on ``/head/imu`` (best
-             effort, depth 1000), preserialized CDR bytes (``brain_motion_node.cdr``) with
+             effort, depth 1000), preserialized CDR bytes (``brain_motion_node.io.cdr``) with
              only the stamp patched, sent in FIFO bursts: every ``--tick`` (1 ms) all the
              samples that are due. ``header.stamp`` is the sample's wall-clock time
              (start + i / rate), so ``receive time - stamp`` is the age of the sample.
@@ -19,7 +19,7 @@ Run as ``.venv/bin/python bench/rt_roles.py ROLE ...``:
              ``--type batch``: brain_motion_msgs/BrainStateBatch, counted and timed per
              state inside.
 
-Data: the publisher cycles through a seeded simulated stream (``brain_motion_node.synth``)
+Data: the publisher cycles through a seeded simulated stream (``brain_motion_node.evaluation.synth``)
 with one impact every ``--cycle`` seconds, so the node does its real per-sample work,
 impacts, risk messages and all.
 """
@@ -49,8 +49,8 @@ def _qos(reliable: bool, depth: int):
 
 def _cycle(rate_hz: float, cycle_s: float) -> list[bytes]:
     """One cycle of samples at ``rate_hz``: quiet, an impact at 30 % of it, quiet."""
-    from brain_motion_node import cdr
-    from brain_motion_node.synth import ImpactSpec, StreamSpec, kinematics
+    from brain_motion_node.io import cdr
+    from brain_motion_node.evaluation.synth import ImpactSpec, StreamSpec, kinematics
     import numpy as np
     spec = StreamSpec(rate_hz=rate_hz, duration_s=cycle_s,
                       impacts=[ImpactSpec(0.3 * cycle_s, 4000.0, 0.01, 40.0)])
@@ -171,7 +171,7 @@ def sink(a) -> int:
             publish_(data)
             st["last"] = 1
     elif a.type == "batch":
-        from brain_motion_node.cdr import decode_brain_state_batch
+        from brain_motion_node.io.cdr import decode_brain_state_batch
         s_app, l_app = stamps.append, lats.append
 
         def cb(data):  # one latency per state: the state's stamp, received with its batch

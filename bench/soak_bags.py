@@ -32,8 +32,8 @@ sys.path.insert(0, str(REPO / "tests"))
 
 from mcap.writer import CompressionType  # noqa: E402
 
-from brain_motion_node import bags  # noqa: E402
-from brain_motion_node.synth import StreamSpec  # noqa: E402
+from brain_motion_node.io import bags  # noqa: E402
+from brain_motion_node.evaluation.synth import StreamSpec  # noqa: E402
 from test_reliability_bags import SPEC, _records, _write  # noqa: E402
 
 

@@ -38,7 +38,7 @@ import sys
 import time
 from pathlib import Path
 
-from .bags import IMU_TOPIC, IMU_TYPE, BagError, ReadReport, read_messages
+from .io.bags import IMU_TOPIC, IMU_TYPE, BagError, ReadReport, read_messages
 
 
 def _err(cmd: str, msg: str) -> int:
@@ -52,20 +52,20 @@ def _note(cmd: str, msg: str) -> None:
 
 def load_params_file(path: str | None) -> dict:
     """Validated flat pipeline parameters of a params file (param_check.load_pipeline_params)."""
-    from .param_check import load_pipeline_params
+    from .ros.param_check import load_pipeline_params
     return load_pipeline_params(path)
 
 
 def _diagnostics_period(params_file: str | None) -> float:
     """The node's ``diagnostics_period_s`` from a params file, read and checked by
     ``param_check`` as the node reads it (evaluate writes /diagnostics at it in bag time)."""
-    from .param_check import read_params_file, validate
+    from .ros.param_check import read_params_file, validate
     _pipe, node = validate(read_params_file(params_file), node=True)
     return float(node["diagnostics_period_s"])
 
 
 def _config_from(params_file: str | None):
-    from .param_check import config_from_file
+    from .ros.param_check import config_from_file
     return config_from_file(params_file)
 
 
@@ -101,7 +101,7 @@ def check_output_dir(cmd: str, outdir: str) -> int | None:
 
 
 def cmd_evaluate(a) -> int:
-    from .evaluate import evaluate, progress_printer
+    from .evaluation.evaluate import evaluate, progress_printer
     try:
         config = _config_from(a.params)
         period = _diagnostics_period(a.params)
@@ -155,12 +155,12 @@ def mostly_rejected(counts: dict) -> str:
 
 # -- play / record ------------------------------------------------------------------
 def cmd_play(a) -> int:
-    from .rostools import play
+    from .ros.rostools import play
     return play(a.bag, a.rate, a.wait, log=lambda s: print(s, file=sys.stderr))
 
 
 def cmd_record(a) -> int:
-    from .rostools import record
+    from .ros.rostools import record
     return record(a.output, a.topics, a.duration, a.idle_timeout,
                   log=lambda s: print(s, file=sys.stderr), overwrite=a.overwrite)
 
@@ -214,7 +214,7 @@ class _Terminated(Exception):
 
 
 def cmd_live(a) -> int:
-    from . import isolation
+    from .ros import isolation
     bad = _check_input_bag("live", a.bag)
     if bad is not None:
         return bad
@@ -331,7 +331,7 @@ def cmd_live(a) -> int:
             print(f"live: node: {line.split(']: ', 1)[-1]}", file=sys.stderr)
     if not out_bag.exists():
         return _err("live", f"recorder wrote no bag (see {rec_log.name})")
-    from .report import write_live_report
+    from .evaluation.report import write_live_report
     try:
         path, summary = write_live_report(out_bag, out, config.theta_threshold_rad, accounting,
                                           a.bag)

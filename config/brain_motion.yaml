@@ -1,5 +1,5 @@
 # brain_motion_node parameters (ROS 2 params file). Generated from the code's
-# defaults by `python -m brain_motion_node.param_docs`; all SI units.
+# defaults by `python -m brain_motion_node.ros.param_docs`; all SI units.
 # Use: brain_motion_node --ros-args --params-file config/brain_motion.yaml
 #      brain-motion evaluate BAGS -o OUT --params config/brain_motion.yaml
 brain_motion:

@@ -3,7 +3,7 @@
     ros2 launch brain_motion_node team.launch.py team_file:=config/team_example.yaml
     ros2 launch brain_motion_node team.launch.py team_file:=team.yaml params_file:=my_params.yaml
 
-The team file (``brain_motion_node.sensors.load_team``)::
+The team file (``brain_motion_node.ros.sensors.load_team``)::
 
     athletes:
       - name: a07                      # imu_topic defaults to /a07/head/imu
@@ -29,7 +29,7 @@ from launch_ros.actions import LifecycleNode, Node
 
 
 def _team_node(context):
-    from brain_motion_node.sensors import load_team
+    from brain_motion_node.ros.sensors import load_team
 
     team = load_team(LaunchConfiguration("team_file").perform(context))
     flag = {"true": True, "false": False}

@@ -52,8 +52,8 @@ import numpy as np
 REPO = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(REPO))
 
-from brain_motion_node.risk import (DAMAGE_RISK_50, DAMAGE_RISK_SHAPE, G0_M_S2,  # noqa: E402
-                                    OnlineDamage, bric, bric_risk, damage_risk, hic)
+from brain_motion_node.core.risk import (DAMAGE_RISK_50, DAMAGE_RISK_SHAPE, G0_M_S2, OnlineDamage,
+                                         bric, bric_risk, damage_risk, hic)
 
 SAE_TO_REP = np.array([1.0, -1.0, -1.0])
 """REP-103 = diag(1, -1, -1) SAE J211 (a proper rotation, so it applies to
@@ -62,8 +62,8 @@ angular velocity as well as to linear acceleration)."""
 
 # ----------------------------------------------------------------- filtering
 
-# one CFC implementation in the project: brain_motion_node.signal (SAE J211-1)
-from brain_motion_node.signal import central_difference, cfc_filter  # noqa: E402
+# one CFC implementation in the project: brain_motion_node.core.signal (SAE J211-1)
+from brain_motion_node.core.signal import central_difference, cfc_filter  # noqa: E402
 
 
 # ----------------------------------------------------------------- loading

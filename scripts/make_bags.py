@@ -7,7 +7,7 @@
 import sys
 from pathlib import Path
 
-from brain_motion_node.synth import bundled_specs, write_stream_bag
+from brain_motion_node.evaluation.synth import bundled_specs, write_stream_bag
 
 ROOT = Path(__file__).resolve().parents[1]
 

@@ -43,15 +43,15 @@ import numpy as np
 REPO = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(REPO))
 
-from brain_motion_node import cdr  # noqa: E402
-from brain_motion_node.bags import IMU_TOPIC, IMU_TYPE, read_messages  # noqa: E402
-from brain_motion_node.evaluate import evaluate  # noqa: E402
+from brain_motion_node.io import cdr  # noqa: E402
+from brain_motion_node.io.bags import IMU_TOPIC, IMU_TYPE, read_messages  # noqa: E402
+from brain_motion_node.evaluation.evaluate import evaluate  # noqa: E402
 from brain_motion_node.importers.dts_bag import dts_series  # noqa: E402
 from brain_motion_node.importers.kinematics_mat import import_kinematics_mat  # noqa: E402
 from brain_motion_node.importers.mouthguard import read_mouthguard_pairs  # noqa: E402
 from brain_motion_node.importers.to_bag import ImporterError, write_series_bag  # noqa: E402
-from brain_motion_node.pipeline import PipelineConfig  # noqa: E402
-from brain_motion_node.report import load_outputs  # noqa: E402
+from brain_motion_node.core.pipeline import PipelineConfig  # noqa: E402
+from brain_motion_node.evaluation.report import load_outputs  # noqa: E402
 
 SETS = ("dts", "mouthguard", "mouthguard_reference", "zhan")
 LABELS = {
@@ -404,7 +404,7 @@ def run(measured: str, out: str, limit: int | None = None, jobs: int = 1,
     if stats:
         plot_pairs(stats, thr, fig / "measured_mouthguard_vs_reference.png")
     examples = plot_examples(summaries, eval_root, bag_root, thr, fig / "measured_examples.png")
-    from brain_motion_node.pipeline import Pipeline
+    from brain_motion_node.core.pipeline import Pipeline
     over = {s: count_over_default_full_scale(bags[s]) for s in summaries}
     report = write_report(out_p, measured_p, summaries, stats, examples, thr,
                           Pipeline(config).model_name, over)

@@ -60,11 +60,11 @@ if ! up_to_date msgs "$msgs_hash"; then
   stamp msgs "$msgs_hash"
 fi
 
-# the editable install also compiles brain_motion_node/kernels.py with Cython (setup.py):
+# the editable install also compiles brain_motion_node/core/kernels.py with Cython (setup.py):
 # redo it when that file changes or its build is gone
-pkg_hash=$(hash_of setup.py setup.cfg package.xml brain_motion_node/kernels.py)
+pkg_hash=$(hash_of setup.py setup.cfg package.xml brain_motion_node/core/kernels.py)
 if ! up_to_date package "$pkg_hash" || [ ! -x "$VENV/bin/brain-motion" ] \
-    || ! compgen -G "$ROOT/brain_motion_node/_ckernels*.so" >/dev/null; then
+    || ! compgen -G "$ROOT/brain_motion_node/core/_ckernels*.so" >/dev/null; then
   log "installing brain_motion_node (editable, kernels compiled) into .venv"
   if ! "$VENV/bin/python" -m pip install --disable-pip-version-check --no-deps \
       --no-build-isolation -e "$ROOT" >"$STAMPS/pip-package.log" 2>&1; then
@@ -72,5 +72,5 @@ if ! up_to_date package "$pkg_hash" || [ ! -x "$VENV/bin/brain-motion" ] \
   fi
   stamp package "$pkg_hash"
 fi
-kernels=$("$VENV/bin/python" -c 'from brain_motion_node import kernels; print(kernels.describe())')
+kernels=$("$VENV/bin/python" -c 'from brain_motion_node.core import kernels; print(kernels.describe())')
 [ "$kernels" = compiled ] || log "per-sample kernels: $kernels (same numbers, slower)"

@@ -49,13 +49,10 @@ REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 if REPO not in sys.path:
     sys.path.insert(0, REPO)
 
-from brain_motion_node.estimation import (  # noqa: E402
-    EstimatorConfig,
-    SkullKinematicsFilter,
-    smooth_offline,
-)
+from brain_motion_node.core.estimation import (EstimatorConfig, SkullKinematicsFilter,
+                                               smooth_offline)
 from brain_motion_node.importers.dts import read_dts_csv  # noqa: E402
-from brain_motion_node.signal import central_difference, cfc_filter  # noqa: E402
+from brain_motion_node.core.signal import central_difference, cfc_filter  # noqa: E402
 
 RATES_HZ = (1000, 2000, 4000)
 WINDOW_S = (-0.010, 0.060)

@@ -7,8 +7,8 @@ import pytest
 from mcap_ros2.reader import read_ros2_messages
 from rosbags.highlevel import AnyReader
 
-from brain_motion_node import bags, cdr, msgdefs
-from brain_motion_node.synth import ImpactSpec, StreamSpec, write_stream_bag
+from brain_motion_node.io import bags, cdr, msgdefs
+from brain_motion_node.evaluation.synth import ImpactSpec, StreamSpec, write_stream_bag
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -142,7 +142,7 @@ def test_discover_bags(tmp_path):
 
 
 def test_bundled_bags_are_reproducible(tmp_path):
-    from brain_motion_node.synth import bundled_specs
+    from brain_motion_node.evaluation.synth import bundled_specs
     spec = bundled_specs()["demo"]
     write_stream_bag(tmp_path / "demo.mcap", spec)
     assert (tmp_path / "demo.mcap").read_bytes() == (REPO / "bags" / "demo.mcap").read_bytes()

@@ -11,7 +11,7 @@ from brain_motion_msgs.msg import BrainState, InjuryRisk  # noqa: E402
 from geometry_msgs.msg import Vector3Stamped  # noqa: E402
 from sensor_msgs.msg import Imu  # noqa: E402
 
-from brain_motion_node import cdr  # noqa: E402
+from brain_motion_node.io import cdr  # noqa: E402
 
 FRAMES = ["", "a", "ab", "abc", "imu_link", "head", "mouthguard_0", "ü-frame"]
 
@@ -120,7 +120,7 @@ def test_non_finite_values_survive_the_codec():
 
 def _state_record(i: int):
     """A StateRecord with distinct values (whatever fields BrainState has after the header)."""
-    from brain_motion_node.pipeline import StateRecord
+    from brain_motion_node.core.pipeline import StateRecord
     vals = []
     for k, name in enumerate(StateRecord._fields[1:]):
         vals.append(7 * i + k if name == "impact_id" else (i + 1) * 0.1 * (k + 1) - 0.05 * k)
@@ -136,7 +136,7 @@ def test_brain_state_batch_is_rclpy_bytes(frame, k):
     per-sample BrainState of the same record. (Not byte for byte: rclpy leaves padding
     bytes uninitialized.)"""
     from brain_motion_msgs.msg import BrainStateBatch
-    from brain_motion_node.pipeline import StateRecord
+    from brain_motion_node.core.pipeline import StateRecord
     model = "laksari/" + frame * 3
     recs = [_state_record(i) for i in range(k)]
     m = BrainStateBatch()

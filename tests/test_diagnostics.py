@@ -10,9 +10,10 @@ import pytest
 from mcap_ros2.reader import read_ros2_messages
 from rosbags.highlevel import AnyReader
 
-from brain_motion_node import bags, diagnostics
-from brain_motion_node.evaluate import evaluate_bag
-from brain_motion_node.pipeline import PipelineConfig
+from brain_motion_node.io import bags
+from brain_motion_node.core import diagnostics
+from brain_motion_node.evaluation.evaluate import evaluate_bag
+from brain_motion_node.core.pipeline import PipelineConfig
 
 from rosenv import BIN, REPO
 

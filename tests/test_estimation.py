@@ -7,14 +7,9 @@ import pytest
 from filterpy.common import Q_continuous_white_noise
 from filterpy.kalman import KalmanFilter
 
-from brain_motion_node.estimation import (
-    COUNTER_REASONS,
-    EstimatorConfig,
-    SkullKinematicsEstimator,
-    SkullKinematicsFilter,
-    smooth_offline,
-    specific_force_at_cg,
-)
+from brain_motion_node.core.estimation import (COUNTER_REASONS, EstimatorConfig,
+                                               SkullKinematicsEstimator, SkullKinematicsFilter,
+                                               smooth_offline, specific_force_at_cg)
 
 A_PEAK = 2000.0  # rad/s^2
 T_PULSE = 0.010  # s
@@ -338,7 +333,7 @@ def test_config_validation(kwargs):
 def test_white_jerk_q_unit_is_filterpys():
     """The closed form used at filter construction equals filterpy's Q_continuous_white_noise."""
     from filterpy.common import Q_continuous_white_noise
-    from brain_motion_node.estimation import white_jerk_q_unit
+    from brain_motion_node.core.estimation import white_jerk_q_unit
     for q in (1.0, 3.7e7, 1e-3):
         ref = Q_continuous_white_noise(dim=2, dt=1.0, spectral_density=q)
         assert white_jerk_q_unit(q) == (float(ref[0, 0]), float(ref[0, 1]), float(ref[1, 1]))

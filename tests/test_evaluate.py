@@ -5,7 +5,7 @@ import shutil
 import subprocess
 from pathlib import Path
 
-from brain_motion_node.synth import ImpactSpec, StreamSpec, write_stream_bag
+from brain_motion_node.evaluation.synth import ImpactSpec, StreamSpec, write_stream_bag
 
 from rosenv import BIN, REPO
 

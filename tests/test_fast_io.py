@@ -17,8 +17,9 @@ from mcap.writer import Writer
 from mcap_ros2.reader import read_ros2_messages
 from rosbags.highlevel import AnyReader
 
-from brain_motion_node import bags, cdr, evaluate as ev, fastread, fastwrite, msgdefs
-from brain_motion_node.pipeline import PipelineConfig
+from brain_motion_node.io import bags, cdr, fastread, fastwrite, msgdefs
+from brain_motion_node.evaluation import evaluate as ev
+from brain_motion_node.core.pipeline import PipelineConfig
 
 REPO = Path(__file__).resolve().parents[1]
 SPECIAL = [math.nan, math.inf, -math.inf, -0.0, 0.0, 5e-324, 1e308, -1e-300]
@@ -236,7 +237,7 @@ def test_evaluate_output_equals_the_per_message_path(tmp_path, bag):
 
 @pytest.mark.parametrize("compression", ["lz4", "zstd", "none"])
 def test_fastwrite_compressions_and_empty_risks(tmp_path, compression):
-    from brain_motion_node.pipeline import StateRecord
+    from brain_motion_node.core.pipeline import StateRecord
     states = [StateRecord(10**9 + i, 0.1 * i, 0.0, 1e-9, 1.0, 2.0, 3.0, 4.0, 0) for i in range(5000)]
     lt = np.arange(5000, dtype=np.int64) * 7
     p = tmp_path / "s.mcap"

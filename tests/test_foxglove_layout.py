@@ -12,9 +12,9 @@ from pathlib import Path
 import pytest
 from mcap_ros2.reader import read_ros2_messages
 
-from brain_motion_node import bags
-from brain_motion_node.evaluate import evaluate_bag
-from brain_motion_node.pipeline import PipelineConfig
+from brain_motion_node.io import bags
+from brain_motion_node.evaluation.evaluate import evaluate_bag
+from brain_motion_node.core.pipeline import PipelineConfig
 
 from rosenv import REPO
 

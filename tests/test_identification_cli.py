@@ -5,8 +5,8 @@ import json
 import numpy as np
 import pytest
 
-from brain_motion_node import cdr
-from brain_motion_node.bags import BagWriter, IMU_TOPIC, IMU_TYPE
+from brain_motion_node.io import cdr
+from brain_motion_node.io.bags import BagWriter, IMU_TOPIC, IMU_TYPE
 from brain_motion_node.identification.cli import main
 from brain_motion_node.identification.truth_sim import synthetic_kinematics, write_case
 from brain_motion_node.model import load_params, simulate
@@ -35,7 +35,7 @@ def test_fit_brain_writes_params_the_model_and_node_accept(small_bags, tmp_path,
     kin = {"t": t, "theta_s_dot": np.zeros(200), "theta_s_ddot": 1000 * np.exp(-t / 0.01),
            "f_x": np.zeros(200), "f_z": np.zeros(200)}
     assert np.all(np.isfinite(simulate(kin, str(path))["theta_b"]))
-    from brain_motion_node.pipeline import Pipeline, PipelineConfig
+    from brain_motion_node.core.pipeline import Pipeline, PipelineConfig
     Pipeline(PipelineConfig(model_params=str(path)))
     res = json.loads((tmp_path / "fit.json").read_text())
     assert res["layer"] == "brain" and "f_n_hz" in res["time_domain"]["derived"]
@@ -51,7 +51,7 @@ def test_fit_brain_writes_params_the_model_and_node_accept(small_bags, tmp_path,
 def test_fit_sensing_writes_a_node_params_file(small_bags, tmp_path):
     assert main(["fit", str(small_bags / "sensing.mcap"), "-o", str(tmp_path), "--quiet"]) == 0
     from brain_motion_node.cli import load_params_file
-    from brain_motion_node.pipeline import PipelineConfig
+    from brain_motion_node.core.pipeline import PipelineConfig
     cfg = PipelineConfig.from_flat(load_params_file(str(tmp_path / "sensor_params.yaml")))
     # truth: the sensor sits 6 / 1.5 / -5 cm from the CG (truth_sim)
     assert np.allclose(cfg.estimator.lever_arm_m, (0.06, 0.015, -0.05), atol=0.01)

@@ -164,8 +164,8 @@ def _write_lowpassed_imu(path, kin, fc_hz, seed=0):
     the two sensors are filtered differently, an effect not in the candidate list."""
     from scipy import signal
 
-    from brain_motion_node import cdr
-    from brain_motion_node.bags import IMU_TOPIC, IMU_TYPE, REFERENCE_TOPIC, BagWriter
+    from brain_motion_node.io import cdr
+    from brain_motion_node.io.bags import IMU_TOPIC, IMU_TYPE, REFERENCE_TOPIC, BagWriter
     from brain_motion_node.identification.truth_sim import ACCEL_NOISE_M_S2, GYRO_NOISE_RAD_S, sensing_imu
     rng = np.random.default_rng(seed)
     start = 1_700_000_000_000_000_000

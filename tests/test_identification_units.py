@@ -5,7 +5,7 @@ import math
 import numpy as np
 import pytest
 
-from brain_motion_node.estimation import EstimatorConfig, smooth_offline
+from brain_motion_node.core.estimation import EstimatorConfig, smooth_offline
 from brain_motion_node.identification.brain_layer import (BrainData, _nonlinear, predict_brain,
                                                           shift)
 from brain_motion_node.identification.dataset import (DatasetError, detect_layer, load_impacts,
@@ -17,8 +17,8 @@ from brain_motion_node.identification.residual import ljung_box
 from brain_motion_node.identification.sensing_layer import (SensingData, _rodrigues,
                                                             predict_sensing)
 from brain_motion_node.model import LinearBrainModel, NonlinearBrainModel, load_params
-from brain_motion_node import cdr
-from brain_motion_node.bags import BagWriter, IMU_TOPIC, IMU_TYPE, REFERENCE_TOPIC
+from brain_motion_node.io import cdr
+from brain_motion_node.io.bags import BagWriter, IMU_TOPIC, IMU_TYPE, REFERENCE_TOPIC
 
 
 def test_filter_section_matches_analytic_ramp_response():

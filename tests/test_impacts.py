@@ -5,7 +5,7 @@ import math
 import numpy as np
 import pytest
 
-from brain_motion_node.impacts import ImpactEnded, ImpactSegmenter, ImpactStarted
+from brain_motion_node.core.impacts import ImpactEnded, ImpactSegmenter, ImpactStarted
 
 G = 9.80665
 

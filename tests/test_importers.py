@@ -16,7 +16,7 @@ import pytest
 import scipy.io as sio
 from mcap.reader import make_reader
 
-from brain_motion_node import bags, cdr
+from brain_motion_node.io import bags, cdr
 from brain_motion_node.importers import cli
 from brain_motion_node.importers.csv_layout import read_plain_csv
 from brain_motion_node.importers.kinematics_mat import read_kinematics_mat

@@ -17,9 +17,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from brain_motion_node import bags, cdr
+from brain_motion_node.io import bags, cdr
 from brain_motion_node.cli import load_params_file
-from brain_motion_node.synth import ImpactSpec, StreamSpec, write_stream_bag
+from brain_motion_node.evaluation.synth import ImpactSpec, StreamSpec, write_stream_bag
 
 BIN = Path(sys.executable).parent
 REPO = Path(__file__).resolve().parents[1]

@@ -1,4 +1,4 @@
-"""The compiled per-sample kernels (Cython build of brain_motion_node/kernels.py) against
+"""The compiled per-sample kernels (Cython build of brain_motion_node/core/kernels.py) against
 their Python build: in use where they should be, the same numbers bit for bit kernel by
 kernel and over whole bundled bags, and never used when stale."""
 
@@ -16,7 +16,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from brain_motion_node import kernels, risk
+from brain_motion_node.core import kernels, risk
 from brain_motion_node.model.nonlinear import NonlinearBrainModel
 
 from rosenv import BIN, REPO
@@ -121,7 +121,7 @@ def test_online_hic_builds_agree_bit_for_bit(monkeypatch, rate_hz):
     a[: n // 5] = -3.0  # negative stretches (dS < 0) too
 
     def run(compiled):
-        monkeypatch.setattr(risk, "_KERNELS_COMPILED", compiled)
+        monkeypatch.setattr(risk.hic_criterion, "_KERNELS_COMPILED", compiled)
         h = risk.OnlineHic15()
         out = [bits(h.update(float(ti), float(ai))) for ti, ai in zip(t, a)]
         return out, bits(h.window_s)

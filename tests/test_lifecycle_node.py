@@ -19,8 +19,8 @@ from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy  # noqa: E402
 from sensor_msgs.msg import Imu  # noqa: E402
 
 from brain_motion_msgs.msg import BrainState, InjuryRisk  # noqa: E402
-from brain_motion_node.bags import DIAGNOSTICS_TOPIC, RISK_TOPIC, STATE_TOPIC  # noqa: E402
-from brain_motion_node.synth import ImpactSpec, StreamSpec, kinematics  # noqa: E402
+from brain_motion_node.io.bags import DIAGNOSTICS_TOPIC, RISK_TOPIC, STATE_TOPIC  # noqa: E402
+from brain_motion_node.evaluation.synth import ImpactSpec, StreamSpec, kinematics  # noqa: E402
 
 from rosenv import fresh_domain, ros_env, start, wait_until  # noqa: E402
 

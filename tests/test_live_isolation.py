@@ -17,9 +17,9 @@ from pathlib import Path
 import pytest
 from mcap.reader import make_reader
 
-from brain_motion_node import cdr
-from brain_motion_node.bags import IMU_TOPIC, IMU_TYPE, BagWriter
-from brain_motion_node.synth import StreamSpec, write_stream_bag
+from brain_motion_node.io import cdr
+from brain_motion_node.io.bags import IMU_TOPIC, IMU_TYPE, BagWriter
+from brain_motion_node.evaluation.synth import StreamSpec, write_stream_bag
 
 from rosenv import fresh_domain, ros_env, wait_until
 
@@ -127,7 +127,7 @@ def test_a_second_sensor_on_the_topic_is_reported_and_not_merged(tmp_path):
     started 1.5 s later. The node locks onto the first sensor and rejects the other as
     second_source: in its log, on /diagnostics, in its accounting; its impacts are the
     first bag's alone, as evaluate finds them."""
-    from brain_motion_node.synth import ImpactSpec
+    from brain_motion_node.evaluation.synth import ImpactSpec
     env = ros_env(fresh_domain())
     first = tmp_path / "mouthguard.mcap"
     n1 = write_stream_bag(first, StreamSpec(rate_hz=500.0, duration_s=5.0, impacts=[
@@ -170,7 +170,7 @@ def test_a_second_sensor_on_the_topic_is_reported_and_not_merged(tmp_path):
     assert acc["lost_in_transport_estimated"] < 0.05 * n1, msg
     assert "second source" in node_out and "publishers on /head/imu" in node_out, node_out[-3000:]
     diag_warn, risks = [], {}
-    from brain_motion_node.bags import ReadReport, read_messages
+    from brain_motion_node.io.bags import ReadReport, read_messages
     from diagnostic_msgs.msg import DiagnosticArray
     from rclpy.serialization import deserialize_message
     for m in read_messages(rec_bag, {"/diagnostics": "diagnostic_msgs/msg/DiagnosticArray",

@@ -15,12 +15,12 @@ from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy  # noqa: E402
 from brain_motion_msgs.msg import BrainState, InjuryRisk  # noqa: E402
 from sensor_msgs.msg import Imu  # noqa: E402
 
-from brain_motion_node.bags import RISK_TOPIC, STATE_TOPIC  # noqa: E402
-from brain_motion_node.evaluate import run_pipeline  # noqa: E402
-from brain_motion_node.pipeline import PipelineConfig  # noqa: E402
-from brain_motion_node.report import load_outputs  # noqa: E402
-from brain_motion_node.evaluate import evaluate  # noqa: E402
-from brain_motion_node.synth import ImpactSpec, StreamSpec, kinematics  # noqa: E402
+from brain_motion_node.io.bags import RISK_TOPIC, STATE_TOPIC  # noqa: E402
+from brain_motion_node.evaluation.evaluate import run_pipeline  # noqa: E402
+from brain_motion_node.core.pipeline import PipelineConfig  # noqa: E402
+from brain_motion_node.evaluation.report import load_outputs  # noqa: E402
+from brain_motion_node.evaluation.evaluate import evaluate  # noqa: E402
+from brain_motion_node.evaluation.synth import ImpactSpec, StreamSpec, kinematics  # noqa: E402
 
 from rosenv import BIN, REPO, fresh_domain, ros_env, start, wait_until  # noqa: E402
 
@@ -105,7 +105,7 @@ def test_node_over_dds_custom_messages(domain):
     assert all(s.header.frame_id == "head" and s.model.startswith("laksari2015") for s in states)
 
     # the same samples through the pipeline offline give the same numbers
-    from brain_motion_node.bags import RawMessage
+    from brain_motion_node.io.bags import RawMessage
     from rclpy.serialization import serialize_message
     raw = [RawMessage("/head/imu", "sensor_msgs/msg/Imu", i, i, i, serialize_message(m))
            for i, m in enumerate(msgs)]
@@ -153,7 +153,8 @@ def test_live_node_and_evaluate_agree_on_demo_bag(tmp_path, domain):
             assert live_final[k][f] == off_final[k][f], (k, f)
     # /diagnostics: the node's statuses and evaluate's (diagnostics.build_statuses for both)
     # agree on everything but the rate and the live process's own keys
-    from brain_motion_node import bags, diagnostics
+    from brain_motion_node.io import bags
+    from brain_motion_node.core import diagnostics
 
     def statuses(path):
         return [diagnostics.decode_diagnostic_array(m.data)[1] for m in bags.read_messages(
@@ -187,7 +188,7 @@ def test_clear_errors_never_tracebacks(tmp_path, cmd, domain):
     d, env = domain
     not_mcap = tmp_path / "notes.mcap"
     not_mcap.write_text("just text\n")
-    from brain_motion_node import bags, cdr
+    from brain_motion_node.io import bags, cdr
     no_imu = tmp_path / "noimu.mcap"
     with bags.BagWriter(no_imu) as w:
         w.write("/other", bags.VECTOR3_STAMPED_TYPE, 1, cdr.encode_vector3_stamped(1, "x", (0, 0, 0)))

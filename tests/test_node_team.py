@@ -17,13 +17,13 @@ from brain_motion_msgs.msg import BrainState, BrainStateBatch, InjuryRisk  # noq
 from diagnostic_msgs.msg import DiagnosticArray  # noqa: E402
 from sensor_msgs.msg import Imu  # noqa: E402
 
-from brain_motion_node import cdr  # noqa: E402
-from brain_motion_node.bags import RawMessage  # noqa: E402
-from brain_motion_node.evaluate import run_pipeline  # noqa: E402
-from brain_motion_node.pipeline import PipelineConfig  # noqa: E402
-from brain_motion_node.sensors import (SequenceLossCounter, load_team, plan_sensors,  # noqa: E402
-                                       sensor_topics)
-from brain_motion_node.synth import ImpactSpec, StreamSpec, kinematics  # noqa: E402
+from brain_motion_node.io import cdr  # noqa: E402
+from brain_motion_node.io.bags import RawMessage  # noqa: E402
+from brain_motion_node.evaluation.evaluate import run_pipeline  # noqa: E402
+from brain_motion_node.core.pipeline import PipelineConfig  # noqa: E402
+from brain_motion_node.ros.sensors import (SequenceLossCounter, load_team, plan_sensors,
+                                           sensor_topics)
+from brain_motion_node.evaluation.synth import ImpactSpec, StreamSpec, kinematics  # noqa: E402
 
 from rosenv import fresh_domain, ros_env, start, wait_until  # noqa: E402
 
@@ -66,7 +66,7 @@ def test_imu_topics_validated_and_imu_topic_still_read():
     """param_check (node and evaluate): imu_topics is a list of topic names (a plain string
     is one sensor), state_batch a bool; imu_topic, the old name in users' params files and
     launch files, means imu_topics: [value]; both at once is one clear error."""
-    from brain_motion_node import param_check as pc
+    from brain_motion_node.ros import param_check as pc
     assert pc.validate({"imu_topic": "/mg/imu"})[1]["imu_topics"] == ["/mg/imu"]
     assert pc.validate({})[1]["imu_topics"] == ["/head/imu"]
     assert pc.validate({"imu_topics": "/a/head/imu"})[1]["imu_topics"] == ["/a/head/imu"]

@@ -9,10 +9,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from brain_motion_node import evaluate as ev
-from brain_motion_node.offline_metrics import FILTER_CLASSES, offline_impact_metrics
-from brain_motion_node.risk import G0_M_S2, bric, hic
-from brain_motion_node.signal import cfc_filter
+from brain_motion_node.evaluation import evaluate as ev
+from brain_motion_node.core.offline_metrics import FILTER_CLASSES, offline_impact_metrics
+from brain_motion_node.core.risk import G0_M_S2, bric, hic
+from brain_motion_node.core.signal import cfc_filter
 
 REPO = Path(__file__).resolve().parent.parent
 

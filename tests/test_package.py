@@ -12,9 +12,9 @@ from pathlib import Path
 import pytest
 import yaml
 
-from brain_motion_node import param_docs
+from brain_motion_node.ros import param_docs
 from brain_motion_node.cli import load_params_file
-from brain_motion_node.pipeline import PipelineConfig
+from brain_motion_node.core.pipeline import PipelineConfig
 
 from rosenv import BIN, REPO, fresh_domain, ros_env
 
@@ -23,7 +23,7 @@ VENV = Path(sys.executable).parent.parent
 
 def test_shipped_params_file_is_current():
     assert (REPO / "config" / "brain_motion.yaml").read_text() == param_docs.render(), \
-        "regenerate: python -m brain_motion_node.param_docs > config/brain_motion.yaml"
+        "regenerate: python -m brain_motion_node.ros.param_docs > config/brain_motion.yaml"
 
 
 def test_every_parameter_is_documented_and_loads():

@@ -11,8 +11,8 @@ import pytest
 from brain_motion_node.model import NonlinearBrainModel, load_params
 from brain_motion_node.model.planes import (PLANES, critical_theta_rad, plane_frequency_ratios,
                                             plane_params, plane_weights)
-from brain_motion_node.pipeline import Pipeline, PipelineConfig
-from brain_motion_node.risk import THETA_THRESHOLD_RAD, RiskFlag
+from brain_motion_node.core.pipeline import Pipeline, PipelineConfig
+from brain_motion_node.core.risk import THETA_THRESHOLD_RAD, RiskFlag
 
 REPO = Path(__file__).resolve().parent.parent
 T0 = 10**18
@@ -72,7 +72,8 @@ def test_pure_coronal_and_axial_impacts_flagged_when_strong(axis, plane, strong,
 def test_sagittal_impact_unchanged_against_main():
     # bags/demo.mcap through the pipeline: the sagittal theta of each impact as main
     # (0812608, before the three planes) gave it, to the last bit
-    from brain_motion_node import bags, evaluate as ev, fastread
+    from brain_motion_node.io import bags, fastread
+    from brain_motion_node.evaluation import evaluate as ev
 
     bag = REPO / "bags" / "demo.mcap"
     cols = fastread.read_imu(bag, bags.ReadReport(str(bag)))

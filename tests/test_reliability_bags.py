@@ -24,10 +24,10 @@ from pathlib import Path
 import pytest
 from mcap.writer import CompressionType, IndexType, Writer
 
-from brain_motion_node import bags, cdr, msgdefs
-from brain_motion_node.evaluate import JOURNAL, _read_journal, evaluate
-from brain_motion_node.pipeline import PipelineConfig
-from brain_motion_node.synth import ImpactSpec, StreamSpec, kinematics, write_stream_bag
+from brain_motion_node.io import bags, cdr, msgdefs
+from brain_motion_node.evaluation.evaluate import JOURNAL, _read_journal, evaluate
+from brain_motion_node.core.pipeline import PipelineConfig
+from brain_motion_node.evaluation.synth import ImpactSpec, StreamSpec, kinematics, write_stream_bag
 
 BIN = Path(sys.executable).parent
 SPEC = StreamSpec(rate_hz=1000.0, duration_s=0.3, seed=7,

@@ -12,8 +12,8 @@ import numpy as np
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from brain_motion_node.pipeline import Pipeline, PipelineConfig
-from brain_motion_node.synth import ImpactSpec, StreamSpec, kinematics
+from brain_motion_node.core.pipeline import Pipeline, PipelineConfig
+from brain_motion_node.evaluation.synth import ImpactSpec, StreamSpec, kinematics
 
 G_FS = math.radians(2000.0)
 A_FS = 200 * 9.80665

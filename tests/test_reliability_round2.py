@@ -20,11 +20,12 @@ from pathlib import Path
 
 import pytest
 
-from brain_motion_node import cdr, evaluate as ev
-from brain_motion_node.bags import IMU_TOPIC, IMU_TYPE, BagWriter
-from brain_motion_node.param_check import ParamError, read_params_file, validate
-from brain_motion_node.pipeline import Pipeline, PipelineConfig
-from brain_motion_node.synth import ImpactSpec, StreamSpec, kinematics, write_stream_bag
+from brain_motion_node.io import cdr
+from brain_motion_node.evaluation import evaluate as ev
+from brain_motion_node.io.bags import IMU_TOPIC, IMU_TYPE, BagWriter
+from brain_motion_node.ros.param_check import ParamError, read_params_file, validate
+from brain_motion_node.core.pipeline import Pipeline, PipelineConfig
+from brain_motion_node.evaluation.synth import ImpactSpec, StreamSpec, kinematics, write_stream_bag
 
 from rosenv import fresh_domain, ros_env
 

@@ -5,9 +5,9 @@ import json
 
 import numpy as np
 
-from brain_motion_node.evaluate import evaluate
-from brain_motion_node.pipeline import PipelineConfig
-from brain_motion_node.report import envelope
+from brain_motion_node.evaluation.evaluate import evaluate
+from brain_motion_node.core.pipeline import PipelineConfig
+from brain_motion_node.evaluation.report import envelope
 
 from rosenv import REPO
 

@@ -13,8 +13,8 @@ from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy  # noqa: E402
 from brain_motion_msgs.msg import BrainState, InjuryRisk  # noqa: E402
 from sensor_msgs.msg import Imu  # noqa: E402
 
-from brain_motion_node.pipeline import Pipeline, PipelineConfig  # noqa: E402
-from brain_motion_node.synth import ImpactSpec, StreamSpec, kinematics  # noqa: E402
+from brain_motion_node.core.pipeline import Pipeline, PipelineConfig  # noqa: E402
+from brain_motion_node.evaluation.synth import ImpactSpec, StreamSpec, kinematics  # noqa: E402
 
 from rosenv import BIN, fresh_domain, ros_env, wait_until  # noqa: E402
 

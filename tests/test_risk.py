@@ -7,10 +7,10 @@ import numpy as np
 import pytest
 from scipy.optimize import minimize_scalar
 
-from brain_motion_node import risk
-from brain_motion_node.risk import (ImpactMetrics, OnlineDamage, OnlineHic15, RiskFlag, bric, bric_risk,
-                                    damage_modes, damage_offline, damage_risk,
-                                    damage_stiffness_matrix, hic)
+from brain_motion_node.core import risk
+from brain_motion_node.core.risk import (ImpactMetrics, OnlineDamage, OnlineHic15, RiskFlag, bric,
+                                         bric_risk, damage_modes, damage_offline, damage_risk,
+                                         damage_stiffness_matrix, hic)
 
 G = 9.80665
 

@@ -19,10 +19,10 @@ from rosbags.rosbag2 import Writer
 from rosbags.rosbag2.enums import CompressionFormat, CompressionMode, StoragePlugin
 from rosbags.typesys import Stores, get_typestore
 
-from brain_motion_node import bags
-from brain_motion_node.evaluate import evaluate_bag
-from brain_motion_node.pipeline import PipelineConfig
-from brain_motion_node.synth import ImpactSpec, StreamSpec, write_stream_bag
+from brain_motion_node.io import bags
+from brain_motion_node.evaluation.evaluate import evaluate_bag
+from brain_motion_node.core.pipeline import PipelineConfig
+from brain_motion_node.evaluation.synth import ImpactSpec, StreamSpec, write_stream_bag
 
 from rosenv import BIN, REPO
 

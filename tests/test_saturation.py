@@ -7,8 +7,8 @@ import math
 import numpy as np
 import pytest
 
-from brain_motion_node.pipeline import Pipeline, PipelineConfig
-from brain_motion_node.saturation import ClipTracker, reconstruct_clip
+from brain_motion_node.core.pipeline import Pipeline, PipelineConfig
+from brain_motion_node.core.saturation import ClipTracker, reconstruct_clip
 
 T0 = 10**18
 FS_2000_DPS = math.radians(2000.0)

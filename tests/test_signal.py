@@ -5,7 +5,7 @@ import math
 import numpy as np
 import pytest
 
-from brain_motion_node.signal import central_difference, cfc_coefficients, cfc_filter
+from brain_motion_node.core.signal import central_difference, cfc_coefficients, cfc_filter
 
 
 def _gain_db(fs, cfc, f, seconds=1.0):

@@ -7,10 +7,10 @@ import json
 import numpy as np
 import pytest
 
-from brain_motion_node import bags, cdr, fastread
-from brain_motion_node.evaluate import evaluate_bag
-from brain_motion_node.pipeline import PipelineConfig
-from brain_motion_node.synth import ImpactSpec, StreamSpec, write_stream_bag
+from brain_motion_node.io import bags, cdr, fastread
+from brain_motion_node.evaluation.evaluate import evaluate_bag
+from brain_motion_node.core.pipeline import PipelineConfig
+from brain_motion_node.evaluation.synth import ImpactSpec, StreamSpec, write_stream_bag
 
 from rosenv import REPO
 
@@ -51,7 +51,7 @@ def test_the_same_data_in_short_bags_gives_the_same_states(tmp_path, long_bag):
     starts a fresh pipeline, so only the first is compared whole)."""
     config = PipelineConfig()
     evaluate_bag(long_bag, tmp_path / "s", config, piece=3000)
-    from brain_motion_node.report import load_outputs
+    from brain_motion_node.evaluation.report import load_outputs
     full = load_outputs(tmp_path / "s" / "long.mcap")
     msgs = list(bags.read_messages(long_bag))
     first = tmp_path / "first.mcap"
@@ -108,9 +108,9 @@ def test_bundled_bags_stream_equal(tmp_path, name):
 def test_figure_data_keeps_each_impact_window_and_a_bounded_overview(long_bag):
     """FigureData fed in pieces holds exactly the samples of each impact's plot window
     (30 ms before to 50 ms after) and an overview whose min/max keep every trace's extremes."""
-    from brain_motion_node.evaluate import run_columns, run_piece
-    from brain_motion_node.pipeline import Pipeline
-    from brain_motion_node.report import FigureData, impact_window, state_arrays
+    from brain_motion_node.evaluation.evaluate import run_columns, run_piece
+    from brain_motion_node.core.pipeline import Pipeline
+    from brain_motion_node.evaluation.report import FigureData, impact_window, state_arrays
     config = PipelineConfig()
     cols = fastread.read_imu(long_bag, bags.ReadReport(str(long_bag)))
     _p, states, _lt, risks = run_columns(cols, config)

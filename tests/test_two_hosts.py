@@ -29,10 +29,10 @@ import time
 import numpy as np
 import pytest
 
-from brain_motion_node.evaluate import evaluate
-from brain_motion_node.pipeline import PipelineConfig
-from brain_motion_node.report import load_outputs
-from brain_motion_node.synth import ImpactSpec, StreamSpec, write_stream_bag
+from brain_motion_node.evaluation.evaluate import evaluate
+from brain_motion_node.core.pipeline import PipelineConfig
+from brain_motion_node.evaluation.report import load_outputs
+from brain_motion_node.evaluation.synth import ImpactSpec, StreamSpec, write_stream_bag
 
 from rosenv import BIN, REPO, fresh_domain, ros_env
 

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from brain_motion_node.model import LinearBrainModel
-from brain_motion_node.pipeline import Pipeline, PipelineConfig
+from brain_motion_node.core.pipeline import Pipeline, PipelineConfig
 
 T0 = 10**18
 

@@ -21,8 +21,8 @@ def _setup(cmd, a):
     config = None
     prior = a.prior
     if a.params:
-        from ..param_check import load_pipeline_params as load_params_file
-        from ..pipeline import PipelineConfig
+        from ..ros.param_check import load_pipeline_params as load_params_file
+        from ..core.pipeline import PipelineConfig
         flat = load_params_file(a.params)
         pc = PipelineConfig.from_flat(flat)
         config = pc.estimator
@@ -34,7 +34,7 @@ def _setup(cmd, a):
 
 
 def cmd_fit(a) -> int:
-    from ..bags import BagError
+    from ..io.bags import BagError
     from .dataset import DatasetError
     from .fit import fit
     try:
@@ -51,7 +51,7 @@ def cmd_fit(a) -> int:
 
 
 def cmd_diagnose(a) -> int:
-    from ..bags import BagError
+    from ..io.bags import BagError
     from .dataset import DatasetError
     from .diagnose import diagnose
     try:

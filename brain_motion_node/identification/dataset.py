@@ -18,9 +18,9 @@ from typing import Optional
 
 import numpy as np
 
-from .. import cdr
-from ..bags import (BRAIN_MEASURED_TOPIC, IMU_TOPIC, REFERENCE_TOPIC, BagError, INPUT_TOPICS,
-                    bag_name, discover_bags, read_messages, ReadReport)
+from ..io import cdr
+from ..io.bags import (BRAIN_MEASURED_TOPIC, IMU_TOPIC, REFERENCE_TOPIC, BagError, INPUT_TOPICS,
+                       bag_name, discover_bags, read_messages, ReadReport)
 
 __all__ = ["Impact", "load_impacts", "detect_layer", "split_impacts", "GAP_S", "DatasetError"]
 

@@ -47,7 +47,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..estimation import EstimatorConfig
+from ..core.estimation import EstimatorConfig
 from ..model import load_params
 from .brain_layer import BASE_PARAMS, prepare_brain, predict_brain, with_params
 from .candidates import BRAIN_BASE, CANDIDATES, candidates_for, not_applicable, public_name

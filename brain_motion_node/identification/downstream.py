@@ -18,10 +18,10 @@ from __future__ import annotations
 import numpy as np
 
 from ..model import load_params
-from ..risk import THETA_THRESHOLD_RAD
+from ..core.risk import THETA_THRESHOLD_RAD
 from .brain_layer import BrainData, PRE_IMPACT_S, predict_brain
 from .kinematics import rts_smooth_uniform
-from ..estimation import EstimatorConfig
+from ..core.estimation import EstimatorConfig
 
 __all__ = ["downstream"]
 

@@ -36,7 +36,7 @@ from pathlib import Path
 import numpy as np
 from scipy.optimize import least_squares
 
-from ..estimation import EstimatorConfig
+from ..core.estimation import EstimatorConfig
 from ..model import load_params
 from .brain_layer import prepare_brain, with_params
 from .candidates import BRAIN_BASE, CANDIDATES
@@ -211,7 +211,7 @@ def _plot_transmissibility(freq, path):
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from ..report import save_png
+    from ..evaluation.report import save_png
     f = np.array(freq["f_hz"])
     m = (f > 0) & (f <= 120)
     fig, ax = plt.subplots(2, 1, figsize=(7, 5), sharex=True)

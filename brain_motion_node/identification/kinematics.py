@@ -1,6 +1,6 @@
 """Offline skull kinematics of an impact: RTS-smoothed omega and alpha, specific force at the CG.
 
-Same model as :func:`brain_motion_node.estimation.smooth_offline` (per axis
+Same model as :func:`brain_motion_node.core.estimation.smooth_offline` (per axis
 ``x = [omega, alpha]``, white angular jerk of density ``q`` rad^2/s^5, gyro variance
 ``R`` rad^2/s^2, prior ``x0 = [z_0, 0]``, ``P0 = diag(1e6, sigma_alpha^2)``), written
 for a uniform grid in plain floats: the forward Kalman filter and the
@@ -23,7 +23,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..estimation import EstimatorConfig
+from ..core.estimation import EstimatorConfig
 
 __all__ = ["rts_smooth_uniform", "SkullKinematics", "skull_kinematics"]
 

@@ -40,7 +40,7 @@ def figures(run, outdir, prefix: str = "") -> list[str]:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from ..report import save_png
+    from ..evaluation.report import save_png
 
     def _save(fig, png):
         fig.tight_layout()

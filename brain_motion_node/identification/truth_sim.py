@@ -31,9 +31,9 @@ from pathlib import Path
 
 import numpy as np
 
-from .. import cdr
-from ..bags import (BRAIN_MEASURED_TOPIC, IMU_TOPIC, IMU_TYPE, REFERENCE_TOPIC,
-                    VECTOR3_STAMPED_TYPE, BagWriter)
+from ..io import cdr
+from ..io.bags import (BRAIN_MEASURED_TOPIC, IMU_TOPIC, IMU_TYPE, REFERENCE_TOPIC,
+                       VECTOR3_STAMPED_TYPE, BagWriter)
 from ..model import load_params
 from ..model.dynamics import theta_b_ddot
 from .brain_layer import shift

@@ -28,8 +28,8 @@ from pathlib import Path
 
 import numpy as np
 
-from .. import cdr
-from ..bags import IMU_TOPIC, IMU_TYPE, REFERENCE_TOPIC, BagWriter
+from ..io import cdr
+from ..io.bags import IMU_TOPIC, IMU_TYPE, REFERENCE_TOPIC, BagWriter
 
 __all__ = ["ImporterError", "ImuSeries", "DEFAULT_TIME_OFFSET_S", "G0_M_S2",
            "J211_TO_HEAD", "stamps_ns", "write_series_bag", "METADATA_NAME",

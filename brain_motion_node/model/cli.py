@@ -23,7 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..plausibility import KINEMATICS_LIMITS
+from ..core.plausibility import KINEMATICS_LIMITS
 from .params import PARAMETER_SETS, load_params
 from .simulate import MODELS, N_FRAME_COLUMNS, OUTPUT_COLUMNS, simulate
 
@@ -75,7 +75,7 @@ def read_kinematics_csv(path: Path) -> dict[str, np.ndarray]:
                     if lim is not None and abs(value) > lim:
                         raise _InputError(str(path), f"line {lineno}: {c} = {cell} is implausible "
                                           f"(|{c}| > {lim:g}, far beyond any sensor's range; "
-                                          "see brain_motion_node/plausibility.py)")
+                                          "see brain_motion_node/core/plausibility.py)")
                     cols[c].append(value)
         except (csv.Error, UnicodeDecodeError) as exc:
             raise _InputError(str(path), f"unreadable CSV ({exc})") from None

@@ -19,7 +19,7 @@ from __future__ import annotations
 
 import math
 
-from .. import kernels
+from ..core import kernels
 from .params import BrainParams, load_params
 
 __all__ = ["NonlinearBrainModel", "DEFAULT_MAX_SUBSTEP_S"]

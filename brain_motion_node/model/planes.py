@@ -64,7 +64,7 @@ def plane_frequency_ratios() -> dict:
     The mode of K dominated by head axis i (largest |eigenvector component|) gives the
     frequency of rotation about i; ratios to the y mode.
     """
-    from ..risk import damage_stiffness_matrix
+    from ..core.risk import damage_stiffness_matrix
 
     lam, V = np.linalg.eigh(damage_stiffness_matrix())
     w_axis = {}
@@ -104,7 +104,7 @@ def critical_theta_rad(sagittal: BrainParams, model: str = "nonlinear") -> tuple
     """Peak |theta_b| [rad] of each plane's model (PLANES order) for the reference pulse at
     that axis' BrIC critical angular velocity (Takhounts 2013: 66.25, 56.45, 42.87 rad/s
     about x, y, z): the rotation each plane's model reaches at the same injury level."""
-    from ..risk import BRIC_CRITICAL_RAD_S
+    from ..core.risk import BRIC_CRITICAL_RAD_S
     from .linear import LinearBrainModel
     from .nonlinear import NonlinearBrainModel
 
@@ -151,7 +151,7 @@ class PlaneModels:
     """
 
     def __init__(self, sagittal: BrainParams, model: str = "nonlinear"):
-        from .. import kernels
+        from ..core import kernels
         from .linear import LinearBrainModel
         from .nonlinear import NonlinearBrainModel
 

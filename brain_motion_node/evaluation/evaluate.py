@@ -31,12 +31,13 @@ from pathlib import Path
 
 import numpy as np
 
-from . import cdr, fastread, fastwrite, kernels
-from .bags import (IMU_TOPIC, BagError, ReadReport, bag_name, discover_bags)
-from .offline_metrics import FILTER_CLASSES
-from .diagnostics import OfflineDiagnostics
-from .node_params import NODE_PARAMS
-from .pipeline import Pipeline, PipelineConfig
+from ..io import cdr, fastread, fastwrite
+from ..core import kernels
+from ..io.bags import IMU_TOPIC, BagError, ReadReport, bag_name, discover_bags
+from ..core.offline_metrics import FILTER_CLASSES
+from ..core.diagnostics import OfflineDiagnostics
+from ..ros.node_params import NODE_PARAMS
+from ..core.pipeline import Pipeline, PipelineConfig
 
 #: the node's /diagnostics period (s), used in bag time by the offline evaluation
 DIAGNOSTICS_PERIOD_S = NODE_PARAMS["diagnostics_period_s"][0]
@@ -480,7 +481,7 @@ def output_complete(entry: dict) -> str:
 
 def _input_id(bag: Path) -> list:
     """Size and modification time of a bag's files: a changed input is evaluated again."""
-    from .bags import resolve_bag_files
+    from ..io.bags import resolve_bag_files
     try:
         return [[f.name, f.stat().st_size, f.stat().st_mtime_ns] for f in resolve_bag_files(bag)]
     except (BagError, OSError):

@@ -171,7 +171,7 @@ RANGES = {
 def defaults() -> tuple[dict, dict]:
     """``(pipeline, node)`` default values, flat."""
     from .node_params import NODE_PARAMS
-    from .pipeline import PipelineConfig
+    from ..core.pipeline import PipelineConfig
     return PipelineConfig().flat(), {k: v for k, (v, _d) in NODE_PARAMS.items()}
 
 
@@ -246,7 +246,7 @@ def validate(raw: dict, node: bool = True) -> tuple[dict, dict]:
                          + (f" (did you mean {close}?)" if close else "")
                          + (f"; also unknown: {', '.join(unknown[1:])}" if unknown[1:] else ""))
     # whole-config rules (rotation proper, model parameter set readable and physical)
-    from .pipeline import PipelineConfig
+    from ..core.pipeline import PipelineConfig
     try:
         PipelineConfig.from_flat(pipe)
     except (ValueError, TypeError) as exc:
@@ -254,7 +254,7 @@ def validate(raw: dict, node: bool = True) -> tuple[dict, dict]:
         m = re.match(r"EstimatorConfig\.(\w+)", msg)
         raise ParamError(f"parameter estimator.{m.group(1)}: {msg.split(' ', 1)[1]}" if m
                          else f"parameters: {msg}") from None
-    from .model import load_params
+    from ..model import load_params
     try:
         load_params(pipe["model_params"])
     except (ValueError, OSError) as exc:
@@ -293,7 +293,7 @@ def _closest(name: str, names: list[str]) -> str | None:
 
 def pipeline_config(raw: dict):
     """A validated ``PipelineConfig`` from raw flat values (see :func:`validate`)."""
-    from .pipeline import PipelineConfig
+    from ..core.pipeline import PipelineConfig
     pipe, _ = validate(raw, node=False)
     return PipelineConfig.from_flat(pipe)
 

@@ -12,7 +12,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from pathlib import Path
 
-from .bags import IMU_TOPIC, RISK_TOPIC, STATE_TOPIC
+from ..io.bags import IMU_TOPIC, RISK_TOPIC, STATE_TOPIC
 
 STATE_BATCH_TOPIC = "/brain/state_batch"
 

@@ -18,8 +18,8 @@ from rclpy.signals import SignalHandlerOptions
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
-from .bags import (INPUT_TOPICS, OUTPUT_TOPICS, BagError, BagWriter, ReadReport,
-                   holds_input_topics, read_messages)
+from ..io.bags import (INPUT_TOPICS, OUTPUT_TOPICS, BagError, BagWriter, ReadReport,
+                       holds_input_topics, read_messages)
 
 DEFAULT_RECORD_TOPICS = tuple(OUTPUT_TOPICS)
 

@@ -2,7 +2,7 @@
 
 One source, two builds: run as Python this is the reference; ``scripts/setup.sh``
 (through ``setup.py``) also compiles this same file with Cython (pure-Python mode,
-the annotations below are C types there) into ``brain_motion_node._ckernels``. At
+the annotations below are C types there) into ``brain_motion_node.core._ckernels``. At
 import, the end of this module rebinds its functions to the compiled build when that
 exists and was made from this exact file (else the Python build stays). The node and
 ``evaluate`` import the same choice, so they stay identical sample for sample in any
@@ -26,14 +26,14 @@ Functions (units of the callers: rad, rad/s, rad/s^2, m/s^2, s):
   (:class:`~brain_motion_node.model.planes.PlaneModels`).
 - :func:`kalman_shared_update`, :func:`kalman_axis_step`: predict + Joseph update of
   the three per-axis [omega, alpha] filters, sharing one covariance or axis by axis
-  (:class:`~brain_motion_node.estimation.SkullKinematicsFilter`).
+  (:class:`~brain_motion_node.core.estimation.SkullKinematicsFilter`).
 - :func:`sdof_foh_coefficients`, :func:`damage_foh_coefficients`: the exact
   first-order-hold step of a damped mode for a new dt, and
   :func:`damage_modal_input`, :func:`damage_modal_step`: the modal input and one
   step of the three DAMAGE modes
-  (:class:`~brain_motion_node.risk.OnlineDamage`).
+  (:class:`~brain_motion_node.core.risk.OnlineDamage`).
 - :func:`hic_best_start`: the best window start for one window end over a ring buffer
-  (:class:`~brain_motion_node.risk.OnlineHic15`).
+  (:class:`~brain_motion_node.core.risk.OnlineHic15`).
 """
 
 from __future__ import annotations
@@ -429,7 +429,7 @@ def damage_modal_step(coef: tuple, q: tuple, u0: tuple, V: tuple, alpha_x: cytho
                       alpha_y: cython.double, alpha_z: cython.double) -> tuple:
     """One first-order-hold step of the three decoupled DAMAGE modes.
 
-    ``coef``: the 24 per-mode coefficients of :func:`~brain_motion_node.risk.sdof_foh_coefficients`
+    ``coef``: the 24 per-mode coefficients of :func:`~brain_motion_node.core.risk.sdof_foh_coefficients`
     for this dt, mode after mode; ``q = (q1, q1', q2, q2', q3, q3')`` the modal state
     [m, m/s]; ``u0`` the modal input at the previous sample [m/s^2]; ``V`` the 3x3
     orthonormal mode matrix row by row (delta = V q); ``alpha_*`` the head angular

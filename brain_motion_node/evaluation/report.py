@@ -19,8 +19,8 @@ from pathlib import Path
 
 import numpy as np
 
-from . import cdr
-from .bags import RISK_TOPIC, RISK_TYPE, STATE_TOPIC, STATE_TYPE, ReadReport, read_messages
+from ..io import cdr
+from ..io.bags import RISK_TOPIC, RISK_TYPE, STATE_TOPIC, STATE_TYPE, ReadReport, read_messages
 
 MAX_IMPACT_FIGURES = 40
 
@@ -259,7 +259,7 @@ def state_arrays(states) -> dict:
     """StateRecords -> the arrays :func:`load_outputs` gives (t in s, one per field)."""
     from itertools import chain
 
-    from .pipeline import StateRecord
+    from ..core.pipeline import StateRecord
     n = len(states)
     k = len(StateRecord._fields)
     flat = np.fromiter(chain.from_iterable(states), dtype=np.float64, count=k * n).reshape(n, k)

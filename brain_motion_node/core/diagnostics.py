@@ -27,7 +27,7 @@ from __future__ import annotations
 import struct
 from dataclasses import dataclass, field
 
-from . import cdr
+from ..io import cdr
 
 OK, WARN, ERROR, STALE = 0, 1, 2, 3
 INPUT_STATUS = "brain_motion: input"

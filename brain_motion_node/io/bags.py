@@ -13,7 +13,7 @@ a bag without a summary section, a truncated bag (even inside a compressed chunk
 intact part of the chunk is decoded), a bag with a corrupted chunk (skipped, reading goes
 on after it) or with garbage appended still yields every message that can be read; what
 was skipped and why is recorded in a ``ReadReport``.
-Messages are returned as raw CDR bytes; ``brain_motion_node.cdr`` decodes the contract
+Messages are returned as raw CDR bytes; ``brain_motion_node.io.cdr`` decodes the contract
 types. Nothing in a bag is ever executed: records are parsed as data only.
 
 Writing uses mcap's ``Writer`` with the rosbag2 profile and full ros2msg schema texts, and

@@ -1,6 +1,6 @@
 """One paragraph per parameter (meaning, units): the source of config/brain_motion.yaml.
 
-``.venv/bin/python -m brain_motion_node.param_docs > config/brain_motion.yaml`` regenerates the
+``.venv/bin/python -m brain_motion_node.ros.param_docs > config/brain_motion.yaml`` regenerates the
 shipped file from the code's defaults; tests/test_package.py checks that it is current.
 """
 
@@ -116,12 +116,12 @@ def render() -> str:
     import yaml
 
     from .node_params import NODE_PARAMS
-    from .pipeline import PipelineConfig
+    from ..core.pipeline import PipelineConfig
 
     values = {k: v for k, (v, _d) in NODE_PARAMS.items()}
     values.update(PipelineConfig().flat())
     lines = ["# brain_motion_node parameters (ROS 2 params file). Generated from the code's",
-             "# defaults by `python -m brain_motion_node.param_docs`; all SI units.",
+             "# defaults by `python -m brain_motion_node.ros.param_docs`; all SI units.",
              "# Use: brain_motion_node --ros-args --params-file config/brain_motion.yaml",
              "#      brain-motion evaluate BAGS -o OUT --params config/brain_motion.yaml",
              "brain_motion:", "  ros__parameters:"]

@@ -1,6 +1,6 @@
 """Parameters of the node shell itself (not of the per-sample pipeline); no rclpy here."""
 
-from .bags import IMU_TOPIC
+from ..io.bags import IMU_TOPIC
 
 NODE_PARAMS = {
     # name: (default, description)

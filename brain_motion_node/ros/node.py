@@ -1,7 +1,7 @@
 """``brain_motion_node``: the live ROS 2 node (thin shell around ``pipeline.Pipeline``).
 
 Subscribes every topic of ``imu_topics`` (sensor_msgs/Imu, best effort, deep queue; default
-``/head/imu``) and, per sensor ``/<ns>/head/imu`` (``brain_motion_node.sensors``),
+``/head/imu``) and, per sensor ``/<ns>/head/imu`` (``brain_motion_node.ros.sensors``),
 publishes ``/<ns>/brain/state`` (brain_motion_msgs/BrainState, one per processed sample),
 ``/<ns>/brain/state_batch`` (BrainStateBatch, the states of one burst; with
 ``state_batch``), ``/<ns>/brain/injury_risk`` (brain_motion_msgs/InjuryRisk, during and at
@@ -11,7 +11,7 @@ keeps the names ``/brain/state`` ... (``imu_topic: X`` in a params file, the nam
 earlier versions, means ``imu_topics: [X]``).
 
 Messages are taken and given as serialized CDR (``raw=True`` subscription, publishing
-bytes) and converted with ``brain_motion_node.cdr``: the same decoder the offline
+bytes) and converted with ``brain_motion_node.io.cdr``: the same decoder the offline
 evaluation uses, and several times cheaper than rclpy message objects at 4-8 kHz.
 
 Run::
@@ -45,11 +45,13 @@ from brain_motion_msgs.msg import BrainState, BrainStateBatch, InjuryRisk
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from sensor_msgs.msg import Imu
 
-from . import cdr, kernels, param_check
-from .bags import DIAGNOSTICS_TOPIC
-from .diagnostics import TransportGaps, build_statuses
+from ..io import cdr
+from ..core import kernels
+from . import param_check
+from ..io.bags import DIAGNOSTICS_TOPIC
+from ..core.diagnostics import TransportGaps, build_statuses
 from .node_params import NODE_PARAMS
-from .pipeline import Pipeline, PipelineConfig
+from ..core.pipeline import Pipeline, PipelineConfig
 from .sensors import SequenceLossCounter, plan_sensors, state_file_suffix
 
 

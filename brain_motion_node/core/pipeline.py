@@ -1,6 +1,6 @@
 """The per-sample pipeline: one IMU sample in, brain state and injury risk out.
 
-This is the one piece of code that both the live node (``brain_motion_node.node``) and
+This is the one piece of code that both the live node (``brain_motion_node.ros.node``) and
 the offline evaluation (``brain-motion evaluate``) run, sample by sample, so a bag
 evaluated offline gives the same numbers as the node that saw it live.
 
@@ -67,8 +67,8 @@ import numpy as np
 from . import plausibility
 from .estimation import EstimatorConfig, SkullKinematicsEstimator
 from .impacts import ImpactEnded, ImpactSegmenter, ImpactStarted
-from .model import LinearBrainModel, load_params
-from .model.planes import PlaneModels, plane_params, plane_weights
+from ..model import LinearBrainModel, load_params
+from ..model.planes import PlaneModels, plane_params, plane_weights
 from .uncertainty import PlanesThetaVariance
 from .risk import OnlineDamage, OnlineHic15, RiskFlag, THETA_THRESHOLD_RAD, bric, damage_risk, DAMAGE_BETA_1_M
 

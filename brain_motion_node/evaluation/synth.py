@@ -15,8 +15,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from . import cdr
-from .bags import IMU_TOPIC, IMU_TYPE, BagWriter
+from ..io import cdr
+from ..io.bags import IMU_TOPIC, IMU_TYPE, BagWriter
 
 G0 = 9.80665
 
