@@ -34,19 +34,13 @@ import os
 
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")  # before numpy, as node.py
 
-import gc
-import signal
 import sys
-import time
 
-import rclpy
 from rclpy.exceptions import ParameterException
-from rclpy.executors import ExternalShutdownException
 from rclpy.lifecycle import LifecycleNode, State, TransitionCallbackReturn
 from rclpy.lifecycle.node import LifecycleNodeMixin
-from rclpy.signals import SignalHandlerOptions
 
-from .node import BrainMotionShell, _use_fastdds_profile
+from .node import BrainMotionShell, run_node
 
 
 class BrainMotionLifecycleNode(BrainMotionShell, LifecycleNode):
@@ -141,51 +135,14 @@ class BrainMotionLifecycleNode(BrainMotionShell, LifecycleNode):
         return TransitionCallbackReturn.SUCCESS
 
 
+def _finish(node) -> None:
+    if not node.finished:
+        node.trigger_shutdown()  # from any primary state: on_shutdown
+
+
 def main(args=None) -> int:
-    _use_fastdds_profile()
-    try:
-        rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
-    except Exception as exc:  # noqa: BLE001 - bad --ros-args etc.: one line, no traceback
-        print(f"brain_motion_lifecycle_node: error: {exc}", file=sys.stderr)
-        return 2
-    stop = {"flag": False}
-
-    def _on_signal(signum, frame):
-        stop["flag"] = True
-
-    signal.signal(signal.SIGTERM, _on_signal)
-    signal.signal(signal.SIGINT, _on_signal)
-    node = None
-    try:
-        try:
-            node = BrainMotionLifecycleNode()
-        except (ValueError, TypeError, ParameterException) as exc:
-            print(f"brain_motion_lifecycle_node: error: {exc}", file=sys.stderr)
-            return 2
-        # as node.main: spin_once of the EventsExecutor (it serves the lifecycle services too)
-        from rclpy.experimental import EventsExecutor
-        executor = EventsExecutor()
-        executor.add_node(node)
-        gc.collect()
-        gc.freeze()
-        node.gc_pauses.reset()
-        while rclpy.ok() and not stop["flag"] and not node.finished:
-            executor.spin_once(timeout_sec=0.1)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        if node is not None:
-            try:
-                if not node.finished:
-                    node.trigger_shutdown()  # from any primary state: on_shutdown
-                t_end = time.monotonic() + 0.3
-                while time.monotonic() < t_end and rclpy.ok():
-                    time.sleep(0.05)
-            finally:
-                node.destroy_node()
-        if rclpy.ok():
-            rclpy.shutdown()
-    return 0
+    return run_node(BrainMotionLifecycleNode, "brain_motion_lifecycle_node", args,
+                    done=lambda node: node.finished, finish=_finish)
 
 
 if __name__ == "__main__":

@@ -596,14 +596,18 @@ class GcPauses:
             gc.callbacks.remove(self._on_gc)
 
 
-def main(args=None) -> int:
+def run_node(make_node, program: str, args=None, done=lambda node: False,
+             finish=lambda node: node.shutdown()) -> int:
+    """Run the node ``make_node()`` until SIGINT/SIGTERM, rclpy shutdown or ``done(node)``,
+    then ``finish(node)`` (publish the end of an open impact) and give its last messages a
+    moment to leave. Shared by the plain and the managed node; returns the exit status."""
     _use_fastdds_profile()
     # Our own SIGINT/SIGTERM handling: rclpy's handler would invalidate the context before
     # the node has published the end of an open impact and its last diagnostics.
     try:
         rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     except Exception as exc:  # noqa: BLE001 - bad --ros-args etc.: one line, no traceback
-        print(f"brain_motion_node: error: {exc}", file=sys.stderr)
+        print(f"{program}: error: {exc}", file=sys.stderr)
         return 2
     node = None
     stop = {"flag": False}
@@ -615,13 +619,14 @@ def main(args=None) -> int:
     signal.signal(signal.SIGINT, _on_signal)
     try:
         try:
-            node = BrainMotionNode()
+            node = make_node()
         except (ValueError, TypeError, ParameterException) as exc:
             # ParamError (param_check) is a ValueError naming the parameter
             # a bad params file or -p value: one line, no traceback
-            print(f"brain_motion_node: error: {exc}", file=sys.stderr)
+            print(f"{program}: error: {exc}", file=sys.stderr)
             return 2
-        # EventsExecutor.spin() never dispatches in this rclpy build; spin_once does.
+        # EventsExecutor.spin() never dispatches in this rclpy build; spin_once does (it
+        # serves the lifecycle services too).
         from rclpy.experimental import EventsExecutor
         executor = EventsExecutor()
         executor.add_node(node)
@@ -634,7 +639,7 @@ def main(args=None) -> int:
         # rest of its burst: those find nothing); rclpy.ok() only every 64 of them, it
         # showed at 4 % of the node's time in py-spy when called per event
         spin_once, ok, n = executor.spin_once, rclpy.ok, 0
-        while not stop["flag"]:
+        while not stop["flag"] and not done(node):
             spin_once(timeout_sec=0.1)
             n += 1
             if not n & 63 and not ok():
@@ -644,8 +649,7 @@ def main(args=None) -> int:
     finally:
         if node is not None:
             try:
-                node.shutdown()
-                # give the last messages a moment to leave
+                finish(node)
                 t_end = time.monotonic() + 0.3
                 while time.monotonic() < t_end and rclpy.ok():
                     time.sleep(0.05)
@@ -654,6 +658,10 @@ def main(args=None) -> int:
         if rclpy.ok():
             rclpy.shutdown()
     return 0
+
+
+def main(args=None) -> int:
+    return run_node(BrainMotionNode, "brain_motion_node", args)
 
 
 if __name__ == "__main__":
