@@ -87,6 +87,25 @@ def proc_cpu_s(pid: int) -> float | None:
     return (int(fields[11]) + int(fields[12])) / CLK_TCK
 
 
+def proc_threads_cpu_s(pid: int) -> dict | None:
+    """utime + stime per thread name (``/proc/<pid>/task/*/comm``), s: where a process's CPU
+    goes between the Python thread and the DDS threads (None once it is gone)."""
+    out: dict = {}
+    try:
+        for task in Path(f"/proc/{pid}/task").iterdir():
+            try:
+                name = (task / "comm").read_text().strip()
+                text = (task / "stat").read_text()
+            except OSError:
+                continue
+            fields = text[text.rindex(")") + 2:].split()
+            name = re.sub(r"\d+$", "", name) or name  # "dds.shm.1234" and the like, one row
+            out[name] = out.get(name, 0.0) + (int(fields[11]) + int(fields[12])) / CLK_TCK
+    except OSError:
+        return None
+    return out
+
+
 def proc_rss_mb(pid: int) -> float | None:
     try:
         for line in Path(f"/proc/{pid}/status").read_text().splitlines():
@@ -108,10 +127,17 @@ class Monitor:
         self.pid = pid
         self.series = []  # (monotonic, cpu_s, rss_mb)
         self.last = None
+        self.threads_first = None  # per-thread CPU, s, at the first and the last sample
+        self.threads_last = None
 
     def sample(self):
         c, r = proc_cpu_s(self.pid), proc_rss_mb(self.pid)
+        th = proc_threads_cpu_s(self.pid)
         if c is not None and r is not None:
+            if th:
+                self.threads_last = th
+                if self.threads_first is None:
+                    self.threads_first = th
             self.last = (time.monotonic(), c, r)
             self.series.append(self.last)
         return self.last
@@ -259,6 +285,11 @@ def run_one(kind: str, schedule: str, work: Path, monitor_period: float = 0.25,
     res["loss_pct"] = 100.0 * (1 - res["received_out"] / max(res["sent"], 1))
     n_dut = res["received_dut"] if res["received_dut"] is not None else res["received_out"]
     res["cpu_us_per_msg"] = res["cpu_s"] / max(n_dut, 1) * 1e6
+    if mon.threads_first and mon.threads_last:  # exited threads drop out: a lower bound each
+        res["threads_us_per_msg"] = {
+            k: (v - mon.threads_first.get(k, 0.0)) / max(n_dut, 1) * 1e6
+            for k, v in sorted(mon.threads_last.items(), key=lambda kv: -kv[1])
+            if v - mon.threads_first.get(k, 0.0) > 0}
     return res
 
 
@@ -466,6 +497,9 @@ def main(argv=None) -> int:
                 print(f"  {kind:5s} {rate:6.0f} Hz: sent {r['sent']}, out {r['received_out']}, "
                       f"CPU {r['cpu_us_per_msg']:.1f} us/msg, p99 {_fmt(r['lat_p99_ms'], '{:.2f}')} ms",
                       flush=True)
+                if r.get("threads_us_per_msg"):
+                    print("        by thread, us/msg: " + ", ".join(
+                        f"{k} {v:.1f}" for k, v in r["threads_us_per_msg"].items() if v >= 0.5), flush=True)
         print(table(results))
         if a.rates_figure:
             plot_rates(results, Path(a.rates_figure))
