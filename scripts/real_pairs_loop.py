@@ -14,7 +14,8 @@ runs the sensing-layer diagnosis
   whole selection (an effect or a term reported only if in >= 80 % of the folds);
 
 on all pairs (the usual hash split, 67 train / 33 test) and on the two disjoint halves
-(impacts sorted by id: first 50, last 50; each split by the same hash rule); the per-fold
+(:func:`.dataset.disjoint_parts`: alternate impacts in ``crc32(name)`` order, 50 each - the
+halves of ``tests/test_identification_loop.py``; each split by the same hash rule); the per-fold
 answers of the *after* runs come from their stability check. Writes ``OUT/loop.json`` and
 ``OUT/loop.md`` (the tables of docs/results.md) and prints them. Nothing measured is
 written into the repository. Exit 2 with one line if the data are absent.
@@ -32,7 +33,7 @@ from pathlib import Path
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-from brain_motion_node.identification.dataset import load_impacts, split_impacts, usable  # noqa: E402
+from brain_motion_node.identification.dataset import disjoint_parts, load_impacts, split_impacts, usable  # noqa: E402
 from brain_motion_node.identification.diagnose import run_layer  # noqa: E402
 
 NEW = ("sensor_bandwidth", "sensor_bandwidth_zero_phase")
@@ -170,7 +171,9 @@ def main(argv=None) -> int:
     print("H1 reference / baseline estimate (gain / phase / coherence):\n" + h1, flush=True)
     if a.h1_only:
         return 0
-    parts = {"all pairs": imps, "half A (first 50 ids)": imps[:50], "half B (last 50 ids)": imps[50:]}
+    # the halves of tests/test_identification_loop.py: interleaved in crc32(name) order
+    half_a, half_b = disjoint_parts(imps, 2)
+    parts = {"all pairs": imps, "half A": half_a, "half B": half_b}
     res = {"parts": {}, "folds": {}}
     tr_all, te_all = split_impacts(imps, 1.0 / 3.0)
     combos_md, res["combos"] = combo_table(tr_all, te_all)

@@ -14,7 +14,6 @@
 """
 
 import math
-import zlib
 
 import numpy as np
 import pytest
@@ -220,7 +219,7 @@ def mouthguard_halves(measured_dir, tmp_path_factory):
     of the 100 measured mouthguard pairs (alternate impacts in crc32(name) order)."""
     from pathlib import Path
 
-    from brain_motion_node.identification.dataset import load_impacts, split_impacts, usable
+    from brain_motion_node.identification.dataset import disjoint_parts, load_impacts, split_impacts, usable
     from brain_motion_node.importers.mouthguard import import_mouthguard_pairs
     src = Path(measured_dir) / "mouthguard_pairs.npz"
     if not src.is_file():
@@ -228,8 +227,7 @@ def mouthguard_halves(measured_dir, tmp_path_factory):
     bags = tmp_path_factory.mktemp("mouthguard") / "bags"
     import_mouthguard_pairs(src, bags)
     imps = usable(load_impacts(bags), "sensing")
-    order = sorted(range(len(imps)), key=lambda i: zlib.crc32(imps[i].name.encode()))
-    halves = [[imps[i] for i in order[0::2]], [imps[i] for i in order[1::2]]]
+    halves = disjoint_parts(imps, 2)  # the halves of scripts/real_pairs_loop.py
     got = []
     for h in halves:
         tr, te = split_impacts(h)

@@ -22,7 +22,7 @@ from ..io import cdr
 from ..io.bags import (BRAIN_MEASURED_TOPIC, IMU_TOPIC, REFERENCE_TOPIC, BagError, INPUT_TOPICS,
                        bag_name, discover_bags, read_messages, ReadReport)
 
-__all__ = ["Impact", "load_impacts", "detect_layer", "split_impacts", "GAP_S", "DatasetError"]
+__all__ = ["Impact", "load_impacts", "detect_layer", "split_impacts", "disjoint_parts", "GAP_S", "DatasetError"]
 
 #: Stamp gap that separates two impacts in one bag, s (bag contract).
 GAP_S = 0.5
@@ -213,3 +213,15 @@ def split_impacts(impacts: list[Impact], test_fraction: float = 1.0 / 3.0):
     train = [imp for i, imp in enumerate(impacts) if i not in test_idx]
     test = [imp for i, imp in enumerate(impacts) if i in test_idx]
     return train, test
+
+
+def disjoint_parts(impacts: list[Impact], parts: int = 2) -> list[list[Impact]]:
+    """Disjoint parts of the impacts for a "same answer on every part" check: ranked by
+    ``crc32(name)`` (as :func:`split_impacts` and the folds rank them) and dealt
+    round-robin, so part p holds every ``parts``-th impact of that order. Interleaved by
+    name hash, not by position or id: a block of consecutive ids (e.g. a session with its
+    own static offsets) is spread over all parts instead of landing in one."""
+    if parts < 2 or len(impacts) < 2 * parts:
+        raise DatasetError(f"need at least {2 * parts} impacts for {parts} disjoint parts, got {len(impacts)}")
+    keys = sorted(range(len(impacts)), key=lambda i: (zlib.crc32(impacts[i].name.encode()), impacts[i].name))
+    return [[impacts[i] for i in keys[p::parts]] for p in range(parts)]

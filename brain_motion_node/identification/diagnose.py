@@ -51,7 +51,7 @@ from ..core.estimation import EstimatorConfig
 from ..model import load_params
 from .brain_layer import BASE_PARAMS, prepare_brain, predict_brain, with_params
 from .candidates import BRAIN_BASE, CANDIDATES, candidates_for, not_applicable, public_name
-from .discovery import PRUNE_TOL, discover
+from .discovery import PRUNE_TOL, _effect_param_names, _refit, discover
 from .dataset import DatasetError, detect_layer, load_impacts, split_impacts, usable
 from .fitting import Problem, fit_model, start_grid
 from .noise_floor import above_floor, noise_floor
@@ -60,12 +60,19 @@ from .sensing_layer import CHANNELS, prepare_sensing
 
 __all__ = ["diagnose", "run_layer", "select_effects", "select_with_discovery", "confirm_terms", "Selection",
            "fit_effects", "fold_stability", "fold_assignment", "above_floor", "FOLD_DISCOVERY", "SELECT_MIN_DROP", "SELECT_MIN_DAIC", "UNEXPLAINED_MIN_DROP",
-           "MAX_EFFECTS", "STABILITY_FOLDS", "STABILITY_MIN_FREQ", "fit_baseline"]
+           "MAX_EFFECTS", "TIE_Z", "near_ties", "STABILITY_FOLDS", "STABILITY_MIN_FREQ", "fit_baseline"]
 
 SELECT_MIN_DROP = 0.10
+#: Entry of the forward pass: any test improvement (with the AIC drop); the rule above is
+#: applied to each effect of the forward pass's model by the backward pass.
+SELECT_ENTRY_DROP = 0.0
 SELECT_MIN_DAIC = 10.0
 UNEXPLAINED_MIN_DROP = 0.10
 MAX_EFFECTS = 3
+#: Near-ties in a greedy round: options whose paired per-impact test nrmse differs from the
+#: best one's by less than TIE_Z standard errors are not separable by the test impacts;
+#: among them the lowest train AIC is taken (:func:`near_ties`).
+TIE_Z = 2.0
 #: K of the stability check (folds of the impacts) and the share of folds an effect must
 #: be chosen in to be reported as selected.
 STABILITY_FOLDS = 5
@@ -238,6 +245,23 @@ def _spec_free(layer: str, specs: list[dict]):
             {"xi:" + t["key"]: t["start"] for t in specs})
 
 
+def near_ties(tests: list[dict], z: float = TIE_Z) -> list[int]:
+    """Indices of the options (test metrics, sorted best first) that the test impacts cannot
+    separate from the best: paired over the test impacts, ``d_i = nrmse_i(option) -
+    nrmse_i(best)`` (per-impact nrmse; sensing: mean over the channels), tied when
+    ``mean(d) <= z sd(d) / sqrt(n)``. Always holds 0 (the best itself)."""
+    best = np.array([p["nrmse"] for p in tests[0]["per_impact"]])
+    out = [0]
+    for i, t in enumerate(tests[1:], start=1):
+        d = np.array([p["nrmse"] for p in t["per_impact"]]) - best
+        d = d[np.isfinite(d)]
+        if d.size < 3:
+            continue
+        if float(d.mean()) <= z * float(d.std(ddof=1)) / math.sqrt(d.size):
+            out.append(i)
+    return out
+
+
 def select_effects(train: Problem, test: Problem, prior, log=None, warm: dict | None = None,
                    skip_effects=()) -> Selection:
     """The whole selection on one split: baseline fitted on ``train``, every candidate of
@@ -276,6 +300,7 @@ def select_effects(train: Problem, test: Problem, prior, log=None, warm: dict | 
         log(f"  {public_name(c):24s} test nrmse {te['nrmse']:.4f}  dAIC {base.aic - fr.aic:10.1f}")
 
     # greedy forward selection
+    by = {c.name: c for c in cands}
     current, current_test = base, base_test
     chosen = []
     steps = []
@@ -294,17 +319,48 @@ def select_effects(train: Problem, test: Problem, prior, log=None, warm: dict | 
                 te = test.metrics(fr.params)
             drop = 1.0 - te["nrmse"] / current_test["nrmse"]
             daic = current.aic - fr.aic
-            if drop >= SELECT_MIN_DROP and daic >= SELECT_MIN_DAIC:
+            # entry: any test improvement (the rule itself is applied by the backward pass)
+            if drop > SELECT_ENTRY_DROP and daic >= SELECT_MIN_DAIC:
                 options.append((te["nrmse"], c, fr, te, drop, daic))
         if not options:
             break
         options.sort(key=lambda o: o[0])
-        _n, c, fr, te, drop, daic = options[0]
+        tied = near_ties([o[3] for o in options])
+        # among options the test impacts cannot separate, the train evidence decides
+        pick = min(tied, key=lambda i: options[i][2].aic)
+        _n, c, fr, te, drop, daic = options[pick]
         chosen.append(c.name)
         steps.append({"added": public_name(c), "test_nrmse": te["nrmse"], "test_relative_drop": drop,
-                      "delta_aic": daic})
+                      "delta_aic": daic,
+                      "tied_with": [{"effect": public_name(options[i][1]), "test_nrmse": options[i][0],
+                                     "train_aic_minus_chosen": options[i][2].aic - fr.aic}
+                                    for i in tied if i != pick],
+                      "lowest_test_nrmse": public_name(options[0][1])})
         current, current_test = fr, te
-        log(f"selected {public_name(c)} (test nrmse {te['nrmse']:.4f}, drop {drop:.1%}, dAIC {daic:.1f})")
+        log(f"entered {public_name(c)} (test nrmse {te['nrmse']:.4f}, drop {drop:.1%}, dAIC {daic:.1f})")
+
+    # backward: every effect of the final model must pass the rule given the others (the
+    # model without it is refitted); the effect that passes it worst goes first, repeatedly
+    while chosen:
+        worst = None
+        for n in chosen:
+            fr = _refit(train, current, [], {}, drop_params=_effect_param_names(layer, [n]))
+            te = test.metrics(fr.params)
+            drop = 1.0 - current_test["nrmse"] / te["nrmse"]
+            daic = fr.aic - current.aic
+            if not (drop >= SELECT_MIN_DROP and daic >= SELECT_MIN_DAIC) and (worst is None or drop < worst[0]):
+                worst = (drop, n, fr, te, daic)
+        if worst is None:
+            break
+        drop, n, fr, te, daic = worst
+        chosen.remove(n)
+        steps.append({"removed": public_name(by[n]), "test_nrmse": te["nrmse"],
+                      "test_relative_drop_it_gave": drop, "delta_aic_it_gave": daic})
+        log(f"removed {public_name(by[n])} (it lowered the test nrmse by {drop:.1%}, the AIC by {daic:.1f}, "
+            "given the others)")
+        current, current_test = (fr, te) if chosen else (base, base_test)
+    for n in chosen:
+        log(f"selected {public_name(by[n])}")
     return Selection(base, base_test, first_round, cand_json, chosen, steps, current, current_test, layer=layer)
 
 
