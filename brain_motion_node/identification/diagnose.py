@@ -51,10 +51,10 @@ from ..core.estimation import EstimatorConfig
 from ..model import load_params
 from .brain_layer import BASE_PARAMS, prepare_brain, predict_brain, with_params
 from .candidates import BRAIN_BASE, CANDIDATES, candidates_for, not_applicable, public_name
-from .discovery import PRUNE_TOL, _effect_param_names, _refit, discover
+from .discovery import PRUNE_TOL, discover
 from .dataset import DatasetError, detect_layer, load_impacts, split_impacts, usable
 from .fitting import Problem, fit_model, start_grid
-from .noise_floor import above_floor, noise_floor
+from .noise_floor import above_floor, flexible_bound, noise_floor
 from .residual import analyse, predictability
 from .sensing_layer import CHANNELS, prepare_sensing
 
@@ -63,9 +63,6 @@ __all__ = ["diagnose", "run_layer", "select_effects", "select_with_discovery", "
            "MAX_EFFECTS", "TIE_Z", "near_ties", "STABILITY_FOLDS", "STABILITY_MIN_FREQ", "fit_baseline"]
 
 SELECT_MIN_DROP = 0.10
-#: Entry of the forward pass: any test improvement (with the AIC drop); the rule above is
-#: applied to each effect of the forward pass's model by the backward pass.
-SELECT_ENTRY_DROP = 0.0
 SELECT_MIN_DAIC = 10.0
 UNEXPLAINED_MIN_DROP = 0.10
 MAX_EFFECTS = 3
@@ -300,7 +297,6 @@ def select_effects(train: Problem, test: Problem, prior, log=None, warm: dict | 
         log(f"  {public_name(c):24s} test nrmse {te['nrmse']:.4f}  dAIC {base.aic - fr.aic:10.1f}")
 
     # greedy forward selection
-    by = {c.name: c for c in cands}
     current, current_test = base, base_test
     chosen = []
     steps = []
@@ -319,8 +315,7 @@ def select_effects(train: Problem, test: Problem, prior, log=None, warm: dict | 
                 te = test.metrics(fr.params)
             drop = 1.0 - te["nrmse"] / current_test["nrmse"]
             daic = current.aic - fr.aic
-            # entry: any test improvement (the rule itself is applied by the backward pass)
-            if drop > SELECT_ENTRY_DROP and daic >= SELECT_MIN_DAIC:
+            if drop >= SELECT_MIN_DROP and daic >= SELECT_MIN_DAIC:
                 options.append((te["nrmse"], c, fr, te, drop, daic))
         if not options:
             break
@@ -337,30 +332,7 @@ def select_effects(train: Problem, test: Problem, prior, log=None, warm: dict | 
                                     for i in tied if i != pick],
                       "lowest_test_nrmse": public_name(options[0][1])})
         current, current_test = fr, te
-        log(f"entered {public_name(c)} (test nrmse {te['nrmse']:.4f}, drop {drop:.1%}, dAIC {daic:.1f})")
-
-    # backward: every effect of the final model must pass the rule given the others (the
-    # model without it is refitted); the effect that passes it worst goes first, repeatedly
-    while chosen:
-        worst = None
-        for n in chosen:
-            fr = _refit(train, current, [], {}, drop_params=_effect_param_names(layer, [n]))
-            te = test.metrics(fr.params)
-            drop = 1.0 - current_test["nrmse"] / te["nrmse"]
-            daic = fr.aic - current.aic
-            if not (drop >= SELECT_MIN_DROP and daic >= SELECT_MIN_DAIC) and (worst is None or drop < worst[0]):
-                worst = (drop, n, fr, te, daic)
-        if worst is None:
-            break
-        drop, n, fr, te, daic = worst
-        chosen.remove(n)
-        steps.append({"removed": public_name(by[n]), "test_nrmse": te["nrmse"],
-                      "test_relative_drop_it_gave": drop, "delta_aic_it_gave": daic})
-        log(f"removed {public_name(by[n])} (it lowered the test nrmse by {drop:.1%}, the AIC by {daic:.1f}, "
-            "given the others)")
-        current, current_test = (fr, te) if chosen else (base, base_test)
-    for n in chosen:
-        log(f"selected {public_name(by[n])}")
+        log(f"selected {public_name(c)} (test nrmse {te['nrmse']:.4f}, drop {drop:.1%}, dAIC {daic:.1f})")
     return Selection(base, base_test, first_round, cand_json, chosen, steps, current, current_test, layer=layer)
 
 
@@ -609,6 +581,11 @@ def run_layer(layer: str, train_imps, test_imps, prior=None, config=None, progre
         fb = noise_floor(test, test_imps, base.params, config)
         resid["noise_floor_baseline_model"] = {k: fb[k] for k in ("nrmse", "uncertainty", "components")}
     timings["noise_floor_s"] += time.perf_counter() - t1
+    t1 = time.perf_counter()
+    flex = flexible_bound(train, test)  # the floor's upper side (sensing; None for brain)
+    if flex is not None:
+        resid["flexible_bound"] = flex
+        timings["flexible_bound_s"] = time.perf_counter() - t1
 
     # -- residual after the final model, unexplained -----------------------------------------
     t1 = time.perf_counter()
@@ -634,6 +611,7 @@ def run_layer(layer: str, train_imps, test_imps, prior=None, config=None, progre
                 "test": _metric_summary(current_test), "aic": current.aic, "steps": sel.steps,
                 "test_relative_drop": 1.0 - current_test["nrmse"] / base_test["nrmse"],
                 "test_over_noise_floor": above["ratio"],
+                "test_over_flexible_bound": (current_test["nrmse"] / flex["nrmse"]) if flex else None,
                 "main_split_effects": main.effects,
                 "discovered_terms": [t["term"] for t in term_reports],
                 "list_selection": list_sel,

@@ -74,7 +74,7 @@ import math
 
 import numpy as np
 
-__all__ = ["noise_floor", "above_floor", "hf_noise", "imu_noise", "HF_BAND"]
+__all__ = ["noise_floor", "above_floor", "hf_noise", "imu_noise", "flexible_bound", "HF_BAND", "FLEX_TAPS_S"]
 
 #: Band (fractions of Nyquist) whose periodogram level is taken as the white-noise level.
 HF_BAND = (0.8, 1.0)
@@ -291,3 +291,82 @@ def above_floor(test_nrmse: float, floor: dict) -> dict:
     return {"test_nrmse": float(test_nrmse), "floor": floor["nrmse"], "uncertainty": floor["uncertainty"],
             "excess": excess, "ratio": float(test_nrmse / floor["nrmse"]) if floor["nrmse"] > 0 else math.inf,
             "above": bool(excess > floor["uncertainty"])}
+
+
+#: Half-length of the flexible model's non-causal FIR, s (+/- 20 ms: longer than the
+#: impulse response of the band limits and the mount the list holds).
+FLEX_TAPS_S = 0.02
+
+
+def flexible_bound(train, test, taps_s: float = FLEX_TAPS_S, ridge: float = 1e-6) -> dict | None:
+    """The other side of the floor (sensing layer): a flexible linear model of the inputs
+    fitted on ``train`` and scored on ``test`` in the layer's metric.
+
+    Every reference channel is a non-causal FIR (+/- ``taps_s``) of all twelve estimated
+    channels (omega, alpha, f, df/dt), fitted by least squares (relative ridge ``ridge``
+    on the standardised columns) over all train samples: a superset of every linear,
+    time-invariant sensor effect (gain, misalignment, lever arm at small rates, band
+    limits, mount dynamics, delays within the taps, cross-axis leaks). Its test error is
+    an *upper* bound of the floor that is reached only when what is missing is linear and
+    time-invariant; a model of the inputs above it misses linear structure, and what it
+    leaves is content the two sensors do not share linearly (nonlinear, differing per
+    impact, or noise). Brain layer: ``None`` (not defined there)."""
+    if train.layer != "sensing":
+        return None
+    from .sensing_layer import CHANNELS
+
+    def design(g):
+        M, N, C = g.est.shape
+        L = int(round(taps_s / g.dt_s))
+        X = np.zeros((M, N, C * (2 * L + 1)))
+        k = 0
+        for c in range(C):
+            x = g.est[..., c]
+            for lag in range(-L, L + 1):
+                if lag >= 0:
+                    X[:, lag:, k] = x[:, :N - lag]
+                else:
+                    X[:, :N + lag, k] = x[:, -lag:]
+                k += 1
+        return X
+    gram, rhs = None, None
+    for g in train.groups:
+        X = design(g)
+        if gram is None:
+            gram = np.zeros((6, X.shape[2], X.shape[2]))
+            rhs = np.zeros((6, X.shape[2]))
+        mask = np.isfinite(g.ref)
+        common = mask.all(axis=-1)
+        A = X[common]
+        G = A.T @ A  # one Gram for the samples every channel has
+        rhs += (A.T @ g.ref[common]).T
+        for c in range(6):
+            gram[c] += G
+            extra = mask[..., c] & ~common
+            if extra.any():
+                Ae = X[extra]
+                gram[c] += Ae.T @ Ae
+                rhs[c] += Ae.T @ g.ref[..., c][extra]
+    W = []
+    for c in range(6):
+        d = np.sqrt(np.maximum(np.diag(gram[c]), 1e-300))
+        G = gram[c] / np.outer(d, d)
+        w = np.linalg.solve(G + ridge * np.trace(G) / G.shape[0] * np.eye(G.shape[0]), rhs[c] / d) / d
+        W.append(w)
+    per = []
+    for g in test.groups:
+        X = design(g)
+        for j in range(X.shape[0]):
+            row = []
+            for c in range(6):
+                m = np.isfinite(g.ref[j, :, c])
+                r = X[j][m] @ W[c] - g.ref[j, m, c]
+                pk = float(np.max(np.abs(g.ref[j, m, c])))
+                row.append(float(np.sqrt(np.mean(r ** 2))) / pk if pk > 0 else math.inf)
+            per.append(row)
+    med = np.median(np.array(per), axis=0)
+    return {"nrmse": float(np.mean(med)), "per_channel": {ch: float(v) for ch, v in zip(CHANNELS, med)},
+            "taps_s": taps_s, "parameters_per_channel": int(len(W[0])),
+            "method": "non-causal FIR of the 12 estimated channels per reference channel, least squares on "
+                      "train, scored on test: an upper bound of the floor, reached only if what is missing is "
+                      "linear and time-invariant"}
