@@ -82,6 +82,21 @@ def test_noise_floor_matches_the_simulated_measurement_noise(results):
     assert nf["nrmse"] >= nf["components"]["measurement"]
 
 
+@pytest.mark.parametrize("case", ["sensing_null", "sensing_outside"])
+def test_flexible_bound_reaches_the_floor_where_the_truth_is_linear(results, case):
+    """The floor's upper side (a non-causal FIR of the estimated channels fitted on train):
+    where the truth is linear and time-invariant - no effect, or the gyro g-sensitivity
+    outside the list - it comes down to the noise floor of the data (measured 0.95-0.97x
+    on 30 impacts), and below the baseline where an effect is in the data."""
+    r = results(case)
+    fb = r["residual"]["flexible_bound"]
+    fl = r["residual"]["noise_floor"]["nrmse"]
+    assert 0.8 < fb["nrmse"] / fl < 1.25, (fb["nrmse"], fl)
+    if case == "sensing_outside":
+        assert r["baseline"]["test"]["nrmse"] > 2.0 * fb["nrmse"]
+    assert results("brain_null")["residual"].get("flexible_bound") is None  # sensing only
+
+
 @pytest.mark.parametrize("layer", ["brain", "sensing"])
 def test_null_case_is_stable_and_at_the_floor(results, layer):
     r = results(f"{layer}_null")
