@@ -6,12 +6,16 @@
 Imports ``mouthguard_pairs.npz`` into one bag per impact (``OUT/mouthguard_bags``), then
 runs the sensing-layer diagnosis
 
-- *before*: what ``diagnose`` did in the previous round: the candidate list without
+- *before*: what ``diagnose`` did two rounds ago: the candidate list without
   ``sensor_bandwidth`` and ``sensor_bandwidth_zero_phase``, the main split only, no
-  discovery;
-- *after*: what ``brain-motion diagnose`` does now: the current list, the noise floor,
-  discovery when the list's model stays above it, the ``--folds``-fold stability of the
-  whole selection (an effect or a term reported only if in >= 80 % of the folds);
+  discovery, plain greedy;
+- *greedy*: the first round of issue 15: the current list, plain greedy (no near-tie
+  rule), the ``--folds``-fold stability; without discovery (on these data no discovered
+  term survives the folds, and it is the slow part);
+- *after*: what ``brain-motion diagnose`` does now: the current list with the near-tie
+  rule, the noise floor, discovery when the list's model stays above it, the
+  ``--folds``-fold stability of the whole selection (an effect or a term reported only if
+  in >= 80 % of the folds);
 
 on all pairs (the usual hash split, 67 train / 33 test) and on the two disjoint halves
 (:func:`.dataset.disjoint_parts`: alternate impacts in ``crc32(name)`` order, 50 each - the
@@ -39,10 +43,17 @@ from brain_motion_node.identification.diagnose import run_layer  # noqa: E402
 NEW = ("sensor_bandwidth", "sensor_bandwidth_zero_phase")
 
 
-def _one(train, test, after: bool, folds: int = 5) -> dict:
+STAGES = ("before", "greedy", "after")
+
+
+def _one(train, test, stage: str, folds: int = 5) -> dict:
     t = time.perf_counter()
-    run = run_layer("sensing", train, test, discovery=after, skip_effects=() if after else NEW,
-                    folds=folds if after else 0)
+    if stage == "before":  # the previous round: no band-limit candidates, main split only, plain greedy
+        run = run_layer("sensing", train, test, discovery=False, skip_effects=NEW, folds=0, tie_z=None)
+    elif stage == "greedy":  # the first round of issue 15 (main before this branch), without discovery
+        run = run_layer("sensing", train, test, discovery=False, folds=folds, tie_z=None)
+    else:  # what brain-motion diagnose does now
+        run = run_layer("sensing", train, test, discovery=True, folds=folds)
     r = run.result
     s = r["selected"]
     d = r["downstream"]
@@ -59,6 +70,7 @@ def _one(train, test, after: bool, folds: int = 5) -> dict:
             "discovery_triggered": r["discovery"]["triggered"],
             "main_split_terms": r["discovery"]["main_split_terms"],
             "noise_floor": r["residual"]["noise_floor"]["nrmse"],
+            "flexible_bound": r["residual"]["flexible_bound"]["nrmse"],
             "noise_floor_uncertainty": r["residual"]["noise_floor"]["uncertainty"],
             "unexplained": r["unexplained"], "unexplained_reasons": r["unexplained_reasons"], "mimic": s["mimic"],
             "still_predictable": r["residual_after_selection"]["predictability"]["relative_drop"],
@@ -180,11 +192,12 @@ def main(argv=None) -> int:
     for label, part in parts.items():
         tr, te = split_impacts(part, 1.0 / 3.0)
         res["parts"][label] = {}
-        for stage in ("before", "after"):
-            res["parts"][label][stage] = _one(tr, te, stage == "after", a.folds)
+        for stage in STAGES:
+            res["parts"][label][stage] = _one(tr, te, stage, a.folds)
             x = res["parts"][label][stage]
             print(f"{label:24s} {stage:6s} {x['selected']} + {len(x['discovered'])} terms, test nrmse "
-                  f"{x['baseline_test_nrmse']:.4f} -> {x['test_nrmse']:.4f} (floor {x['noise_floor']:.4f}), flags "
+                  f"{x['baseline_test_nrmse']:.4f} -> {x['test_nrmse']:.4f} (floor {x['noise_floor']:.4f}, flexible "
+                  f"{x['flexible_bound']:.4f}), flags "
                   f"{x['flag_disagreements_baseline']} -> {x['flag_disagreements_selected']}/{x['impacts_test']}, "
                   f"unexplained {x['unexplained']} ({x['elapsed_s']:.0f} s)", flush=True)
             (out / "loop.json").write_text(json.dumps(res, indent=1, default=str))  # partial results
@@ -198,13 +211,13 @@ def main(argv=None) -> int:
 
 def _markdown(res) -> str:
     L = ["| part | stage | list selection (main split) | reported: effects + discovered terms (>= 80 % of folds) | "
-         "test nrmse baseline -> list -> final | noise floor | flag disagreements baseline -> final | "
-         "unexplained (reason) |", "|---|---|---|---|---|---|---|---|"]
+         "test nrmse baseline -> list -> final | noise floor | flexible bound | flag disagreements baseline -> final | "
+         "unexplained (reason) |", "|---|---|---|---|---|---|---|---|---|"]
     keys = ("phix_rad", "phiy_rad", "phiz_rad", "fcw0_hz", "fcf0_hz", "fcw_hz", "fcf_hz", "fm_hz", "zeta_m",
             "gain_w", "gain_f")
     plines, flines = [], []
     for label, st in res["parts"].items():
-        for stage in ("before", "after"):
+        for stage in STAGES:
             x = st[stage]
             why = [k for k, v in x["unexplained_reasons"].items() if v]
             terms = ", ".join(f"`{t['term']}`" for t in x["discovered"]) or "no term"
@@ -213,7 +226,7 @@ def _markdown(res) -> str:
                 terms += f" ({len(ms)} discovered on the main split, not confirmed in >= 80 % of the folds)"
             L.append(f"| {label} | {stage} | {x['list_selection'] or '-'} | {x['selected'] or '-'}; {terms} | "
                      f"{x['baseline_test_nrmse']:.3f} -> {x['list_test_nrmse']:.3f} -> {x['test_nrmse']:.3f} | "
-                     f"{x['noise_floor']:.4f} +/- {x['noise_floor_uncertainty']:.4f} | "
+                     f"{x['noise_floor']:.4f} +/- {x['noise_floor_uncertainty']:.4f} | {x['flexible_bound']:.3f} | "
                      f"{x['flag_disagreements_baseline']} -> {x['flag_disagreements_selected']} of "
                      f"{x['impacts_test']} | {x['unexplained']} ({', '.join(why) or '-'}; black box "
                      f"{x['still_predictable']:.0%}) |")
@@ -222,23 +235,23 @@ def _markdown(res) -> str:
                 plines.append(f"  - `{t['term']}`: {t['coefficient']:.4g} [{t['ci95'][0]:.4g}, {t['ci95'][1]:.4g}] "
                               f"(robust {t.get('ci95_robust')}, folds {t.get('stability')}) - {t.get('physics')}")
             sb = x["stability"]
-            if stage == "after" and sb.get("per_fold"):
+            if sb.get("per_fold"):
                 cells = [f"{'+'.join(p['effects']) or '-'}" + (f" + {len(p['discovered'])} terms" if p["discovered"] else "")
                          + f" ({p['test_nrmse']:.3f})" for p in sb["per_fold"]]
                 fr = ", ".join(f"{e} {v:.0%}" for e, v in sb["frequency"].items() if v > 0)
                 lf = ", ".join(f"{e} {v:.0%}" for e, v in sb["list_frequency"].items() if v > 0)
                 df = ", ".join(f"{e} {v:.0%}" for e, v in sb["discovered_frequency"].items())
-                flines.append(f"| {label} | " + " | ".join(cells) + f" | list: {lf or '-'}; final: {fr or '-'}; "
+                flines.append(f"| {label} | {stage} | " + " | ".join(cells) + f" | list: {lf or '-'}; final: {fr or '-'}; "
                               f"terms: {df or '-'} |")
     L.append("")
     L += plines
     if flines:
         K = len(res["parts"]["all pairs"]["after"]["stability"]["per_fold"])
         L.append("")
-        L.append(f"Stability of the *after* runs ({K} folds of each part, by impact; final model of each fold, "
+        L.append(f"Stability ({K} folds of each part, by impact; final model of each fold, "
                  "and the frequencies):\n")
-        L.append("| part | " + " | ".join(f"fold {k}" for k in range(K)) + " | frequency |")
-        L.append("|---|" + "---|" * (K + 1))
+        L.append("| part | stage | " + " | ".join(f"fold {k}" for k in range(K)) + " | frequency |")
+        L.append("|---|---|" + "---|" * (K + 1))
         L += flines
     return "\n".join(L) + "\n"
 

@@ -260,7 +260,7 @@ def near_ties(tests: list[dict], z: float = TIE_Z) -> list[int]:
 
 
 def select_effects(train: Problem, test: Problem, prior, log=None, warm: dict | None = None,
-                   skip_effects=()) -> Selection:
+                   skip_effects=(), tie_z: float | None = TIE_Z) -> Selection:
     """The whole selection on one split: baseline fitted on ``train``, every candidate of
     the layer fitted on train and scored on ``test``, greedy forward selection
     (``SELECT_MIN_DROP`` and ``SELECT_MIN_DAIC``, at most ``MAX_EFFECTS``).
@@ -271,7 +271,9 @@ def select_effects(train: Problem, test: Problem, prior, log=None, warm: dict | 
     :meth:`Selection.warm_starts` of a run on other impacts (the main split, for a fold):
     extra starts, so a fold costs less; the rule and the candidates are the same.
     ``skip_effects``: internal candidate names left out of the list (e.g. the previous
-    round's list, for a before/after comparison).
+    round's list, for a before/after comparison). ``tie_z``: the near-tie rule
+    (:func:`near_ties`); ``None``: plain greedy (the lowest test nrmse always wins; the rule
+    before issue 15's second round, for before/after comparisons).
     """
     log = log or (lambda s: None)
     layer = train.layer
@@ -320,7 +322,7 @@ def select_effects(train: Problem, test: Problem, prior, log=None, warm: dict | 
         if not options:
             break
         options.sort(key=lambda o: o[0])
-        tied = near_ties([o[3] for o in options])
+        tied = near_ties([o[3] for o in options], tie_z) if tie_z is not None else [0]
         # among options the test impacts cannot separate, the train evidence decides
         pick = min(tied, key=lambda i: options[i][2].aic)
         _n, c, fr, te, drop, daic = options[pick]
@@ -379,14 +381,15 @@ def confirm_terms(train: Problem, test: Problem, current, chosen: list, specs: l
 
 
 def select_with_discovery(train: Problem, test: Problem, prior, log=None, warm: dict | None = None,
-                          skip_effects=(), fold_discovery: str = FOLD_DISCOVERY) -> Selection:
+                          skip_effects=(), fold_discovery: str = FOLD_DISCOVERY,
+                          tie_z: float | None = TIE_Z) -> Selection:
     """The unit the folds repeat when the main split ran discovery (``select_fn`` of
     :func:`fold_stability`): :func:`select_effects`, then discovery from its model -
     ``fold_discovery="full"``: :func:`.discovery.discover` (the library search, the refit,
     the pruning); ``"confirm"``: :func:`confirm_terms` with the main split's terms
     (``warm["discovery"]["terms"]``). Without ``warm["discovery"]`` it is
     :func:`select_effects` alone (discovery was not triggered on the main split)."""
-    sel = select_effects(train, test, prior, log, warm, skip_effects=skip_effects)
+    sel = select_effects(train, test, prior, log, warm, skip_effects=skip_effects, tie_z=tie_z)
     wd = (warm or {}).get("discovery")
     if wd is None:
         return sel
@@ -439,7 +442,8 @@ def _internal_names(layer: str, public: list[str]) -> list[str]:
 
 def run_layer(layer: str, train_imps, test_imps, prior=None, config=None, progress=None,
               folds: int = STABILITY_FOLDS, select_fn=None, workers: int | None = None,
-              discovery: bool = True, fold_discovery: str = FOLD_DISCOVERY, skip_effects=()) -> LayerRun:
+              discovery: bool = True, fold_discovery: str = FOLD_DISCOVERY, skip_effects=(),
+              tie_z: float | None = TIE_Z) -> LayerRun:
     """The whole diagnosis of one layer on given train/test impacts (returns the json dict
     in ``result`` and the fitted objects for the report).
 
@@ -449,13 +453,14 @@ def run_layer(layer: str, train_imps, test_imps, prior=None, config=None, progre
     :func:`select_with_discovery` does when the main split ran discovery);
     ``discovery``: open-ended discovery when the list's model stays above the noise floor;
     ``fold_discovery``: "confirm" or "full" (:func:`select_with_discovery`);
-    ``skip_effects``: internal candidate names left out of the list.
+    ``skip_effects``: internal candidate names left out of the list; ``tie_z``: the
+    near-tie rule of :func:`select_effects` (``None``: plain greedy).
     """
     import functools
     log = progress or (lambda s: None)
     if fold_discovery not in ("confirm", "full"):
         raise ValueError(f"fold_discovery must be 'confirm' or 'full', got {fold_discovery!r}")
-    list_fn = select_fn or functools.partial(select_effects, skip_effects=tuple(skip_effects))
+    list_fn = select_fn or functools.partial(select_effects, skip_effects=tuple(skip_effects), tie_z=tie_z)
     t0 = time.perf_counter()
     timings = {}
     prior = load_params(prior or "default")
@@ -525,7 +530,7 @@ def run_layer(layer: str, train_imps, test_imps, prior=None, config=None, progre
     if folds_used >= 2:
         t1 = time.perf_counter()
         fold_fn = functools.partial(select_with_discovery, fold_discovery=fold_discovery,
-                                    skip_effects=tuple(skip_effects)) if select_fn is None else select_fn
+                                    skip_effects=tuple(skip_effects), tie_z=tie_z) if select_fn is None else select_fn
         stab = fold_stability(list(train_imps) + list(test_imps), layer, prior, config, folds_used,
                               select_fn=fold_fn, progress=log, workers=workers, warm=main.warm_starts())
         timings["stability_s"] = time.perf_counter() - t1
