@@ -262,12 +262,13 @@ def test_mouthguard_halves_agree_on_the_misalignment_and_stay_unexplained(mouthg
         assert r["unexplained"] is True and r["unexplained_reasons"]["above_noise_floor"] is True
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "with the band-limit candidates in the list the second effect is a near-tie between "
-    "sensor_gain and sensor_bandwidth_zero_phase that the greedy rule resolves differently on "
-    "the two halves (half 0: gain 3/5, band limit 2/5 -> only the misalignment reported; "
-    "docs/results.md, 'What remains'); strict: passes -> this marker must go"))
 def test_mouthguard_halves_give_the_same_effects(mouthguard_halves):
+    """Issue 15: disjoint halves of one sensor's data give the same effects. With plain
+    greedy the second effect was a near-tie between sensor_gain and
+    sensor_bandwidth_zero_phase resolved differently per fold (half 0: misalignment only,
+    half 1: misalignment + gain); with the near-tie rule (train AIC decides among options
+    the test impacts cannot separate) both halves report misalignment + the zero-phase band
+    limit (measured: the band limit in 4 of 5 folds on each half - at the 80 % rule's edge)."""
     effects = [sorted(r["selected"]["effects"]) for r in mouthguard_halves]
     assert effects[0] == effects[1], [(r["selected"]["effects"], r["stability"]["frequency"])
                                       for r in mouthguard_halves]

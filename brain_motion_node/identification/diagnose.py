@@ -60,7 +60,7 @@ from .sensing_layer import CHANNELS, prepare_sensing
 
 __all__ = ["diagnose", "run_layer", "select_effects", "select_with_discovery", "confirm_terms", "Selection",
            "fit_effects", "fold_stability", "fold_assignment", "above_floor", "FOLD_DISCOVERY", "SELECT_MIN_DROP", "SELECT_MIN_DAIC", "UNEXPLAINED_MIN_DROP",
-           "MAX_EFFECTS", "TIE_Z", "near_ties", "STABILITY_FOLDS", "STABILITY_MIN_FREQ", "fit_baseline"]
+           "MAX_EFFECTS", "TIE_Z", "near_ties", "tie_pairs", "ambiguous_groups", "STABILITY_FOLDS", "STABILITY_MIN_FREQ", "fit_baseline"]
 
 SELECT_MIN_DROP = 0.10
 SELECT_MIN_DAIC = 10.0
@@ -540,6 +540,10 @@ def run_layer(layer: str, train_imps, test_imps, prior=None, config=None, progre
         order = [e for e in pub_main if e in stable] + sorted(
             [e for e in stable if e not in pub_main], key=lambda e: -stab["frequency"][e])
         final_internal = _internal_names(layer, order)
+        stab["ambiguous"] = ambiguous_groups([r["effects"] for r in stab["_runs"]], stab["frequency"],
+                                             tie_pairs([main.steps] + [r["steps"] for r in stab["_runs"]]))
+        for g in stab["ambiguous"]:
+            log(f"ambiguous: one of {' | '.join(g['effects'])} in {g['folds_with_one']:.0%} of the folds")
         dfreq = stab.setdefault("discovered_frequency", {})
         for lb in main.term_labels:  # the main split's terms, also when no fold confirms them
             dfreq.setdefault(lb, 0.0)
@@ -618,6 +622,7 @@ def run_layer(layer: str, train_imps, test_imps, prior=None, config=None, progre
                 "test_over_noise_floor": above["ratio"],
                 "test_over_flexible_bound": (current_test["nrmse"] / flex["nrmse"]) if flex else None,
                 "main_split_effects": main.effects,
+                "ambiguous": (stab or {}).get("ambiguous", []),
                 "discovered_terms": [t["term"] for t in term_reports],
                 "list_selection": list_sel,
                 "list_complete": not term_reports,
@@ -717,6 +722,46 @@ def run_layer(layer: str, train_imps, test_imps, prior=None, config=None, progre
     return run
 
 
+def tie_pairs(step_lists) -> set:
+    """Pairs of effects that were near-tied alternatives (:func:`near_ties`) at a greedy step
+    of any of the given selections (lists of ``Selection.steps``)."""
+    out = set()
+    for steps in step_lists:
+        for st in steps:
+            for t in st.get("tied_with", []):
+                out.add(frozenset((st["added"], t["effect"])))
+    return out
+
+
+def ambiguous_groups(fold_effects: list[list[str]], freq: dict, ties: set,
+                     min_freq: float = STABILITY_MIN_FREQ) -> list[dict]:
+    """Alternatives the folds cannot decide between: pairs of effects, each below
+    ``min_freq`` of the folds, that were near-tied at a greedy step (``ties``,
+    :func:`tie_pairs`) and of which at least one is in ``min_freq`` of the folds' final
+    models. Disjoint; the pair that covers most folds first (then the larger summed
+    frequency). Reported beside the selection (not added to the model): the data support
+    one of them, not which."""
+    K = len(fold_effects)
+    weak = [e for e, f in freq.items() if 0 < f < min_freq]
+    pairs = []
+    for i, a in enumerate(weak):
+        for b in weak[i + 1:]:
+            if frozenset((a, b)) not in ties:
+                continue
+            cover = sum((a in fe) or (b in fe) for fe in fold_effects) / K
+            if cover >= min_freq:
+                pairs.append((cover, freq[a] + freq[b], a, b))
+    pairs.sort(key=lambda x: (-x[0], -x[1], x[2], x[3]))
+    used, out = set(), []
+    for cover, _s, a, b in pairs:
+        if a in used or b in used:
+            continue
+        used |= {a, b}
+        out.append({"effects": sorted((a, b)), "folds_with_one": cover, "frequency": {a: freq[a], b: freq[b]},
+                    "note": "near-tied alternatives: one of them is in the folds' models, the folds do not agree which"})
+    return out
+
+
 def fold_assignment(impacts, folds: int) -> list[int]:
     """Fold index of every impact: ranked by ``crc32(name)`` (as the main split), dealt
     round-robin, so each fold is an even spread and depends on names only."""
@@ -738,7 +783,7 @@ def _fold_run(args):
     return {"chosen": list(s.chosen), "effects": s.effects, "params": dict(s.fit.params),
             "free": list(s.fit.free), "test_nrmse": s.test["nrmse"],
             "baseline_test_nrmse": s.base_test["nrmse"], "baseline_params": dict(s.base.params),
-            "terms": s.term_labels, "term_specs": [term_spec(t) for t in s.terms],
+            "terms": s.term_labels, "term_specs": [term_spec(t) for t in s.terms], "steps": list(s.steps),
             "list_effects": [public_name(next(c for c in CANDIDATES if c.name == n))
                              for n in (s.list_chosen if s.list_chosen is not None else s.chosen)],
             "train_names": [i.name for i in tr], "_train": trp}
