@@ -63,6 +63,7 @@ def _one(train, test, stage: str, folds: int = 5) -> dict:
             "list_test_nrmse": s["list_selection"]["test"]["nrmse"],
             "main_split_effects": s["main_split_effects"],
             "selected": s["effect"], "effects": s["effects"], "test_nrmse": s["test"]["nrmse"],
+            "ambiguous": s.get("ambiguous", []),
             "channels": {k: v["nrmse"] for k, v in s["test"]["channels"].items()},
             "params": {k: {"value": v["value"], "ci95": v["ci95"], "ci95_robust": v.get("ci95_robust"),
                            "ci95_fold": v.get("ci95_fold")} for k, v in s["params"].items()},
@@ -224,7 +225,9 @@ def _markdown(res) -> str:
             ms = x.get("main_split_terms") or []
             if len(ms) > len(x["discovered"]):
                 terms += f" ({len(ms)} discovered on the main split, not confirmed in >= 80 % of the folds)"
-            L.append(f"| {label} | {stage} | {x['list_selection'] or '-'} | {x['selected'] or '-'}; {terms} | "
+            amb = "".join(f"; one of {' or '.join(g['effects'])} (ambiguous, {g['folds_with_one']:.0%} of folds)"
+                          for g in x.get("ambiguous", []))
+            L.append(f"| {label} | {stage} | {x['list_selection'] or '-'} | {x['selected'] or '-'}{amb}; {terms} | "
                      f"{x['baseline_test_nrmse']:.3f} -> {x['list_test_nrmse']:.3f} -> {x['test_nrmse']:.3f} | "
                      f"{x['noise_floor']:.4f} +/- {x['noise_floor_uncertainty']:.4f} | {x['flexible_bound']:.3f} | "
                      f"{x['flag_disagreements_baseline']} -> {x['flag_disagreements_selected']} of "
