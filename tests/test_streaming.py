@@ -139,3 +139,127 @@ def test_figure_data_keeps_each_impact_window_and_a_bounded_overview(long_bag):
         sd = np.sqrt(np.maximum(full[var], 0.0))
         assert ov[key + "_lo"].min() == (full[key] - 2 * sd).min()
         assert ov[key + "_hi"].max() == (full[key] + 2 * sd).max()
+
+
+# -- diagnose / fit: impacts read as they complete ------------------------------------
+
+def _impact_rows(rng, n_impacts, n=200, dt_ns=1_000_000, gap_ns=2_000_000_000):
+    """(topic, stamp_ns, payload) in a recorder's file order: the reference 3 ms behind
+    the IMU, a few IMU messages swapped with their neighbour, duplicates and a NaN row."""
+    out = []
+    for k in range(n_impacts):
+        t0 = 10_000_000_000 + k * (n * dt_ns + gap_ns)
+        for i in range(n):
+            t = t0 + i * dt_ns
+            w, a = rng.normal(size=3), rng.normal(size=3) * 50.0
+            if i == 50:
+                w[1] = np.nan  # not a measurement: dropped
+            out.append((t, "/head/imu", cdr.encode_imu(t, "head_imu", w, a)))
+            if i == 60:  # a duplicate stamp: the first in file order wins
+                out.append((t, "/head/imu", cdr.encode_imu(t, "head_imu", w + 1.0, a)))
+            out.append((t + 3_000_000, "/head/kinematics_reference",
+                        cdr.encode_imu(t, "head", 0.9 * w, 0.8 * a)))
+            out.append((t + 1_000_000, "/head/brain_rotation_measured",
+                        cdr.encode_vector3_stamped(t, "head", (0.0, 0.01 * i, 0.0))))
+    out.sort(key=lambda r: r[0])  # file (log-time) order, the reference's stamps lag
+    for j in range(100, len(out) - 10, 997):  # swap neighbours: stamps slightly out of order
+        out[j], out[j + 4] = out[j + 4], out[j]
+    return out
+
+
+def _write(path, rows):
+    schema = {"/head/imu": bags.IMU_TYPE, "/head/kinematics_reference": bags.IMU_TYPE,
+              "/head/brain_rotation_measured": bags.VECTOR3_STAMPED_TYPE}
+    with bags.BagWriter(path) as w:
+        for log_ns, topic, data in rows:
+            w.write(topic, schema[topic], log_ns, data)
+    return path
+
+
+def _whole_bag_impacts(path, gap_s=0.5):
+    """The reference: every message of the bag in memory, sorted, cut at stamp gaps (what
+    load_impacts did before it streamed)."""
+    from brain_motion_node.identification import dataset as ds
+    rows = {"/head/imu": [], "/head/kinematics_reference": [], "/head/brain_rotation_measured": []}
+    for m in bags.read_messages(path):
+        if m.topic == "/head/brain_rotation_measured":
+            st, _f, v = cdr.decode_vector3_stamped(m.data)
+            rows[m.topic].append((st, v[1]))
+        else:
+            s = cdr.decode_imu(m.data)
+            rows[m.topic].append((s.stamp_ns, *s.angular_velocity, *s.linear_acceleration))
+    (st, imu) = ds._clean(rows["/head/imu"], 6)
+    (rst, ref) = ds._clean(rows["/head/kinematics_reference"], 6)
+    (bst, br) = ds._clean(rows["/head/brain_rotation_measured"], 1)
+    out = []
+    for a, b in ds._bursts(st, gap_s):
+        s = st[a:b]
+        ts = (s - s[0]) * 1e-9
+        dt = float(np.median(np.diff(ts)))
+        grid = np.arange(int(np.floor(ts[-1] / dt + 1e-6)) + 1) * dt
+        m = (rst >= s[0] - 250_000_000) & (rst <= s[-1] + 250_000_000)
+        rv = ds._on_grid(grid, (rst[m] - s[0]) * 1e-9, ref[m])
+        mb = (bst >= s[0] - 250_000_000) & (bst <= s[-1] + 250_000_000)
+        out.append((int(s[0]), ds._on_grid(grid, ts, imu[a:b]), rv,
+                    ds._on_grid(grid, (bst[mb] - s[0]) * 1e-9, br[mb][:, 0])))
+    return out
+
+
+def test_impacts_stream_equal_the_whole_bag_sorted_and_the_bag_in_pieces(tmp_path):
+    from brain_motion_node.identification.dataset import iter_impacts, load_impacts
+    rows = _impact_rows(np.random.default_rng(5), 12)
+    long_bag = _write(tmp_path / "long.mcap", rows)
+    streamed = list(iter_impacts(long_bag))
+    ref = _whole_bag_impacts(long_bag)
+    assert len(streamed) == len(ref) == 12
+    for imp, (t0, imu, rv, br) in zip(streamed, ref):
+        assert imp.t0_ns == t0 and imp.n == 200
+        np.testing.assert_array_equal(np.hstack([imp.gyro, imp.accel]), imu)
+        np.testing.assert_array_equal(np.hstack([imp.ref_gyro, imp.ref_accel]), rv)
+        np.testing.assert_array_equal(imp.brain, br)
+        assert np.isfinite(imp.ref_gyro).all() and np.isfinite(imp.brain).all()
+    # the same data as one short bag per impact: the same impacts, values bit for bit
+    per = [r for r in rows]
+    starts = sorted({imp.t0_ns for imp in streamed})
+    pieces = tmp_path / "pieces"
+    pieces.mkdir()
+    for k, t0 in enumerate(starts):
+        lo, hi = t0 - 500_000_000, t0 + 1_000_000_000
+        _write(pieces / f"p{k:02d}.mcap", [r for r in per if lo <= r[0] <= hi])
+    short = load_impacts(pieces)
+    assert [i.t0_ns for i in short] == [i.t0_ns for i in streamed]
+    for a, b in zip(short, streamed):
+        for x, y in ((a.gyro, b.gyro), (a.accel, b.accel), (a.ref_gyro, b.ref_gyro),
+                     (a.ref_accel, b.ref_accel), (a.brain, b.brain), (a.t_s, b.t_s)):
+            np.testing.assert_array_equal(x, y)
+
+
+def test_impacts_stream_with_memory_bounded_by_the_impact_not_the_bag(tmp_path):
+    """Peak Python allocation while the impacts of a bag are consumed one by one: a bag
+    with 4x the impacts needs no more (the per-message rows of a closed impact are freed;
+    before streaming, every message's row was held until the end of the bag). Both bags
+    span several of the writer's 1 MB chunks (the reader holds one at a time)."""
+    import tracemalloc
+    from brain_motion_node.identification.dataset import iter_impacts
+    peaks = []
+    for n in (16, 64):
+        bag = _write(tmp_path / f"b{n}.mcap", _impact_rows(np.random.default_rng(1), n))
+        tracemalloc.start()
+        count = sum(1 for _ in iter_impacts(bag))
+        peaks.append(tracemalloc.get_traced_memory()[1])
+        tracemalloc.stop()
+        assert count == n
+    assert peaks[1] < 1.15 * peaks[0], peaks
+
+
+def test_an_impact_sample_that_comes_too_late_is_counted_not_used(tmp_path):
+    from brain_motion_node.identification.dataset import iter_impacts
+    from brain_motion_node.io.bags import ReadReport
+    rows = _impact_rows(np.random.default_rng(2), 3)
+    late_t = rows[10][0]  # a stamp of the first impact, written after the last impact
+    rows.append((rows[-1][0] + 1, "/head/imu", cdr.encode_imu(late_t + 1, "head_imu", (0, 0, 0), (0, 0, 0))))
+    bag = _write(tmp_path / "late.mcap", rows)
+    rep = ReadReport(str(bag))
+    imps = list(iter_impacts(bag, report=rep))
+    assert len(imps) == 3
+    assert any("1 /head/imu sample(s) arrived" in p for p in rep.problems), rep.problems

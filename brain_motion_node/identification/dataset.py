@@ -22,7 +22,7 @@ from ..io import cdr
 from ..io.bags import (BRAIN_MEASURED_TOPIC, IMU_TOPIC, REFERENCE_TOPIC, BagError, INPUT_TOPICS,
                        bag_name, discover_bags, read_messages, ReadReport)
 
-__all__ = ["Impact", "load_impacts", "detect_layer", "split_impacts", "GAP_S", "DatasetError"]
+__all__ = ["Impact", "load_impacts", "iter_impacts", "detect_layer", "split_impacts", "GAP_S", "DatasetError"]
 
 #: Stamp gap that separates two impacts in one bag, s (bag contract).
 GAP_S = 0.5
@@ -96,36 +96,168 @@ def _on_grid(t_grid: np.ndarray, t_s: np.ndarray, values: np.ndarray) -> np.ndar
     return out
 
 
-def _read_bag(path: Path):
-    report = ReadReport(str(path))
-    imu, ref, brain = [], [], []
-    for msg in read_messages(path, dict(INPUT_TOPICS), report):
+def _clean(rows: list, k: int):
+    """Rows ``(stamp_ns, v_1..v_k)`` -> (stamps int64, values (M, k)): sorted by stamp
+    (stable: the first of equal stamps in file order wins), duplicate stamps dropped,
+    then rows with a non-finite value dropped."""
+    if not rows:
+        return np.zeros((0,), np.int64), np.zeros((0, k))
+    rows.sort(key=lambda r: r[0])
+    st = np.array([r[0] for r in rows], dtype=np.int64)
+    keep = np.concatenate([[True], np.diff(st) > 0])
+    vals = np.array([r[1:] for r in rows], dtype=float).reshape(len(rows), k)[keep]
+    finite = np.all(np.isfinite(vals), axis=1)
+    return st[keep][finite], vals[finite]
+
+
+class _Burst:
+    """IMU rows of one burst still open: its stamp span and rows in file order."""
+
+    __slots__ = ("lo", "hi", "rows")
+
+    def __init__(self, row):
+        self.lo = self.hi = row[0]
+        self.rows = [row]
+
+    def add(self, row) -> None:
+        self.rows.append(row)
+        if row[0] < self.lo:
+            self.lo = row[0]
+        elif row[0] > self.hi:
+            self.hi = row[0]
+
+
+def _drop_before(rows: list, t_ns: int) -> list:
+    if rows and rows[0][0] < t_ns:  # cheap test first: true only when the first window moved
+        return [r for r in rows if r[0] >= t_ns]
+    return rows
+
+
+class _BagImpacts:
+    """Streaming reader of one bag's impacts: memory bounded by the bursts still open.
+
+    Messages come in file order (a recorder's order: time order up to small jitter). A
+    burst stays open until the IMU stream is two gaps past its last stamp, so that late
+    IMU samples, and reference and brain samples recorded after it, still join it; then
+    it is cut into impacts exactly as a sort of the whole bag would cut it (duplicates and
+    non-finite rows dropped first, then split at stamp gaps >= ``gap_s``). A sample that
+    arrives after its burst was closed (more than two gaps late) is counted in
+    ``late_samples`` and not used. Reference and brain rows are kept only while an open
+    burst's window (its span +/- half a gap) may still need them.
+    """
+
+    def __init__(self, bag: Path, gap_s: float):
+        self.bag = bag
+        self.name = bag_name(Path(bag))
+        self.gap_ns = int(round(gap_s * 1e9))
+        self.half_ns = int(gap_s * 5e8)
+        self.open: list[_Burst] = []   # in stamp order, separated by >= one gap
+        self.ref: list = []
+        self.brain: list = []
+        self.index = 0                 # burst number in the bag (impact name suffix)
+        self.late_samples = 0
+        self.closed_to = None          # last stamp of the newest closed burst
+        self.head = None               # largest IMU stamp seen
+
+    def imu(self, row) -> list[Impact]:
+        t = row[0]
+        if self.closed_to is not None and t < self.closed_to + self.gap_ns:
+            self.late_samples += 1     # its burst was closed already
+            return []
+        if self.head is None or t > self.head:
+            self.head = t
+        hit = [b for b in self.open if b.lo - self.gap_ns < t < b.hi + self.gap_ns]
+        if not hit:
+            b = _Burst(row)
+            self.open.append(b)
+            self.open.sort(key=lambda x: x.lo)
+        else:
+            b = hit[0]
+            b.add(row)
+            for other in hit[1:]:      # a sample bridging two open bursts merges them
+                for r in other.rows:
+                    b.add(r)
+                self.open.remove(other)
+        return self._close(self.head - 2 * self.gap_ns)
+
+    def _close(self, before_ns) -> list[Impact]:
+        out: list[Impact] = []
+        while self.open and (before_ns is None or self.open[0].hi < before_ns):
+            out += self._impacts(self.open.pop(0))
+        if self.open:  # rows older than every open window cannot be used any more
+            keep_from = self.open[0].lo - self.half_ns - self.gap_ns
+            self.ref = _drop_before(self.ref, keep_from)
+            self.brain = _drop_before(self.brain, keep_from)
+        return out
+
+    def finish(self) -> list[Impact]:
+        return self._close(None)
+
+    def _impacts(self, burst: _Burst) -> list[Impact]:
+        st, imu = _clean(burst.rows, 6)
+        self.closed_to = burst.hi if self.closed_to is None else max(self.closed_to, burst.hi)
+        if st.size == 0:
+            return []
+        lo_w, hi_w = st[0] - self.half_ns, st[-1] + self.half_ns
+        rst, ref = _clean([r for r in self.ref if lo_w <= r[0] <= hi_w], 6)
+        bst, br = _clean([r for r in self.brain if lo_w <= r[0] <= hi_w], 1)
+        out = []
+        for a, b in _bursts(st, self.gap_ns * 1e-9):
+            idx = self.index
+            self.index += 1
+            if b - a < MIN_SAMPLES:
+                continue
+            s = st[a:b]
+            t0 = int(s[0])
+            ts = (s - t0) * 1e-9
+            dt = float(np.median(np.diff(ts)))
+            n = int(np.floor(ts[-1] / dt + 1e-6)) + 1
+            grid = np.arange(n) * dt
+            vals = _on_grid(grid, ts, imu[a:b])
+            lo, hi = s[0] - self.half_ns, s[-1] + self.half_ns
+            ref_g = ref_a = brain = None
+            m = (rst >= lo) & (rst <= hi)
+            if np.any(m):
+                rv = _on_grid(grid, (rst[m] - t0) * 1e-9, ref[m])
+                ref_g, ref_a = rv[:, :3], rv[:, 3:]
+            m = (bst >= lo) & (bst <= hi)
+            if np.any(m):
+                brain = _on_grid(grid, (bst[m] - t0) * 1e-9, br[m][:, 0])
+            out.append(Impact(f"{self.name}#{idx}", grid, t0, dt, vals[:, :3], vals[:, 3:],
+                              ref_g, ref_a, brain))
+        return out
+
+
+def iter_impacts(bag, gap_s: float = GAP_S, report: ReadReport | None = None):
+    """Yield the impacts of one bag as they complete, reading it once, in file order
+    (:class:`_BagImpacts`): peak memory follows the longest burst, not the bag's length.
+    Raises BagError when the file is not a bag."""
+    rd = _BagImpacts(Path(bag), gap_s)
+    if report is None:
+        report = ReadReport(str(bag))
+    decode_imu = cdr.decode_imu_fields
+    for msg in read_messages(bag, dict(INPUT_TOPICS), report):
         try:
-            if msg.topic == IMU_TOPIC or msg.topic == REFERENCE_TOPIC:
-                s = cdr.decode_imu(msg.data)
-                row = (s.stamp_ns, *s.angular_velocity, *s.linear_acceleration)
-                (imu if msg.topic == IMU_TOPIC else ref).append(row)
+            if msg.topic == IMU_TOPIC:
+                stamp, _f, w, a, _cw, _ca = decode_imu(msg.data)
+                yield from rd.imu((stamp, *w, *a))
+            elif msg.topic == REFERENCE_TOPIC:
+                stamp, _f, w, a, _cw, _ca = decode_imu(msg.data)
+                rd.ref.append((stamp, *w, *a))
             elif msg.topic == BRAIN_MEASURED_TOPIC:
                 stamp, _frame, v = cdr.decode_vector3_stamped(msg.data)
-                brain.append((stamp, v[1]))
+                rd.brain.append((stamp, v[1]))
         except cdr.CdrError:
             continue  # a malformed message is not a measurement
-
-    def arr(rows, k):
-        if not rows:
-            return np.zeros((0,), np.int64), np.zeros((0, k))
-        rows.sort(key=lambda r: r[0])
-        st = np.array([r[0] for r in rows], dtype=np.int64)
-        keep = np.concatenate([[True], np.diff(st) > 0])  # drop duplicate stamps
-        vals = np.array([r[1:] for r in rows], dtype=float)[keep]
-        finite = np.all(np.isfinite(vals), axis=1)
-        return st[keep][finite], vals[finite]
-
-    return arr(imu, 6), arr(ref, 6), arr(brain, 1), report
+    yield from rd.finish()
+    if rd.late_samples:
+        report.problems.append(f"{rd.late_samples} /head/imu sample(s) arrived more than two "
+                               "impact gaps after their impact in file order: not used")
 
 
 def load_impacts(path, gap_s: float = GAP_S) -> list[Impact]:
-    """All impacts of the bags under ``path`` (a bag, a rosbag2 dir, or a dir of bags).
+    """All impacts of the bags under ``path`` (a bag, a rosbag2 dir, or a dir of bags),
+    each bag streamed (:func:`iter_impacts`).
 
     Raises
     ------
@@ -139,30 +271,9 @@ def load_impacts(path, gap_s: float = GAP_S) -> list[Impact]:
     impacts: list[Impact] = []
     for bag in bags:
         try:
-            (st, imu), (rst, ref), (bst, br), _rep = _read_bag(bag)
+            impacts.extend(iter_impacts(bag, gap_s))
         except BagError as exc:
             raise DatasetError(str(exc)) from None
-        for idx, (a, b) in enumerate(_bursts(st, gap_s)):
-            if b - a < MIN_SAMPLES:
-                continue
-            s = st[a:b]
-            t0 = int(s[0])
-            ts = (s - t0) * 1e-9
-            dt = float(np.median(np.diff(ts)))
-            n = int(np.floor(ts[-1] / dt + 1e-6)) + 1
-            grid = np.arange(n) * dt
-            vals = _on_grid(grid, ts, imu[a:b])
-            lo, hi = s[0] - int(gap_s * 5e8), s[-1] + int(gap_s * 5e8)
-            ref_g = ref_a = brain = None
-            m = (rst >= lo) & (rst <= hi)
-            if np.any(m):
-                rv = _on_grid(grid, (rst[m] - t0) * 1e-9, ref[m])
-                ref_g, ref_a = rv[:, :3], rv[:, 3:]
-            m = (bst >= lo) & (bst <= hi)
-            if np.any(m):
-                brain = _on_grid(grid, (bst[m] - t0) * 1e-9, br[m][:, 0])
-            impacts.append(Impact(f"{bag_name(Path(bag))}#{idx}", grid, t0, dt, vals[:, :3],
-                                  vals[:, 3:], ref_g, ref_a, brain))
     if not impacts:
         raise DatasetError(f"{path}: no impact with at least {MIN_SAMPLES} samples on {IMU_TOPIC}")
     return impacts
