@@ -452,6 +452,10 @@ def main(argv=None) -> int:
 
     if signal.getsignal(signal.SIGINT) in (signal.default_int_handler, _EARLY_HANDLER):
         signal.signal(signal.SIGINT, _on_sigint)
+    if _EARLY_SIGINT:
+        # it came between the parse above and the handler just installed: not lost
+        print(f"brain-motion {cmd}: interrupted (SIGINT) while starting; stopped", file=sys.stderr)
+        return 130
     try:
         rc = a.func(a)
     except KeyboardInterrupt:
