@@ -64,8 +64,30 @@ def clopper_pearson(x: int, n: int, level=0.95):
     return [lo, hi]
 
 
-def make_truth_bank(truth, n_kin: int = 100):
+def five_point_alpha(omega, dt):
+    """d omega / dt by the 5-point central stencil (error O(dt^4); np.gradient's 3-point
+    form at the two samples next to each end)."""
+    a = np.gradient(omega, dt, axis=0)
+    a[2:-2] = (-omega[4:] + 8.0 * omega[3:-1] - 8.0 * omega[1:-3] + omega[:-4]) / (12.0 * dt)
+    return a
+
+
+def make_truth_bank(truth, n_kin: int = 100, alpha: str = "five_point"):
+    """The skull kinematics and the true theta_b of every impact.
+
+    ``alpha``: how the truth's theta_s'' is made from the sampled omega. "five_point" (the
+    default): the 5-point derivative (relative error (2 pi f dt)^4 / 30: 1.3e-4 at 40 Hz), so the truth
+    is driven by d omega / dt as a real head is. "central": ``truth_sim``'s central
+    differences, which attenuate theta_s'' by (2 pi f dt)^2 / 6 (0.15 % at 15 Hz, 1 % at
+    40 Hz): the estimator, which differentiates through the smoother, then sees a slightly
+    different input than the truth did, and zeta comes out +0.00016 high (1.2 sd;
+    docs/identification.md, "Where the bias comes from")."""
     kin = load_skull_kinematics(n_impacts=n_kin, stride=1) or synthetic_kinematics(n_kin)
+    if alpha == "five_point":
+        for k in kin:
+            k["alpha"] = five_point_alpha(k["omega"], float(k["t"][1] - k["t"][0]))
+    elif alpha != "central":
+        raise ValueError(f"alpha must be five_point or central, not {alpha!r}")
     return kin, [brain_truth(k, None, {}, params=truth) for k in kin]
 
 
@@ -115,13 +137,16 @@ def main(argv=None) -> int:
     ap.add_argument("--folds", type=int, default=5)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--out", default=None)
+    ap.add_argument("--alpha", choices=("five_point", "central"), default="five_point",
+                    help="the truth's theta_s'' from omega: 5-point derivative (default) or truth_sim's "
+                         "central differences (the study before this change)")
     ap.add_argument("--imu", choices=("white", "mouthguard"), default="white",
                     help="white: the truth's kinematics + white noise (the model is right); mouthguard: "
                          "the mouthguard's own channels of the same impacts (real sensor errors)")
     a = ap.parse_args(argv)
     truth = truth_params()
     t0 = time.perf_counter()
-    kin, theta = make_truth_bank(truth)
+    kin, theta = make_truth_bank(truth, alpha=a.alpha)
     imu = mouthguard_imu(kin) if a.imu == "mouthguard" else None
     print(f"truth: f_n {truth.f_n_hz:.3f} Hz, zeta {truth.zeta:.3f} (k {truth.k:.3f}, c {truth.c:.4f}); "
           f"{len(kin)} kinematics ({kin[0]['source'].split(' ')[0]}), truth bank {time.perf_counter() - t0:.1f} s")
@@ -146,7 +171,7 @@ def main(argv=None) -> int:
               f"({time.perf_counter() - t:.1f} s)", flush=True)
     R = a.replicates
     summary = {"truth": {"f_n_hz": F_N_HZ, "zeta": ZETA}, "replicates": R, "impacts": a.impacts,
-               "folds": a.folds, "seed": a.seed, "imu": a.imu, "coverage": {}}
+               "folds": a.folds, "seed": a.seed, "imu": a.imu, "alpha": a.alpha, "coverage": {}}
     for q in hits:
         vals = np.array([row[q] for row in rows])
         summary["coverage"][q] = {"mean_estimate": float(vals.mean()), "sd_estimate": float(vals.std(ddof=1)),
