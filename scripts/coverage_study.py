@@ -11,8 +11,9 @@ impacts; seeded synthetic pulses without the measured data). Every replicate dra
 ``--impacts`` of them at random and new noise (brain 1e-3 rad, gyro 0.07 rad/s,
 accelerometer 0.6 m/s^2, as in ``truth_sim``), and is fitted as ``brain-motion fit`` does
 (the time-domain baseline with the truth's fixed parameters as the prior, the K fold
-refits). For f_n and zeta and each interval kind (``ci95`` local, ``ci95_robust``
-impact-cluster, ``ci95_fold`` fold jackknife) it counts how often the interval holds
+refits, the bootstrap bias correction). For f_n and zeta and each interval kind (``ci95``
+local, ``ci95_robust`` impact-cluster, ``ci95_fold`` fold jackknife, ``ci95_bias_corrected``)
+it counts how often the interval holds
 the truth, with a 95 % Clopper-Pearson interval of that rate.
 """
 
@@ -31,18 +32,16 @@ import numpy as np
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-from brain_motion_node.identification.brain_layer import prepare_brain  # noqa: E402
+from brain_motion_node.identification.bias import BOOTSTRAP_DRAWS  # noqa: E402
 from brain_motion_node.identification.dataset import Impact  # noqa: E402
-from brain_motion_node.identification.diagnose import fit_baseline  # noqa: E402
-from brain_motion_node.identification.fit import derived_brain, fold_refits  # noqa: E402
-from brain_motion_node.identification.fitting import Problem  # noqa: E402
+from brain_motion_node.identification.fit import fit_brain_baseline  # noqa: E402
 from brain_motion_node.identification.truth_sim import (ACCEL_NOISE_M_S2, BRAIN_NOISE_RAD,  # noqa: E402
                                                         GYRO_NOISE_RAD_S, _specific_force, brain_truth,
                                                         load_skull_kinematics, synthetic_kinematics)
 from brain_motion_node.model import load_params  # noqa: E402
 
 F_N_HZ, ZETA = 15.0, 0.25
-KINDS = ("ci95", "ci95_robust", "ci95_fold")
+KINDS = ("ci95", "ci95_robust", "ci95_fold", "ci95_bias_corrected")
 
 
 def truth_params():
@@ -109,7 +108,10 @@ def mouthguard_imu(kin):
     return out
 
 
-def replicate(r, kin, theta, truth, n_impacts, folds, seed, imu=None):
+def replicate(r, kin, theta, truth, n_impacts, folds, seed, imu=None, bias_draws=BOOTSTRAP_DRAWS,
+              imu_noise_scale=1.0, config=None):
+    """One replicate: ``n_impacts`` drawn impacts with new noise, fitted as ``brain-motion
+    fit`` does (:func:`.fit.fit_brain_baseline`); returns its ``derived`` block."""
     rng = np.random.default_rng([seed, r])
     idx = rng.choice(len(kin), size=n_impacts, replace=False)
     imps = []
@@ -117,17 +119,14 @@ def replicate(r, kin, theta, truth, n_impacts, folds, seed, imu=None):
         k = kin[i]
         n = k["t"].size
         if imu is None:
-            gyro = k["omega"] + rng.normal(0.0, GYRO_NOISE_RAD_S, (n, 3))
-            acc = _specific_force(k) + rng.normal(0.0, ACCEL_NOISE_M_S2, (n, 3))
+            gyro = k["omega"] + rng.normal(0.0, GYRO_NOISE_RAD_S * imu_noise_scale, (n, 3))
+            acc = _specific_force(k) + rng.normal(0.0, ACCEL_NOISE_M_S2 * imu_noise_scale, (n, 3))
         else:
             gyro, acc = imu[i]
         th = theta[i] + rng.normal(0.0, BRAIN_NOISE_RAD, n)
         imps.append(Impact(f"rep{r}#{j}", k["t"].copy(), 0, float(k["t"][1] - k["t"][0]), gyro, acc,
                            brain=th))
-    prob = Problem("brain", prepare_brain(imps), truth)
-    base = fit_baseline(prob, truth)
-    fps = fold_refits(imps, "brain", truth, None, folds, base.params) if folds >= 2 else None
-    return derived_brain(truth, base, fps, n_impacts=len(imps))
+    return fit_brain_baseline(imps, truth, config, folds, bias_draws, seed=r)[4]
 
 
 def main(argv=None) -> int:
@@ -137,6 +136,13 @@ def main(argv=None) -> int:
     ap.add_argument("--folds", type=int, default=5)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--out", default=None)
+    ap.add_argument("--bias-draws", type=int, default=BOOTSTRAP_DRAWS,
+                    help="bootstrap draws of the bias correction (0: off)")
+    ap.add_argument("--imu-noise-scale", type=float, default=1.0,
+                    help="white IMU noise times this (model-right scenario)")
+    ap.add_argument("--smoother-jerk-psd", type=float, default=None,
+                    help="the RTS smoother's jerk PSD, rad^2/s^5 (default: the estimator's, 1e8; 1e5 puts "
+                         "its corner near 40 Hz, a band that biases the fit)")
     ap.add_argument("--alpha", choices=("five_point", "central"), default="five_point",
                     help="the truth's theta_s'' from omega: 5-point derivative (default) or truth_sim's "
                          "central differences (the study before this change)")
@@ -145,6 +151,10 @@ def main(argv=None) -> int:
                          "the mouthguard's own channels of the same impacts (real sensor errors)")
     a = ap.parse_args(argv)
     truth = truth_params()
+    config = None
+    if a.smoother_jerk_psd is not None:
+        from brain_motion_node.core.estimation import EstimatorConfig
+        config = EstimatorConfig(smoother_jerk_psd_rad2_s5=a.smoother_jerk_psd)
     t0 = time.perf_counter()
     kin, theta = make_truth_bank(truth, alpha=a.alpha)
     imu = mouthguard_imu(kin) if a.imu == "mouthguard" else None
@@ -154,10 +164,13 @@ def main(argv=None) -> int:
     rows = []
     for r in range(a.replicates):
         t = time.perf_counter()
-        d = replicate(r, kin, theta, truth, a.impacts, a.folds, a.seed, imu)
+        d = replicate(r, kin, theta, truth, a.impacts, a.folds, a.seed, imu, a.bias_draws, a.imu_noise_scale, config)
         row = {"replicate": r}
         for q, tv in (("f_n_hz", F_N_HZ), ("zeta", ZETA)):
             row[q] = d[q]["value"]
+            if "value_bias_corrected" in d[q]:
+                row[q + "_bias_corrected"] = d[q]["value_bias_corrected"]
+                row[q + "_bias_estimate"] = d[q]["bias_estimate"]
             for k in KINDS:
                 ci = d[q].get(k)
                 if ci is None:
@@ -171,13 +184,22 @@ def main(argv=None) -> int:
               f"({time.perf_counter() - t:.1f} s)", flush=True)
     R = a.replicates
     summary = {"truth": {"f_n_hz": F_N_HZ, "zeta": ZETA}, "replicates": R, "impacts": a.impacts,
-               "folds": a.folds, "seed": a.seed, "imu": a.imu, "alpha": a.alpha, "coverage": {}}
+               "folds": a.folds, "seed": a.seed, "imu": a.imu, "alpha": a.alpha,
+               "bias_draws": a.bias_draws, "imu_noise_scale": a.imu_noise_scale,
+               "smoother_jerk_psd": a.smoother_jerk_psd, "coverage": {}}
     for q in hits:
         vals = np.array([row[q] for row in rows])
         summary["coverage"][q] = {"mean_estimate": float(vals.mean()), "sd_estimate": float(vals.std(ddof=1)),
                                   "bias": float(vals.mean() - (F_N_HZ if q == "f_n_hz" else ZETA))}
+        if a.bias_draws >= 2:
+            bc = np.array([row[q + "_bias_corrected"] for row in rows])
+            be = np.array([row[q + "_bias_estimate"] for row in rows])
+            summary["coverage"][q].update({
+                "bias_corrected": {"mean_estimate": float(bc.mean()), "sd_estimate": float(bc.std(ddof=1)),
+                                   "bias": float(bc.mean() - (F_N_HZ if q == "f_n_hz" else ZETA))},
+                "bias_estimate": {"mean": float(be.mean()), "sd": float(be.std(ddof=1))}})
         for k in KINDS:
-            if k == "ci95_fold" and a.folds < 2:
+            if (k == "ci95_fold" and a.folds < 2) or (k == "ci95_bias_corrected" and a.bias_draws < 2):
                 continue
             summary["coverage"][q][k] = {"covered": hits[q][k], "rate": hits[q][k] / R,
                                          "rate_ci95": clopper_pearson(hits[q][k], R)}

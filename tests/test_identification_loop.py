@@ -10,7 +10,10 @@
   ``unexplained``.
 - The same effects on the two disjoint halves of the measured mouthguard pairs.
 - Interval coverage on replicate datasets with a known truth (f_n 15.0 Hz, zeta 0.25):
-  the impact-level intervals hold where the local ones fail (the full study is a script).
+  where the old study's bias came from (the truth's input), the impact-level intervals
+  cover when the model is right and hold where the local ones fail; the bootstrap bias
+  correction finds a smoother's bias and its one-step form matches full refits (the full
+  study is scripts/coverage_study.py).
 """
 
 import math
@@ -272,21 +275,96 @@ def _coverage_study():
     return cs
 
 
+def _noise_free_impacts(cs, kin, theta, idx, tag="nf"):
+    from brain_motion_node.identification.dataset import Impact
+    from brain_motion_node.identification.truth_sim import _specific_force
+    return [Impact(f"{tag}#{j}", kin[i]["t"].copy(), 0, 1e-3, kin[i]["omega"].copy(), _specific_force(kin[i]),
+                   brain=theta[i].copy()) for j, i in enumerate(idx)]
+
+
+def test_the_zeta_bias_of_the_old_study_was_the_truths_central_difference_input():
+    """Where the bias came from, measured: noise-free IMU and brain, 24 impacts, fitted as
+    ``fit`` does. Truth driven by theta_s'' from central differences of omega (truth_sim's
+    form, the study before): zeta comes out +0.00016 high, 1.2 x the spread over replicates.
+    Truth driven by the 5-point derivative (a head's d omega / dt to 1e-4): the same
+    pipeline (RTS smoother, CG transfer, nonlinear model) is unbiased to 2e-5; neither the
+    smoother nor the integrator made the bias."""
+    from brain_motion_node.identification.fit import fit_brain_baseline
+    cs = _coverage_study()
+    truth = cs.truth_params()
+    idx = np.random.default_rng(0).choice(40, 24, replace=False)
+    err = {}
+    for alpha in ("central", "five_point"):
+        kin, theta = cs.make_truth_bank(truth, n_kin=40, alpha=alpha)
+        d = fit_brain_baseline(_noise_free_impacts(cs, kin, theta, idx), truth, None, folds=0, bias_draws=0)[4]
+        err[alpha] = d["zeta"]["value"] - cs.ZETA
+    assert err["central"] > 1.0e-4 and abs(err["five_point"]) < 4.0e-5, err
+
+
+def test_bootstrap_finds_the_bias_of_a_stiff_smoother():
+    """Where the input pipeline does bias the fit, the bootstrap sees it: noise-free data
+    (the fit's error is then its bias alone), the smoother's jerk PSD 1e5 rad^2/s^5 (corner
+    near 40 Hz instead of 220 Hz): zeta is biased by about -0.002; the bootstrap's bias
+    estimate agrees within a quarter of it and the corrected value is within 0.0005 of the
+    truth. With the default smoother both are below 5e-5. A bootstrap that did not run the
+    smoother again on its draws would estimate no bias and fail here."""
+    from brain_motion_node.core.estimation import EstimatorConfig
+    from brain_motion_node.identification.fit import fit_brain_baseline
+    cs = _coverage_study()
+    truth = cs.truth_params()
+    kin, theta = cs.make_truth_bank(truth, n_kin=40)
+    imps = _noise_free_impacts(cs, kin, theta, np.random.default_rng(1).choice(40, 24, replace=False))
+    d = fit_brain_baseline(imps, truth, EstimatorConfig(smoother_jerk_psd_rad2_s5=1e5), folds=0,
+                           bias_draws=8)[4]["zeta"]
+    err = d["value"] - cs.ZETA
+    assert err < -1.0e-3, d
+    assert abs(d["bias_estimate"] - err) < 0.25 * abs(err), d
+    assert abs(d["value_bias_corrected"] - cs.ZETA) < 5.0e-4, d
+    d0 = fit_brain_baseline(imps, truth, None, folds=0, bias_draws=8)[4]["zeta"]
+    assert abs(d0["value"] - cs.ZETA) < 5e-5 and abs(d0["bias_estimate"]) < 5e-5, d0
+
+
+def test_bootstrap_one_gauss_newton_step_matches_full_refits():
+    """The cheap form of the bootstrap (one Gauss-Newton step per draw with the draw's own
+    Jacobian) against refitting every draw to convergence (same draws): every parameter's
+    draw agrees to 5 % of its impact-level standard error."""
+    from brain_motion_node.identification.bias import bootstrap_bias
+    from brain_motion_node.identification.brain_layer import prepare_brain
+    from brain_motion_node.identification.dataset import Impact
+    from brain_motion_node.identification.diagnose import fit_baseline
+    from brain_motion_node.identification.fitting import Problem
+    from brain_motion_node.identification.truth_sim import (ACCEL_NOISE_M_S2, GYRO_NOISE_RAD_S,
+                                                            _specific_force)
+    cs = _coverage_study()
+    truth = cs.truth_params()
+    kin, theta = cs.make_truth_bank(truth, n_kin=24)
+    rng = np.random.default_rng(2)
+    imps = [Impact(f"gn#{j}", k["t"].copy(), 0, 1e-3, k["omega"] + rng.normal(0, GYRO_NOISE_RAD_S, (k["t"].size, 3)),
+                   _specific_force(k) + rng.normal(0, ACCEL_NOISE_M_S2, (k["t"].size, 3)),
+                   brain=th + rng.normal(0, BRAIN_NOISE_RAD, k["t"].size)) for j, (k, th) in enumerate(zip(kin, theta))]
+    prob = Problem("brain", prepare_brain(imps), truth)
+    base = fit_baseline(prob, truth)
+    one = bootstrap_bias(prob, imps, base, draws=6, seed=3)
+    full = bootstrap_bias(prob, imps, base, draws=6, seed=3, refit=True)
+    se = np.array([base.stderr_robust[n] for n in one["names"]])
+    assert np.all(np.abs(one["draws"] - full["draws"]) < 0.05 * se), (one["draws"] - full["draws"]) / se
+
+
 def test_impact_level_intervals_hold_where_the_local_ones_fail(measured_dir):
     """The issue's failure, reproduced and measured: a brain truth with f_n 15.0 Hz and
     zeta 0.25 driven by the reference kinematics, while the IMU is the mouthguard of the
     same impacts (real sensor errors: the model is not right). The first 12 replicates
     (24 of the 100 impacts each) of the documented study (scripts/coverage_study.py
-    --imu mouthguard, seed 0: local 6 of 40 = 15 %, impact-level 29 of 40; these 12: 1 and
-    9): the local intervals of f_n mostly exclude the truth, the impact-level ones mostly
-    hold it. The shortfall from 95 % (estimator bias) is in docs/identification.md."""
+    --imu mouthguard, seed 0; docs/identification.md): the local intervals of f_n mostly
+    exclude the truth, the impact-level ones mostly hold it. The shortfall from 95 % is a
+    bias of the mouthguard's own (docs), which no interval built from these data removes."""
     cs = _coverage_study()
     truth = cs.truth_params()
     kin, theta = cs.make_truth_bank(truth, n_kin=100)
     imu = cs.mouthguard_imu(kin)
     hits = {"ci95": 0, "ci95_robust": 0}
     for r in range(12):
-        d = cs.replicate(r, kin, theta, truth, 24, 0, seed=0, imu=imu)
+        d = cs.replicate(r, kin, theta, truth, 24, 0, seed=0, imu=imu, bias_draws=0)
         for kind in hits:
             lo, hi = d["f_n_hz"][kind]
             hits[kind] += int(lo <= cs.F_N_HZ <= hi)
@@ -295,16 +373,17 @@ def test_impact_level_intervals_hold_where_the_local_ones_fail(measured_dir):
 
 
 def test_impact_level_intervals_cover_when_the_model_is_right(measured_dir):
-    """20 replicates of 12 impacts (from 40 measured kinematics, new white noise each): the
-    impact-level 95 % intervals of f_n and zeta hold the truth in >= 17 of 20 (a 95 %
-    procedure fails this with probability 1.6 %). With 24 impacts the zeta intervals
-    cover less (70 %, docs): the estimator's small bias then exceeds its spread."""
+    """20 replicates of 24 impacts (from 60 measured kinematics, new white noise each; the
+    truth driven by d omega / dt): the impact-level 95 % intervals of f_n and zeta hold the
+    truth in >= 17 of 20 (a 95 % procedure fails this with probability 1.6 %). With the old
+    truth (central differences, zeta +1.2 sd) zeta was covered 70 % of the time (14 of 20
+    expected: this test fails on it)."""
     cs = _coverage_study()
     truth = cs.truth_params()
-    kin, theta = cs.make_truth_bank(truth, n_kin=40)
+    kin, theta = cs.make_truth_bank(truth, n_kin=60)
     hits = {"f_n_hz": 0, "zeta": 0}
     for r in range(20):
-        d = cs.replicate(r, kin, theta, truth, 12, 0, seed=11)
+        d = cs.replicate(r, kin, theta, truth, 24, 0, seed=11, bias_draws=0)
         for q, tv in (("f_n_hz", cs.F_N_HZ), ("zeta", cs.ZETA)):
             lo, hi = d[q]["ci95_robust"]
             hits[q] += int(lo <= tv <= hi)

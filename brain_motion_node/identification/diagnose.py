@@ -50,6 +50,7 @@ import numpy as np
 from ..core.estimation import EstimatorConfig
 from ..model import load_params
 from .brain_layer import BASE_PARAMS, prepare_brain, predict_brain, with_params
+from .bias import BOOTSTRAP_DRAWS_DIAGNOSE, bootstrap_bias
 from .candidates import BRAIN_BASE, CANDIDATES, candidates_for, not_applicable, public_name
 from .discovery import PRUNE_TOL, discover
 from .dataset import DatasetError, detect_layer, load_impacts, split_impacts, usable
@@ -134,9 +135,14 @@ def _free_of(problem, fit):
     return [(n, *bounds[n]) for n in fit.free]
 
 
-def _param_report(fit, names=None, robust: bool = True, fold_params=None) -> dict:
-    """{name: {value, ci95 (local), stderr, ci95_robust (impact-level jackknife), ci95_fold}}."""
+def _param_report(fit, names=None, robust: bool = True, fold_params=None, boot=None) -> dict:
+    """{name: {value, ci95 (local), stderr, ci95_robust (impact-level jackknife), ci95_fold,
+    and with ``boot`` (:func:`.bias.bootstrap_bias` of ``fit``) value_bias_corrected,
+    bias_estimate, bias_mc_sd, ci95_bias_corrected}}."""
     from scipy import stats
+
+    from .bias import corrected_intervals
+    from .fitting import robust_t
     out = {}
     for n in (names if names is not None else fit.free):
         out[n] = {"value": float(fit.params[n]), "ci95": fit.ci95.get(n), "stderr": fit.stderr.get(n)}
@@ -149,6 +155,10 @@ def _param_report(fit, names=None, robust: bool = True, fold_params=None) -> dic
             sd = math.sqrt((K - 1) / K * float(np.sum((v - v.mean()) ** 2)))
             t = float(stats.t.ppf(0.975, K - 1))
             out[n]["ci95_fold"] = [float(fit.params[n] - t * sd), float(fit.params[n] + t * sd)]
+        if boot is not None and n in boot["names"] and n in fit.stderr_robust:
+            i = boot["names"].index(n)
+            out[n].update(corrected_intervals(fit.params[n], fit.stderr_robust[n], boot["draws"][:, i],
+                                              boot["estimate"][i], robust_t(boot["n_impacts"])))
     return out
 
 
@@ -411,7 +421,8 @@ def _internal_names(layer: str, public: list[str]) -> list[str]:
 
 def run_layer(layer: str, train_imps, test_imps, prior=None, config=None, progress=None,
               folds: int = STABILITY_FOLDS, select_fn=None, workers: int | None = None,
-              discovery: bool = True, fold_discovery: str = FOLD_DISCOVERY, skip_effects=()) -> LayerRun:
+              discovery: bool = True, fold_discovery: str = FOLD_DISCOVERY, skip_effects=(),
+              bias_draws: int = BOOTSTRAP_DRAWS_DIAGNOSE) -> LayerRun:
     """The whole diagnosis of one layer on given train/test impacts (returns the json dict
     in ``result`` and the fitted objects for the report).
 
@@ -421,7 +432,9 @@ def run_layer(layer: str, train_imps, test_imps, prior=None, config=None, progre
     :func:`select_with_discovery` does when the main split ran discovery);
     ``discovery``: open-ended discovery when the list's model stays above the noise floor;
     ``fold_discovery``: "confirm" or "full" (:func:`select_with_discovery`);
-    ``skip_effects``: internal candidate names left out of the list.
+    ``skip_effects``: internal candidate names left out of the list; ``bias_draws``: draws
+    of the bootstrap bias correction of the final model (:func:`.bias.bootstrap_bias`,
+    brain layer; 0: off).
     """
     import functools
     log = progress or (lambda s: None)
@@ -536,6 +549,12 @@ def run_layer(layer: str, train_imps, test_imps, prior=None, config=None, progre
                                                              n_all=len(train_imps) + len(test_imps),
                                                              n_train=len(train_imps))
         timings["fold_refits_s"] = time.perf_counter() - t1
+    # -- bias of the final model from the input pipeline (brain layer) ---------------------
+    boot = None
+    if layer == "brain" and bias_draws and bias_draws >= 2:
+        t1 = time.perf_counter()
+        boot = bootstrap_bias(train, train_imps, current, config, draws=bias_draws)
+        timings["bias_s"] = time.perf_counter() - t1
 
     # -- noise floor through the final model -------------------------------------------------
     # the input noise is propagated through the reported model (an inverted mount or a
@@ -572,8 +591,10 @@ def run_layer(layer: str, train_imps, test_imps, prior=None, config=None, progre
     effect_names = [public_name(by[n]) for n in final_internal]
     sel_param_names = [p.name for n in final_internal for p in by[n].params]
     selected = {"effect": "+".join(effect_names) if effect_names else None, "effects": effect_names,
-                "params": _param_report(current, sel_param_names),
-                "baseline_params": _param_report(current, [n for n in current.free if n in BASE_PARAMS]),
+                "params": _param_report(current, sel_param_names, boot=boot),
+                "baseline_params": _param_report(current, [n for n in current.free if n in BASE_PARAMS],
+                                                 boot=boot),
+                "bias_correction": None if boot is None else {k: boot[k] for k in ("noise", "draws_n", "method")},
                 "train": _metric_summary(train.metrics(current.params)),
                 "test": _metric_summary(current_test), "aic": current.aic, "steps": sel.steps,
                 "test_relative_drop": 1.0 - current_test["nrmse"] / base_test["nrmse"],
@@ -585,9 +606,10 @@ def run_layer(layer: str, train_imps, test_imps, prior=None, config=None, progre
                 "mimic": bool(predictable and effect_names)}
     for t in term_reports:
         shp = "sh:" + t["param"][3:]
-        pr = _param_report(current, [t["param"]] + ([shp] if shp in current.free else []))
+        pr = _param_report(current, [t["param"]] + ([shp] if shp in current.free else []), boot=boot)
         selected["params"].update(pr)
         t["ci95_robust"] = pr[t["param"]].get("ci95_robust")
+        t["ci95_bias_corrected"] = pr[t["param"]].get("ci95_bias_corrected")
         if t.get("shape") is not None and shp in pr:
             t["shape"]["ci95_robust"] = pr[shp].get("ci95_robust")
     if stab is not None:
@@ -639,6 +661,7 @@ def run_layer(layer: str, train_imps, test_imps, prior=None, config=None, progre
         "unexplained_reasons": {"predictable_by_black_box": predictable,
                                 "above_noise_floor": bool(above["above"])},
         "discovered": [{k: t.get(k) for k in ("term", "coefficient", "ci95", "ci95_robust", "ci95_fold",
+                                              "ci95_bias_corrected",
                                               "physics", "unit", "param", "shape", "formula", "stability")}
                        for t in term_reports],
         "discovery": {

@@ -42,10 +42,12 @@ from .brain_layer import prepare_brain, with_params
 from .candidates import BRAIN_BASE, CANDIDATES
 from .dataset import detect_layer, load_impacts, usable
 from .diagnose import fit_baseline, _fit_candidate, _param_report, _metric_summary
+from .bias import BOOTSTRAP_DRAWS, bootstrap_bias, corrected_intervals
+from .bias import METHOD as BIAS_METHOD
 from .fitting import Problem, fit_model
 from .sensing_layer import CHANNELS, _rodrigues, prepare_sensing
 
-__all__ = ["fit", "transmissibility_fit", "derived_brain", "fold_refits", "INTERVALS_NOTE"]
+__all__ = ["fit", "transmissibility_fit", "derived_brain", "fold_refits", "fit_brain_baseline", "INTERVALS_NOTE"]
 
 INTERVALS_NOTE = {
     "ci95": "local: Jacobian covariance x q (samples correlated over q = fs / 200 Hz); assumes the model "
@@ -53,15 +55,19 @@ INTERVALS_NOTE = {
     "ci95_robust": "impact-level: linearised delete-one-impact jackknife (cluster-robust CR3); only "
                    "impacts independent, the model may be wrong; Student t with impacts - 1 dof",
     "ci95_fold": "delete-a-fold jackknife over the K fold refits; Student t with K - 1 dof",
+    "ci95_bias_corrected": "around value_bias_corrected = value - bias_estimate (brain layer): " + BIAS_METHOD,
     "coverage": "docs/identification.md, 'Intervals that cover the truth' (scripts/coverage_study.py)"}
 
 
-def derived_brain(prior, fitres, fold_params=None, n_impacts=None) -> dict:
+def derived_brain(prior, fitres, fold_params=None, n_impacts=None, boot=None) -> dict:
     """f_n [Hz], zeta [-], I_cor [kg m^2] of the fitted baseline with 95 % intervals:
     ``ci95`` local (delta method on the Jacobian covariance), ``ci95_robust`` (delta
-    method on the impact-level jackknife covariance, Student t with impacts - 1 dof) and, given
-    ``fold_params`` (the baseline refitted on each of K fold train sets), ``ci95_fold``
-    (delete-a-group jackknife, t with K - 1 dof)."""
+    method on the impact-level jackknife covariance, Student t with impacts - 1 dof),
+    given ``fold_params`` (the baseline refitted on each of K fold train sets),
+    ``ci95_fold`` (delete-a-group jackknife, t with K - 1 dof) and, given ``boot``
+    (:func:`.bias.bootstrap_bias` of ``fitres``), ``value_bias_corrected``,
+    ``bias_estimate``, ``bias_mc_sd`` and ``ci95_bias_corrected`` (the quantity of each
+    bootstrap draw; the impact-level width plus the bias's Monte Carlo error)."""
     from scipy import stats
 
     from .fitting import robust_t
@@ -81,14 +87,21 @@ def derived_brain(prior, fitres, fold_params=None, n_impacts=None) -> dict:
         xp = x.copy()
         xp[i] += h
         G[:, i] = (q(xp) - f0) / h
-    for cov, label, t in ((fitres.cov, "ci95", 1.96),
-                          (fitres.cov_robust, "ci95_robust", robust_t(n_impacts or 3))):
+    t_rob = robust_t(n_impacts or 3)
+    sd_rob = {}
+    for cov, label, t in ((fitres.cov, "ci95", 1.96), (fitres.cov_robust, "ci95_robust", t_rob)):
         if cov is None:
             continue
         C = G @ cov @ G.T
         for k, v, var in zip(keys, f0, np.diag(C)):
             sd = math.sqrt(max(var, 0.0))
             out[k][label] = [float(v - t * sd), float(v + t * sd)]
+            if label == "ci95_robust":
+                sd_rob[k] = sd
+    if boot is not None and sd_rob:
+        D = np.array([q(np.array([dict(zip(boot["names"], xb))[n] for n in names])) for xb in boot["draws"]])
+        for i, (k, v) in enumerate(zip(keys, f0)):
+            out[k].update(corrected_intervals(v, sd_rob[k], D[:, i], v, t_rob))
     if fold_params:
         K = len(fold_params)
         vals = np.array([q(np.array([fp[n] for n in names])) for fp in fold_params])
@@ -112,6 +125,19 @@ def fold_refits(imps, layer, prior, config, folds, start):
         free = [(n, lo, hi) for n, _u, lo, hi in BRAIN_BASE]
         out.append(fit_model(prob, free, {}, [{n: start[n] for n, *_r in free}]).params)
     return out
+
+
+def fit_brain_baseline(imps, prior, config=None, folds: int = 5, bias_draws: int = BOOTSTRAP_DRAWS,
+                       seed: int = 0):
+    """The brain baseline of ``fit`` on the impacts ``imps`` with all its intervals:
+    ``(problem, fitres, fold_params or None, boot or None, derived)``."""
+    prob = Problem("brain", prepare_brain(imps, config), prior)
+    base = fit_baseline(prob, prior)
+    k = min(int(folds or 0), len(imps) // 2)
+    fps = fold_refits(imps, "brain", prior, config, k, base.params) if k >= 2 else None
+    boot = bootstrap_bias(prob, imps, base, config, draws=bias_draws, seed=seed) if bias_draws >= 2 else None
+    derived = derived_brain(prior, base, fps, n_impacts=len(imps), boot=boot)
+    return prob, base, fps, boot, derived
 
 
 def transmissibility_fit(groups, I_cor: float, band=(2.0, 80.0), min_coherence=0.5) -> dict:
@@ -232,7 +258,7 @@ def _plot_transmissibility(freq, path):
 
 
 def fit(path, outdir, layer=None, prior="default", config: EstimatorConfig | None = None,
-        progress=None, folds: int = 5) -> dict:
+        progress=None, folds: int = 5, bias_draws: int = BOOTSTRAP_DRAWS) -> dict:
     """Identify the baseline of the layer from every usable impact under ``path``; write
     the params file, ``fit.json`` and a figure into ``outdir``. Returns the json dict."""
     log = progress or (lambda s: None)
@@ -244,12 +270,8 @@ def fit(path, outdir, layer=None, prior="default", config: EstimatorConfig | Non
     prior = load_params(prior or "default")
     config = config or EstimatorConfig()
     if layer == "brain":
-        groups = prepare_brain(imps, config)
-        prob = Problem("brain", groups, prior)
-        base = fit_baseline(prob, prior)
-        k = min(int(folds or 0), len(imps) // 2)
-        fps = fold_refits(imps, "brain", prior, config, k, base.params) if k >= 2 else None
-        derived = derived_brain(prior, base, fps, n_impacts=len(imps))
+        prob, base, fps, boot, derived = fit_brain_baseline(imps, prior, config, folds, bias_draws)
+        groups = prob.groups
         p = with_params(prior, base.params)
         freq = transmissibility_fit(groups, p.I_cor)
         yaml_path = out / "fitted_params.yaml"
@@ -257,7 +279,9 @@ def fit(path, outdir, layer=None, prior="default", config: EstimatorConfig | Non
         load_params(yaml_path)  # what we write must load
         _plot_transmissibility(freq, out / "transmissibility.png")
         res = {"layer": "brain", "impacts": len(imps),
-               "time_domain": {"params": _param_report(base, robust=True, fold_params=fps), "derived": derived,
+               "time_domain": {"params": _param_report(base, robust=True, fold_params=fps, boot=boot),
+                               "derived": derived,
+                               "bias": None if boot is None else {k: boot[k] for k in ("noise", "draws_n", "method")},
                                "intervals": INTERVALS_NOTE,
                                "fit": _metric_summary(prob.metrics(base.params)), "aic": base.aic},
                "frequency_domain": {k: v for k, v in freq.items() if k not in ("f_hz", "T", "coherence",
