@@ -44,7 +44,11 @@ def test_fit_brain_writes_params_the_model_and_node_accept(small_bags, tmp_path,
         d = res["time_domain"]["derived"][q]
         for kind in ("ci95", "ci95_robust", "ci95_fold"):
             assert d[kind][0] < d["value"] < d[kind][1], (q, kind, d)
-    assert set(res["time_domain"]["params"]["k"]) >= {"ci95", "ci95_robust", "ci95_fold"}
+        # the bootstrap bias correction beside them (docs/identification.md)
+        lo, hi = d["ci95_bias_corrected"]
+        assert lo < d["value_bias_corrected"] < hi and abs(d["bias_over_sd"]) < 3, (q, d)
+    assert set(res["time_domain"]["params"]["k"]) >= {"ci95", "ci95_robust", "ci95_fold", "ci95_bias_corrected"}
+    assert res["time_domain"]["bias"]["draws_n"] == 16
     assert (tmp_path / "transmissibility.png").stat().st_size > 0
 
 
@@ -78,6 +82,7 @@ def test_diagnose_cli_runs_and_reports(small_bags, tmp_path, capsys):
     (["fit", "{d}/brain.mcap", "--prior", "no_such_set"], "no such file"),
     (["diagnose", "{d}/brain.mcap", "--params", "{d}/missing.yaml"], "no such file"),
     (["diagnose", "{d}/sensing.mcap", "--folds", "1"], "--folds must be 0 (off) or >= 2"),
+    (["fit", "{d}/brain.mcap", "--bias-draws", "1"], "--bias-draws must be 0 (off) or >= 2"),
     (["fit", "{d}/brain.mcap", "--folds", "-3"], "--folds must be 0 (off) or >= 2"),
 ])
 def test_errors_are_one_line_exit_2(small_bags, tmp_path, capsys, args, msg):

@@ -42,7 +42,12 @@ def cmd_fit(a) -> int:
         log = None if a.quiet else (lambda s: print(s, file=sys.stderr))
         if a.folds < 0 or a.folds == 1:
             raise ValueError(f"--folds must be 0 (off) or >= 2, got {a.folds}")
-        res = fit(a.bags, a.output, a.layer, prior, config, progress=log, folds=a.folds)
+        from .bias import BOOTSTRAP_DRAWS
+        draws = BOOTSTRAP_DRAWS if a.bias_draws is None else a.bias_draws
+        if draws < 0 or draws == 1:
+            raise ValueError(f"--bias-draws must be 0 (off) or >= 2, got {draws}")
+        res = fit(a.bags, a.output, a.layer, prior, config, progress=log, folds=a.folds,
+                  bias_draws=draws)
     except (DatasetError, BagError, ValueError, TypeError, OSError) as exc:
         return _err("fit", str(exc).splitlines()[0] if str(exc) else type(exc).__name__)
     print(f"fit ({res['layer']} layer, {res['impacts']} impacts) -> {res['params_file']}, "
@@ -61,9 +66,14 @@ def cmd_diagnose(a) -> int:
         log = None if a.quiet else (lambda s: print(s, file=sys.stderr))
         if a.folds < 0 or a.folds == 1:
             raise ValueError(f"--folds must be 0 (off) or >= 2, got {a.folds}")
+        from .bias import BOOTSTRAP_DRAWS_DIAGNOSE
+        draws = BOOTSTRAP_DRAWS_DIAGNOSE if a.bias_draws is None else a.bias_draws
+        if draws < 0 or draws == 1:
+            raise ValueError(f"--bias-draws must be 0 (off) or >= 2, got {draws}")
         res = diagnose(a.bags, a.output, a.layer, prior, config, a.test_fraction,
                        figures=not a.no_figures, progress=log, folds=a.folds, workers=a.workers,
-                       discovery=not a.no_discovery, fold_discovery=a.fold_discovery)
+                       discovery=not a.no_discovery, fold_discovery=a.fold_discovery,
+                       bias_draws=draws)
     except (DatasetError, BagError, ValueError, TypeError, OSError) as exc:
         return _err("diagnose", str(exc).splitlines()[0] if str(exc) else type(exc).__name__)
     s = res["selected"]
@@ -97,6 +107,8 @@ def add_subcommands(subparsers) -> None:
     _common(p)
     p.add_argument("--folds", type=int, default=5,
                    help="K of the fold-jackknife intervals (baseline refitted K times; default 5, 0 = off)")
+    p.add_argument("--bias-draws", type=int, default=None,
+                   help="draws of the bootstrap bias correction (brain layer; default 16, 0 = off)")
     p.set_defaults(func=cmd_fit)
     p = subparsers.add_parser("diagnose", help="find the residual of the baseline, trace it to an effect, "
                                                "report the error before and after")
@@ -115,6 +127,9 @@ def add_subcommands(subparsers) -> None:
     p.add_argument("--fold-discovery", choices=("confirm", "full"), default="confirm",
                    help="how the folds repeat discovery when the main split ran it: refit the main "
                         "split's terms on each fold (confirm, default) or search the library on each fold (full)")
+    p.add_argument("--bias-draws", type=int, default=None,
+                   help="draws of the bootstrap bias correction of the final model (brain layer; "
+                        "default 8, 0 = off)")
     p.set_defaults(func=cmd_diagnose)
 
 

@@ -881,10 +881,10 @@ def _metric_fn(test: Problem):
 def diagnose(path, outdir=None, layer=None, prior="default", config: EstimatorConfig | None = None,
              test_fraction: float = 1.0 / 3.0, figures: bool = True, progress=None,
              folds: int = STABILITY_FOLDS, workers: int | None = None, discovery: bool = True,
-             fold_discovery: str = FOLD_DISCOVERY) -> dict:
+             fold_discovery: str = FOLD_DISCOVERY, bias_draws: int = BOOTSTRAP_DRAWS_DIAGNOSE) -> dict:
     """Run the diagnosis on the bags under ``path``; write ``diagnosis.json`` and
     ``report.md`` (+ PNGs) into ``outdir`` if given. Returns the json dict.
-    (``folds``, ``workers``, ``discovery``, ``fold_discovery``: :func:`run_layer`.)
+    (``folds``, ``workers``, ``discovery``, ``fold_discovery``, ``bias_draws``: :func:`run_layer`.)
 
     Raises DatasetError (one-line reason) for unusable input.
     """
@@ -893,7 +893,7 @@ def diagnose(path, outdir=None, layer=None, prior="default", config: EstimatorCo
     imps = usable(impacts, layer)
     train, test = split_impacts(imps, test_fraction)
     run = run_layer(layer, train, test, prior, config, progress, folds=folds, workers=workers,
-                    discovery=discovery, fold_discovery=fold_discovery)
+                    discovery=discovery, fold_discovery=fold_discovery, bias_draws=bias_draws)
     result = run.result
     result["input"] = str(path)
     if outdir is not None:
