@@ -254,14 +254,18 @@ def report_markdown(res: dict, pngs: list[str]) -> str:
         fi = st.get("final_model_fold_intervals", {})
         if fi:
             L.append("\nIntervals of the reported model's parameters (95 %: local Jacobian / impact-level "
-                     "jackknife / fold jackknife):\n")
-            L.append("| parameter | value | local | robust | fold |\n|---|---|---|---|---|")
+                     "jackknife / fold jackknife / around the bootstrap bias-corrected value, with the bias "
+                     "against the impact-level sd):\n")
+            L.append("| parameter | value | local | robust | fold | bias-corrected | bias / sd |\n"
+                     "|---|---|---|---|---|---|---|")
             allp = {**s.get("baseline_params", {}), **s.get("params", {})}
             for n, v in allp.items():
                 def f2(ci):
                     return f"[{_fmt(ci[0])}, {_fmt(ci[1])}]" if ci else "-"
+                bs = v.get("bias_over_sd")
                 L.append(f"| {n} | {_fmt(v['value'])} | {f2(v.get('ci95'))} | {f2(v.get('ci95_robust'))} | "
-                         f"{f2(v.get('ci95_fold'))} |")
+                         f"{f2(v.get('ci95_fold'))} | {f2(v.get('ci95_bias_corrected'))} | "
+                         f"{'-' if bs is None else f'{bs:+.2f}'} |")
     if s.get("mimic"):
         L.append(f"- note: {s['note']}")
     dsc = res.get("discovery")
