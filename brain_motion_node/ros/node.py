@@ -186,6 +186,7 @@ class SensorChannel:
 
     # -- per burst / per sample -----------------------------------------------------
     def _on_imu(self, data: bytes) -> None:
+        """Subscription callback (any executor): this sample and the rest of its burst."""
         now = time.monotonic()
         self.last_rx = now
         self.bursts += 1
@@ -201,6 +202,35 @@ class SensorChannel:
                 self._sample(got[0], got[1].get("publication_sequence_number"), states, risks)
         self._publish(states, risks)
         self._load(now)
+
+    def take_burst(self) -> int:
+        """The node's own receive loop (``burst_loop.BurstLoop``): take what is queued (at
+        most ``MAX_DRAIN``, every sample with its sequence number), process it, publish it
+        once. Returns the number of samples taken (0: nothing was queued)."""
+        take = self._take
+        if take is None:
+            return 0
+        got = take(Imu, True)
+        if got is None:
+            return 0
+        now = time.monotonic()
+        self.last_rx = now
+        self.bursts += 1
+        states = []
+        risks = []
+        sample = self._sample
+        n = 1
+        while True:
+            sample(got[0], got[1].get("publication_sequence_number"), states, risks)
+            if n >= self.MAX_DRAIN:
+                break
+            got = take(Imu, True)
+            if got is None:
+                break
+            n += 1
+        self._publish(states, risks)
+        self._load(now)
+        return n
 
     def _sample(self, data, seq, states: list, risks: list) -> None:
         self.seq.seen(seq)
@@ -424,6 +454,21 @@ class BrainMotionShell:
     def _make_publisher(self, msg_type, topic, qos):
         return self.create_publisher(msg_type, topic, qos)
 
+    #: set by ``run_node`` before the executor sees the node: the IMU subscriptions are
+    #: then waited on by ``burst_loop.BurstLoop``, not dispatched by the executor
+    receive_in_loop = False
+
+    @property
+    def subscriptions(self):
+        """The subscriptions an executor serves (rclpy's ``Node.subscriptions``): without
+        the IMU inputs while the node's own receive loop takes them."""
+        if not self.receive_in_loop:
+            yield from self._subscriptions
+            return
+        for s in self._subscriptions:
+            if getattr(s.callback, "__func__", None) is not SensorChannel._on_imu:
+                yield s
+
     def _configure(self) -> None:
         """Per sensor: pipeline, counters, outputs and the restart state (no input yet)."""
         if self._param_error is not None:
@@ -626,21 +671,24 @@ def run_node(make_node, program: str, args=None, done=lambda node: False,
             print(f"{program}: error: {exc}", file=sys.stderr)
             return 2
         # EventsExecutor.spin() never dispatches in this rclpy build; spin_once does (it
-        # serves the lifecycle services too).
+        # serves the lifecycle services too). The IMU inputs are not the executor's: one
+        # wait per burst (burst_loop.py says why)
         from rclpy.experimental import EventsExecutor
+        from .burst_loop import BurstLoop
+        node.receive_in_loop = True
         executor = EventsExecutor()
         executor.add_node(node)
+        loop = BurstLoop(node, executor)
         # everything made so far lives as long as the process: keep it out of the
         # collector's walks (a full collection of it stalls the callback for tens of ms)
         gc.collect()
         gc.freeze()
         node.gc_pauses.reset()
-        # one spin_once per DDS event (also for the samples a callback already took with the
-        # rest of its burst: those find nothing); rclpy.ok() only every 64 of them, it
-        # showed at 4 % of the node's time in py-spy when called per event
-        spin_once, ok, n = executor.spin_once, rclpy.ok, 0
+        # rclpy.ok() only every 64 wake-ups: it showed at 4 % of the node's time in py-spy
+        # when called per DDS event
+        run_once, ok, n = loop.run_once, rclpy.ok, 0
         while not stop["flag"] and not done(node):
-            spin_once(timeout_sec=0.1)
+            run_once()
             n += 1
             if not n & 63 and not ok():
                 break

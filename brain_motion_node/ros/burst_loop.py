@@ -1,0 +1,73 @@
+"""The node's receive loop: one wake-up per burst of IMU samples, not one per sample.
+
+Under the EventsExecutor every DDS sample is one event and every event one ``spin_once``,
+and a ``spin_once`` costs about 35 us of CPU even when it finds nothing to do (measured
+here: 10k empty ``spin_once(timeout_sec=0)`` per second use 0.35 of a core); the samples a
+callback had already taken with the rest of its burst still cost one each. So the IMU
+subscriptions are waited on in an rcl wait set of their own instead (``WaitSet``, the
+primitive the rclpy executors are built on): once woken, each ready sensor takes what is
+queued (``SensorChannel.take_burst``: every sample with its DDS sequence number), runs it
+through its pipeline and publishes once. Everything else of the node (parameter and
+lifecycle services, the diagnostics timer, the managed node's transitions) stays with
+the EventsExecutor, spun with timeout 0 at most every ``executor_period_s`` while samples
+flow and whenever the wait set times out (``idle_wait_s``), so a service waits at most
+about that long for its answer.
+
+The node hides its IMU subscriptions from the executor while this loop runs
+(``BrainMotionShell.subscriptions``); any other executor spinning the node gets them as
+ordinary subscriptions (``SensorChannel._on_imu``).
+"""
+
+from __future__ import annotations
+
+import time
+
+from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
+
+
+class BurstLoop:
+    """Waits on the IMU subscriptions of ``node.channels`` and serves ``executor``."""
+
+    def __init__(self, node, executor, *, idle_wait_s: float = 0.01,
+                 executor_period_s: float = 0.01):
+        self.node = node
+        self.executor = executor
+        self.idle_wait_ns = int(idle_wait_s * 1e9)
+        self.executor_period_s = executor_period_s
+        self._key = None
+        self._ws = None
+        self._ready_chans = ()  # (subscription handle, pointer, channel) of the wait set
+        self._last_spin = 0.0
+        self.wakeups = 0  # wait-set returns with at least one burst taken
+
+    def _rebuild(self, chans) -> None:
+        self._ws = _rclpy.WaitSet(len(chans), 0, 0, 0, 0, 0, self.node.context.handle)
+        self._ready_chans = tuple((c.sub.handle, c.sub.handle.pointer, c) for c in chans)
+
+    def run_once(self) -> None:
+        """One wait (or one executor spin when no input is subscribed)."""
+        chans = [c for c in self.node.channels if c.sub is not None]
+        if not chans:  # a managed node not active: only its services and transitions
+            self._key = None
+            self.executor.spin_once(timeout_sec=self.idle_wait_ns * 1e-9)
+            return
+        key = tuple(id(c.sub) for c in chans)
+        if key != self._key:  # subscribed or unsubscribed (lifecycle): a new wait set
+            self._rebuild(chans)
+            self._key = key
+        ws = self._ws
+        ws.clear_entities()
+        for handle, _ptr, _c in self._ready_chans:
+            ws.add_subscription(handle)
+        ws.wait(self.idle_wait_ns)
+        ready = ws.get_ready_entities("subscription")
+        if ready:
+            took = False
+            for _h, ptr, c in self._ready_chans:
+                if ptr in ready and c.take_burst():
+                    took = True
+            self.wakeups += took
+        now = time.monotonic()
+        if not ready or now - self._last_spin >= self.executor_period_s:
+            self._last_spin = now
+            self.executor.spin_once(timeout_sec=0.0)
