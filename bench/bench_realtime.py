@@ -13,6 +13,8 @@ where the process under test publishes, a receiver (``rt_roles.py sink``, reliab
 each rate, in the same run and one after the other:
 
 ``null``   publisher -> do-nothing rclpy subscriber (raw, EventsExecutor): the baseline
+``null_ws``  the same subscriber receiving with one rcl wait set per burst (take until
+           empty), brain_motion_node's receive loop doing nothing: a second baseline
 ``relay``  publisher -> relay (raw in, the same bytes out, brain_motion_node's QoS) -> receiver
 ``node``   publisher -> brain_motion_node -> receiver on /brain/state
 ``node_nostate``  publisher -> brain_motion_node with ``publish_state:=false`` (no receiver):
@@ -185,9 +187,9 @@ def run_one(kind: str, schedule: str, work: Path, monitor_period: float = 0.25,
     files = []
     try:
         recv = None
-        if kind == "null":
-            dut, f = _start([py, ROLES, "sink", "--idle", "2", "--out", str(work / f"{tag}_dut.json")],
-                            env, work / f"{tag}_dut.log")
+        if kind in ("null", "null_ws"):
+            dut, f = _start([py, ROLES, "sink", "--idle", "2", "--out", str(work / f"{tag}_dut.json")]
+                            + (["--waitset"] if kind == "null_ws" else []), env, work / f"{tag}_dut.log")
             files.append(f)
         elif kind == "relay":
             dut, f = _start([py, ROLES, "sink", "--relay-to", "/relay/imu"], env, work / f"{tag}_dut.log")
@@ -230,7 +232,7 @@ def run_one(kind: str, schedule: str, work: Path, monitor_period: float = 0.25,
                                     "-o", str(work / f"{tag}_pyspy.txt")],
                                    stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
             procs.append(spy)
-        sink_proc = recv if recv is not None else dut if kind == "null" else pub
+        sink_proc = recv if recv is not None else dut if kind.startswith("null") else pub
         while sink_proc.poll() is None:
             time.sleep(monitor_period)
             s = mon.sample()
@@ -240,7 +242,7 @@ def run_one(kind: str, schedule: str, work: Path, monitor_period: float = 0.25,
                 break
         if kind == "node_nostate":
             time.sleep(2.0)  # the same 2 s drain as the receivers' idle time
-        end = mon.last if kind == "null" else mon.sample()
+        end = mon.last if kind.startswith("null") else mon.sample()
         pub.wait(30)
         load1 = loadavg()
         for p in procs:
@@ -259,7 +261,7 @@ def run_one(kind: str, schedule: str, work: Path, monitor_period: float = 0.25,
            "cpu_s": end[1] - start[1], "wall_s": end[0] - start[0],
            "rss_start_mb": start[2], "rss_end_mb": end[2],
            "rss_max_mb": max(s[2] for s in mon.series), "load_start": load0, "load_end": load1}
-    if kind == "null":
+    if kind.startswith("null"):
         r = json.loads((work / f"{tag}_dut.json").read_text())
         res["received_dut"] = r["count"]
         res["received_out"] = r["count"]
@@ -299,16 +301,22 @@ def _fmt(x, f="{:.1f}"):
 
 def table(results: list[dict]) -> str:
     rows = ["| rate Hz | process | sent | in (node acct.) | out received | received Hz | loss % | p50 ms | "
-            "p99 ms | CPU us/msg | ratio to null | RSS start/end MB | load |",
-            "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
-    base = {}
+            "p99 ms | CPU us/msg | ratio to null | ratio to null_ws | main thread us/msg | RSS start/end MB | load |",
+            "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    base, base_ws = {}, {}
     for r in results:
         if r["kind"] == "null":
             base[r["schedule"]] = r["cpu_us_per_msg"]
+        elif r["kind"] == "null_ws":
+            base_ws[r["schedule"]] = r["cpu_us_per_msg"]
     for r in results:
         rate = r["phases"][0]["rate_hz"]
         b = base.get(r["schedule"])
         ratio = r["cpu_us_per_msg"] / b if b else None
+        bw = base_ws.get(r["schedule"])
+        ratio_ws = r["cpu_us_per_msg"] / bw if bw else None
+        th = r.get("threads_us_per_msg") or {}
+        main = max(th.values()) if th else None  # the Python thread: the largest by far
         acc = r.get("accounting")
         din = "-" if r["received_dut"] is None else str(r["received_dut"])
         if acc:
@@ -318,8 +326,8 @@ def table(results: list[dict]) -> str:
         rows.append(f"| {rate:.0f} | {r['kind']} | {r['sent']} | {din} | {r['received_out']} | "
                     f"{r['received_out'] / dur:.0f} | "
                     f"{r['loss_pct']:.2f} | {_fmt(r['lat_p50_ms'], '{:.2f}')} | {_fmt(r['lat_p99_ms'], '{:.2f}')} | "
-                    f"{r['cpu_us_per_msg']:.1f} | {_fmt(ratio, '{:.2f}')} | "
-                    f"{r['rss_start_mb']:.0f} / {r['rss_end_mb']:.0f} | "
+                    f"{r['cpu_us_per_msg']:.1f} | {_fmt(ratio, '{:.2f}')} | {_fmt(ratio_ws, '{:.2f}')} | "
+                    f"{_fmt(main)} | {r['rss_start_mb']:.0f} / {r['rss_end_mb']:.0f} | "
                     f"{r['load_start']:.1f}-{r['load_end']:.1f} |")
     return "\n".join(rows)
 
@@ -397,10 +405,11 @@ def plot_rates(results: list[dict], path: Path) -> None:
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    kinds = [k for k in ("null", "relay", "node", "node_nostate", "node_batch", "node_both")
+    kinds = [k for k in ("null", "null_ws", "relay", "node", "node_nostate", "node_batch", "node_both")
              if any(r["kind"] == k for r in results)]
     rates = sorted({r["phases"][0]["rate_hz"] for r in results})
-    label = {"null": "do-nothing subscriber", "relay": "relay (raw in -> raw out)",
+    label = {"null": "do-nothing subscriber", "null_ws": "do-nothing subscriber, wait set",
+             "relay": "relay (raw in -> raw out)",
              "node": "brain_motion_node", "node_nostate": "node, publish_state:=false",
              "node_batch": "node, batch only", "node_both": "node, per-sample + batch"}
     fig, axes = plt.subplots(1, 2, figsize=(10, 3.8))

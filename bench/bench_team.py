@@ -5,6 +5,7 @@ Run (from the repository root)::
     .venv/bin/python bench/bench_team.py                       # N = 1, 4, 8, 12, 16, 20, 24; 10 s each
     .venv/bin/python bench/bench_team.py --sensors 16 --duration 30
     .venv/bin/python bench/bench_team.py --node-args "-p publish_state:=true"
+    .venv/bin/python bench/bench_team.py --soak 300            # 16 sensors, the node alone, 5 min: RSS over time
 
 For each number of sensors N, in the same run and one after the other (three processes
 on a fresh ROS domain each, bench/rt_roles.py):
@@ -22,6 +23,10 @@ processed every one (nothing shed, nothing rejected) and every state reached the
 receiver. Reported per N: those counts, CPU per sample of the process under test and its
 ratio to the baseline, p50/p99 latency (sample stamp to its state at the receiver), node
 RSS at the start and the end, load average. The largest N without loss is printed last.
+
+``--soak S`` runs only the node with ``--sensors`` (default 16) for S seconds and records
+its RSS every second: printed per 30 s, and drawn with the load in ``--figure``
+(``docs/figures/team_rss.png``); "flat" is judged on the second half of the run.
 """
 
 from __future__ import annotations
@@ -39,7 +44,11 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 import bench_realtime as rt  # noqa: E402
 
 
-def run(kind: str, n: int, rate: float, duration: float, work: Path, node_args=()) -> dict:
+NODE_CMD: list = []  # --node-cmd: the node's command (a wrapper) instead of brain_motion_node
+
+
+def run(kind: str, n: int, rate: float, duration: float, work: Path, node_args=(),
+        rss_series: list | None = None) -> dict:
     env = rt.ros_env(rt.fresh_domain())
     imu = ",".join(f"/a{k}/head/imu" for k in range(n))
     out_topics = ",".join(f"/a{k}/brain/state_batch" for k in range(n))
@@ -53,7 +62,7 @@ def run(kind: str, n: int, rate: float, duration: float, work: Path, node_args=(
                                 "--out", str(work / f"{tag}_dut.json")], env, work / f"{tag}_dut.log")
             files.append(f)
         else:
-            dut, f = rt._start([str(rt.BIN / "brain_motion_node"), "--ros-args",
+            dut, f = rt._start([*(NODE_CMD or [str(rt.BIN / "brain_motion_node")]), "--ros-args",
                                 "-p", f"imu_topics:=[{imu}]", "-p", "state_batch:=true",
                                 "-p", "publish_state:=false", *node_args], env, work / f"{tag}_dut.log")
             files.append(f)
@@ -74,9 +83,13 @@ def run(kind: str, n: int, rate: float, duration: float, work: Path, node_args=(
         start = mon.sample()
         load0 = rt.loadavg()
         last = recv if recv is not None else dut
+        t_rss = 0.0
         while last.poll() is None:
             time.sleep(0.25)
-            mon.sample()
+            sm = mon.sample()
+            if rss_series is not None and sm is not None and sm[0] - t_rss >= 1.0:
+                t_rss = sm[0]
+                rss_series.append((sm[0] - start[0], sm[2], rt.loadavg()))
         end = mon.last if kind == "null" else mon.sample()
         pub.wait(30)
         load1 = rt.loadavg()
@@ -114,10 +127,17 @@ def main(argv=None) -> int:
     ap.add_argument("--rate", type=float, default=1000.0)
     ap.add_argument("--duration", type=float, default=10.0)
     ap.add_argument("--node-args", default="")
+    ap.add_argument("--node-cmd", default="",
+                    help="command that runs the node (e.g. a wrapper script), default brain_motion_node")
+    ap.add_argument("--soak", type=float, default=0.0, help="the node alone for SOAK s: RSS over time")
+    ap.add_argument("--figure", default=str(rt.REPO / "docs" / "figures" / "team_rss.png"))
     ap.add_argument("--json", default=str(rt.REPO / "out" / "bench_team.json"))
     a = ap.parse_args(argv)
+    NODE_CMD[:] = a.node_cmd.split()
     work = Path(tempfile.mkdtemp(prefix="bm_bench_team_"))
     print(f"work dir {work}; load average {Path('/proc/loadavg').read_text().strip()}", flush=True)
+    if a.soak > 0:
+        return soak(a, work)
     rows = []
     for n in (int(x) for x in a.sensors.split(",")):
         for kind in ("null", "node"):
@@ -146,6 +166,68 @@ def main(argv=None) -> int:
     out.write_text(json.dumps({"date_utc": time.strftime("%Y-%m-%d %H:%M:%S", time.gmtime()), "rows": rows}, indent=1))
     print(f"wrote {out}")
     return 0
+
+
+def soak(a, work: Path) -> int:
+    n = int(a.sensors) if a.sensors.isdigit() else 16
+    series: list = []
+    r = run("node", n, a.rate, a.soak, work, tuple(a.node_args.split()), rss_series=series)
+    r["rss_series"] = series
+    print(f"{n} sensors x {a.rate / 1000:g} kHz for {a.soak:g} s: sent {r['sent']}, taken {r['taken']}, "
+          f"processed {r['processed']} (shed {r['shed']}), states received {r['received']}, "
+          f"no loss: {r['no_loss']}; CPU {r['cpu_us_per_sample']:.1f} us/sample; "
+          f"p50 / p99 {rt._fmt(r['lat_p50_ms'], '{:.2f}')} / {rt._fmt(r['lat_p99_ms'], '{:.2f}')} ms")
+    print("| t s | node RSS MB | load |\n|---|---|---|")
+    step = 30.0
+    nxt = 0.0
+    for t, rss, load in series:
+        if t >= nxt:
+            print(f"| {t:.0f} | {rss:.1f} | {load:.1f} |")
+            nxt += step
+    if series:
+        t, rss, _ = series[-1]
+        print(f"| {t:.0f} | {rss:.1f} | {series[-1][2]:.1f} |")
+        half = [x for x in series if x[0] >= series[-1][0] / 2]
+        grow = (half[-1][1] - half[0][1]) / max(half[-1][0] - half[0][0], 1e-9) * 60.0
+        r["rss_growth_second_half_mb_per_min"] = grow
+        print(f"RSS {series[0][1]:.1f} -> {rss:.1f} MB (max {max(x[1] for x in series):.1f}); "
+              f"second half: {half[0][1]:.1f} -> {half[-1][1]:.1f} MB, {grow:+.2f} MB/min")
+        if a.figure:
+            plot_soak(r, Path(a.figure))
+            print(f"wrote {a.figure}")
+    out = Path(a.json)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(json.dumps({"date_utc": time.strftime("%Y-%m-%d %H:%M:%S", time.gmtime()), "soak": r},
+                              indent=1))
+    print(f"wrote {out}")
+    return 0
+
+
+def plot_soak(r: dict, path: Path) -> None:
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    series = r["rss_series"]
+    fig, ax = plt.subplots(figsize=(8, 3.6))
+    ax.plot([x[0] for x in series], [x[1] for x in series], color="C0", lw=1.3, label="node VmRSS")
+    ax.set_xlabel("time since the first sample, s")
+    ax.set_ylabel("node VmRSS, MB")
+    lo, hi = min(x[1] for x in series), max(x[1] for x in series)
+    ax.set_ylim(lo - 10, hi + 10)
+    ax.grid(alpha=0.3)
+    ax2 = ax.twinx()
+    ax2.plot([x[0] for x in series], [x[2] for x in series], "k:", lw=1, label="load average (1 min, 2 CPUs)")
+    ax2.set_ylabel("load average", fontsize=8)
+    ax2.set_ylim(0, max(max(x[2] for x in series) * 1.3, 1.0))
+    ax.legend(loc="upper left", fontsize=8)
+    ax2.legend(loc="lower right", fontsize=8)
+    ax.set_title(f"brain_motion_node, {r['sensors']} sensors x {r['rate_hz'] / 1000:g} kHz: {r['sent']} sent, "
+                 f"{r['received']} states received, shed {r['shed']}; RSS {series[0][1]:.0f} -> "
+                 f"{series[-1][1]:.0f} MB", fontsize=8.5)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
 
 
 if __name__ == "__main__":

@@ -9,7 +9,8 @@ Run as ``.venv/bin/python bench/rt_roles.py ROLE ...``:
              (start + i / rate), so ``receive time - stamp`` is the age of the sample.
              ``--schedule 20000:2,1000:2`` runs phases back to back, stamps continuing.
              Writes a JSON summary (sent per phase, first/last stamps, lateness).
-``sink``     a do-nothing subscriber (raw bytes, rclpy EventsExecutor with spin_once): it
+``sink``     a do-nothing subscriber (raw bytes, rclpy EventsExecutor with spin_once, or
+             with ``--waitset`` one rcl wait per burst and takes until empty): it
              only counts and keeps ``time.time_ns() - stamp`` of every message (the stamp is
              at byte 4 of every message with a std_msgs/Header first). With ``--relay-to``
              it republishes every message's bytes, unchanged, on that topic (the "relay
@@ -206,8 +207,8 @@ def sink(a) -> int:
             cb(data)
         node.create_subscription(types[a.type], a.topic, counted, _qos(a.reliable, a.depth), raw=True)
     else:
-        for t in a.topic.split(","):
-            node.create_subscription(types[a.type], t, cb, _qos(a.reliable, a.depth), raw=True)
+        subs = [node.create_subscription(types[a.type], t, cb, _qos(a.reliable, a.depth), raw=True)
+                for t in a.topic.split(",")]
     diags = []
     if a.diagnostics:
         def on_diag(msg):
@@ -220,15 +221,36 @@ def sink(a) -> int:
                                   "rate_hz": float(kv.get("rate_hz", 0)),
                                   "gc_max_pause_ms": float(kv.get("gc_max_pause_ms", "nan"))})
         node.create_subscription(DiagnosticArray, "/diagnostics", on_diag, 100)
-    ex = EventsExecutor()
-    ex.add_node(node)
+    ws = None
+    if a.waitset and not a.relay_to:
+        # one rcl wait per burst, then take until empty: the receive loop of brain_motion_node
+        # (brain_motion_node/ros/burst_loop.py) doing nothing with the samples
+        from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
+        ws = _rclpy.WaitSet(len(subs), 0, 0, 0, 0, 0, node.context.handle)
+        handles = [(sb.handle, sb.handle.take_message) for sb in subs]
+        mtype = types[a.type]
+
+        def spin_once(timeout_sec):
+            ws.clear_entities()
+            for h, _t in handles:
+                ws.add_subscription(h)
+            ws.wait(int(timeout_sec * 1e9))
+            for _h, take in handles:
+                got = take(mtype, True)
+                while got is not None:
+                    cb(got[0])
+                    got = take(mtype, True)
+    else:
+        ex = EventsExecutor()
+        ex.add_node(node)
+        spin_once = ex.spin_once
     ready = False
     last_seen_n = 0
     last_change = time.monotonic()
     cpu0 = None
     cpu_first = cpu_last = None
     while not stop["flag"] and rclpy.ok():
-        ex.spin_once(timeout_sec=0.05)
+        spin_once(timeout_sec=0.05)
         if not ready and all(node.count_publishers(t) > 0 for t in a.topic.split(",")):
             ready = True
             print("ready", flush=True)
@@ -286,6 +308,9 @@ def main(argv=None) -> int:
     s.add_argument("--idle", type=float, default=0.0)
     s.add_argument("--diagnostics", action="store_true")
     s.add_argument("--npz", default="")
+    s.add_argument("--waitset", action="store_true",
+                   help="receive with one rcl wait set per burst (take until empty) instead of "
+                        "the EventsExecutor's one spin_once per message")
     s.add_argument("--out", default="")
     a = ap.parse_args(argv)
     return publish(a) if a.role == "publish" else sink(a)
