@@ -243,3 +243,26 @@ def test_state_decimation(domain):
     assert len(states) == 100
     got = [s.header.stamp.sec * 10**9 + s.header.stamp.nanosec for s in states]
     assert got == [t0 + i * 1_000_000 for i in range(0, 300, 3)]
+
+
+def test_imu_inputs_hidden_from_the_executor_only_in_the_nodes_own_loop(domain):
+    """run_node waits on the IMU subscriptions itself (burst_loop.BurstLoop): the executor
+    must not see them then (it would take every sample a second time); any other
+    executor spinning the node gets them as ordinary subscriptions."""
+    from brain_motion_node.ros.node import BrainMotionNode
+    d, _env = domain
+    rclpy.init(domain_id=d)
+    try:
+        node = BrainMotionNode(parameter_overrides=[
+            rclpy.parameter.Parameter("imu_topics", value=["/a/head/imu", "/b/head/imu"])])
+        imu = {s.topic_name for s in node.subscriptions if s.msg_type is Imu}
+        assert imu == {"/a/head/imu", "/b/head/imu"}
+        n_all = len(list(node.subscriptions))
+        node.receive_in_loop = True
+        seen = list(node.subscriptions)
+        assert not any(s.msg_type is Imu for s in seen)
+        assert len(seen) == n_all - 2  # everything else still served (parameter events ...)
+        assert {c.sub.topic_name for c in node.channels} == imu  # still the node's
+        node.destroy_node()
+    finally:
+        rclpy.shutdown()

@@ -202,8 +202,9 @@ def test_two_sensors_outputs_kept_apart(tmp_path):
         assert acc, out[-1500:]
         acc = json.loads(acc.group(1))
         assert acc["processed"] == len(data) and acc["lost_in_transport"] == 0
-        # bursts were taken together, so sequence numbers were seen
-        assert acc["bursts"] < len(data) and acc["sequence_numbers_known"] > 0
+        # bursts were taken together by the node's receive loop (burst_loop.py), every
+        # sample with its DDS sequence number
+        assert acc["bursts"] < len(data) and acc["sequence_numbers_known"] == len(data)
     assert len([r for r in got["/a"]["risk"] if r.impact_complete]) == 1
     assert len([r for r in got["/b"]["risk"] if r.impact_complete]) == 2
     assert not any(k.startswith("brain_motion: ") for k in diags)  # no default sensor here
