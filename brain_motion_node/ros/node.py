@@ -90,7 +90,7 @@ class SensorChannel:
 
     MAX_DRAIN = 256  # samples per callback at most: the timers and other sensors get a turn
 
-    def __init__(self, node, topics, config: PipelineConfig, *, depth: int, out_qos,
+    def __init__(self, node, topics, config: PipelineConfig, *, depth: int, out_qos, batch_qos,
                  publish_state: bool, state_every: int, state_batch: bool, max_lag_s: float,
                  state_path: Path):
         self.node = node
@@ -106,7 +106,8 @@ class SensorChannel:
         self._state_count = state_every - 1  # the first state is published
         make = node._make_publisher  # plain or lifecycle publishers (the node says)
         self.pub_state = make(BrainState, topics.state, out_qos) if publish_state else None
-        self.pub_batch = make(BrainStateBatch, topics.state_batch, out_qos) if state_batch else None
+        self.pub_batch = make(BrainStateBatch, topics.state_batch, batch_qos) \
+            if state_batch else None
         self.pub_risk = make(InjuryRisk, topics.risk, out_qos)
         self._depth = depth
         self.sub = None
@@ -481,12 +482,16 @@ class BrainMotionShell:
         out_qos = QoSProfile(reliability=ReliabilityPolicy.RELIABLE,
                              history=HistoryPolicy.KEEP_LAST,
                              depth=int(self.get_parameter("output_depth").value))
+        # a batch holds up to MAX_DRAIN states: its own (shorter) queue bounds the memory
+        batch_qos = QoSProfile(reliability=ReliabilityPolicy.RELIABLE,
+                               history=HistoryPolicy.KEEP_LAST,
+                               depth=int(self.get_parameter("state_batch_depth").value))
         self.pub_diag = self._make_publisher(DiagnosticArray, DIAGNOSTICS_TOPIC, 10)
         state_file = str(self.get_parameter("state_file").value)
         self.channels = []
         for t in plan:
             self.channels.append(SensorChannel(
-                self, t, self.config, depth=self._depth, out_qos=out_qos,
+                self, t, self.config, depth=self._depth, out_qos=out_qos, batch_qos=batch_qos,
                 publish_state=bool(self.get_parameter("publish_state").value),
                 state_every=int(self.get_parameter("state_decimation").value),
                 state_batch=bool(self.get_parameter("state_batch").value),

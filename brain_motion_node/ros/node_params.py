@@ -15,6 +15,8 @@ NODE_PARAMS = {
     "publish_state": (True, "Publish /brain/state for every processed sample."),
     "state_batch": (False, "Also publish /<ns>/brain/state_batch (BrainStateBatch): the "
                            "states of each burst of samples in one message."),
+    "state_batch_depth": (100, "Depth of the reliable /brain/state_batch queue, in batches "
+                               "(each up to 256 states): bounds the node's memory."),
     "state_decimation": (1, "Publish every Nth /brain/state (1: every sample)."),
     "overload_max_lag_s": (0.25, "Shed load when the node is busy and this far behind the stream (s)."),
     "state_file": ("", "Where the node keeps its impact state across restarts (JSON); empty: "
