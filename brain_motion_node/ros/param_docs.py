@@ -37,13 +37,14 @@ DOCS = {
                    "(state_decimation does not apply); with publish_state false it replaces "
                    "the per-sample topic at a fraction of the cost (docs/realtime.md).",
     "state_batch_depth": "Depth of the reliable /<ns>/brain/state_batch queue, in messages. A "
-                         "batch holds the states of one burst: about 4 at 4 kHz, but up to "
-                         "256 (some 44 KB) when the node catches up after a stall, and the "
-                         "writer keeps its last state_batch_depth batches per sensor; at "
-                         "output_depth (1000) a team of 16 grew to 203 MB in 4 min on a loaded "
-                         "host and was still growing, at 100 it levels off (docs/realtime.md). "
-                         "100 batches are 0.1 s of a 1 kHz burst stream for a subscriber that "
-                         "falls behind before it loses batches.",
+                         "batch holds the states of one burst: about 4 at 4 kHz, 1 for a 1 kHz "
+                         "sensor, but up to 256 (some 38 KB: 150 B a state) when the node catches up after a "
+                         "stall, and the writer keeps its last state_batch_depth batches per "
+                         "sensor: at most about depth x 38 KB of memory per sensor. With 1000 "
+                         "(output_depth) a team of 16 on a loaded host grew to 203 MB in 4 min "
+                         "and was still growing; with 20 it levelled off at 157 MB "
+                         "(docs/realtime.md). 100 batches are 0.1 s of a 1 kHz burst stream "
+                         "that a subscriber may fall behind before it loses batches.",
     "state_decimation": "Publish every Nth /brain/state (1: every sample). The model, the metrics "
                         "and the flag still run on every sample; at 8 kHz input, 2 halves the "
                         "output cost that dominates the node's time (docs/realtime.md).",
