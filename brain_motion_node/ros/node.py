@@ -80,8 +80,11 @@ class SensorChannel:
     its lifecycle variant) owns one per entry of ``imu_topics``; every per-sample decision
     is the pipeline's.
 
-    Each callback takes the rest of the burst that is already queued (``take_message``,
-    at most ``MAX_DRAIN`` samples): a sensor FIFO read out at once is processed in one go,
+    The node's receive loop (``burst_loop.BurstLoop``, under ``run_node``) calls
+    :meth:`take_burst` once per wake-up; under any other executor the subscription
+    callback :meth:`_on_imu` takes the rest of the burst after its sample. Either way what
+    is already queued is taken together (``take_message``, at most ``MAX_DRAIN`` samples):
+    a sensor FIFO read out at once is processed in one go,
     its states published together on ``state_batch`` (one BrainStateBatch), and the
     samples taken that way carry their DDS publication sequence numbers, from which losses
     before the node are counted exactly (``lost_in_transport``; the stamp-gap estimate of
