@@ -16,7 +16,7 @@ def plot(out, specs):
     import matplotlib.pyplot as plt
     fig, axes = plt.subplots(1, 2, figsize=(10, 3.8), sharex=True)
     for k, spec in enumerate(specs):
-        label, path = spec.split("=", 1)
+        label, path = spec.rsplit("=", 1)  # labels may hold "="
         recs = [json.loads(l) for l in open(path) if l.strip()]
         t = [r["t"] for r in recs]
         axes[0].plot(t, [r["rss_mb"] for r in recs], color=f"C{k}", label=label)
