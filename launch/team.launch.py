@@ -13,7 +13,10 @@ gives ``imu_topics: [/a07/head/imu, /mouthguards/a11/head/imu]``: athlete a07's 
 ``/a07/brain/state``, ``/a07/brain/injury_risk`` (and ``/a07/brain/state_batch`` with
 ``state_batch``), its statuses on ``/diagnostics`` are named ``brain_motion /a07: ...``.
 ``state_batch`` (default true here) publishes every state of a burst in one message;
-``publish_state`` (default false here) adds the per-sample topic. ``lifecycle:=true``
+``publish_state`` (default false here) adds the per-sample topic. ``state_batch_depth``
+(default 20 here, 100 in the node) is the batch topic's reliable queue: with 16 sensors the
+node's memory stayed flat over 5 min at 20, and rose at 100 (docs/realtime.md); 20 batches
+are about 20 ms of a subscriber's round trip at one burst per ms. ``lifecycle:=true``
 starts the managed node (``brain_motion_lifecycle_node``, the same sensors) unconfigured,
 as ``brain_motion.launch.py`` does. A params file given here must not set ``imu_topic``
 (the old single-sensor name): the team's list is ``imu_topics``, and the node refuses both.
@@ -45,6 +48,7 @@ def _team_node(context):
             "imu_topics": [a["imu_topic"] for a in team],
             "state_batch": flag[LaunchConfiguration("state_batch").perform(context).lower()],
             "publish_state": flag[LaunchConfiguration("publish_state").perform(context).lower()],
+            "state_batch_depth": int(LaunchConfiguration("state_batch_depth").perform(context)),
         }],
     )]
 
@@ -60,6 +64,8 @@ def generate_launch_description():
                               description="publish /<ns>/brain/state_batch (true/false)"),
         DeclareLaunchArgument("publish_state", default_value="false",
                               description="publish the per-sample /<ns>/brain/state (true/false)"),
+        DeclareLaunchArgument("state_batch_depth", default_value="20",
+                              description="reliable queue depth of each /<ns>/brain/state_batch"),
         DeclareLaunchArgument("lifecycle", default_value="false",
                               description="true: the managed (lifecycle) node, started "
                                           "unconfigured"),
