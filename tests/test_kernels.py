@@ -111,6 +111,20 @@ def test_damage_kernels_are_bit_identical(modes, h, q, u0, alpha):
 
 
 @needs_compiled
+@settings(max_examples=100, deadline=None)
+@given(n=st.integers(0, 300), seed=st.integers(0, 2**31), z=st.tuples(finite, finite),
+       c=st.tuples(st.floats(-2, 2), st.floats(-2, 2), st.floats(-2, 2), st.floats(-2, 2),
+                   st.floats(-2, 2)))
+def test_iir2_run_is_bit_identical(n, seed, z, c):
+    x = np.random.default_rng(seed).standard_normal(n) * 1e3
+    y1, y2 = np.empty(n), np.empty(n)
+    z1 = kernels.iir2_run(memoryview(x), memoryview(y1), *c, *z)
+    z2 = kernels.PURE["iir2_run"](memoryview(x), memoryview(y2), *c, *z)
+    assert bits(z1) == bits(z2)
+    assert [v.hex() for v in y1.tolist()] == [v.hex() for v in y2.tolist()]
+
+
+@needs_compiled
 @pytest.mark.parametrize("rate_hz", [1000.0, 4000.0, 20000.0])
 def test_online_hic_builds_agree_bit_for_bit(monkeypatch, rate_hz):
     # OnlineHic15 with the compiled window scan against its numpy pass (the Python build)

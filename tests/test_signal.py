@@ -77,3 +77,36 @@ def test_central_difference_of_sine():
     d = central_difference(np.sin(w * t), fs)
     # truncation error of the central difference: w^3 dt^2 / 6
     np.testing.assert_allclose(d[1:-1], w * np.cos(w * t[1:-1]), atol=w**3 / fs**2 / 6 * 1.01)
+
+
+@pytest.mark.parametrize("n", [2, 3, 10, 91, 92, 500, 4001])
+@pytest.mark.parametrize("fs,cfc", [(4000.0, 60), (4000.0, 600), (20000.0, 1000), (1000.0, 180)])
+def test_cfc_filter_is_scipy_filtfilt_bit_for_bit(n, fs, cfc):
+    # the scipy-free forward-backward pass (signal.filtfilt2 over kernels.iir2_run) against
+    # scipy.signal.filtfilt with the same padding: the same numbers exactly, 1-D and (N, 3),
+    # whichever build of the kernels is in use
+    from scipy import signal as sps
+
+    from brain_motion_node.core.signal import filtfilt2
+
+    rng = np.random.default_rng(n)
+    b, a = cfc_coefficients(fs, cfc)
+    padlen = min(90, n - 1)
+    for x in (100.0 * rng.standard_normal(n), 1e3 * rng.standard_normal((n, 3)) + 7.0):
+        want = sps.filtfilt(b, a, x, axis=0, padtype="odd", padlen=padlen)
+        assert np.array_equal(cfc_filter(x, fs, cfc), want)
+        assert np.array_equal(filtfilt2(b, a, x, axis=0, padlen=padlen), want)
+    x = rng.standard_normal((3, n))
+    assert np.array_equal(filtfilt2(b, a, x, axis=1, padlen=padlen),
+                          sps.filtfilt(b, a, x, axis=1, padtype="odd", padlen=padlen))
+
+
+def test_cfc_filter_does_not_import_scipy():
+    # scipy.signal costs ~0.5 s of start-up; evaluate filters every impact
+    import subprocess
+    import sys
+    code = ("import sys, numpy as np; from brain_motion_node.core.signal import cfc_filter; "
+            "cfc_filter(np.arange(200.0), 4000.0, 60); "
+            "import brain_motion_node.evaluation.evaluate; print('scipy' in sys.modules)")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "False"

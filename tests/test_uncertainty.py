@@ -102,3 +102,32 @@ def test_theta_variance_of_the_other_planes_matches_monte_carlo(plane):
     predicted = np.sqrt(np.mean(np.concatenate(reported)))
     print(f"{plane}: predicted {predicted:.4g} rad, empirical {empirical:.4g} rad")
     assert 0.7 < predicted / empirical < 1.4, (predicted, empirical)
+
+
+@pytest.mark.parametrize("dt", [1e-4, 2.5e-4, 1e-3, 1e-2])
+@pytest.mark.parametrize("q", [1e2, 1e6, 1e8])
+@pytest.mark.parametrize("r", [1e-12, 1e-6, 2.5e-3, 1.0])
+def test_the_numpy_riccati_and_lyapunov_solvers_equal_scipys(dt, q, r):
+    # uncertainty.py solves the filter's Riccati and the joint Lyapunov equation without
+    # scipy (start-up); scipy.linalg's solvers are the reference
+    from scipy import linalg as sl
+
+    from brain_motion_node.core import uncertainty as u
+
+    F = np.array([[1.0, dt], [0.0, 1.0]])
+    Q = q * np.array([[dt**3 / 3, dt**2 / 2], [dt**2 / 2, dt]])
+    H = np.array([[1.0, 0.0]])
+    R = np.array([[r]])
+    want = sl.solve_discrete_are(F.T, H.T, Q, R)
+    got = u.solve_discrete_are(F.T, H.T, Q, R)
+    np.testing.assert_allclose(got, want, rtol=1e-9, atol=0)
+    # residual of the equation itself
+    K = got @ H.T @ np.linalg.inv(R + H @ got @ H.T)
+    res = F @ (got - K @ H @ got) @ F.T + Q - got
+    assert np.max(np.abs(res)) <= 1e-12 * np.max(np.abs(got))
+    rng = np.random.default_rng(int(q) % 1000 + int(1 / dt))
+    A = rng.standard_normal((4, 4))
+    A /= 1.05 * np.max(np.abs(np.linalg.eigvals(A)))
+    G = rng.standard_normal((4, 4))
+    np.testing.assert_allclose(u.solve_discrete_lyapunov(A, G @ G.T),
+                               sl.solve_discrete_lyapunov(A, G @ G.T), rtol=1e-10, atol=1e-12)

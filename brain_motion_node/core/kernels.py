@@ -34,6 +34,9 @@ Functions (units of the callers: rad, rad/s, rad/s^2, m/s^2, s):
   (:class:`~brain_motion_node.core.risk.OnlineDamage`).
 - :func:`hic_best_start`: the best window start for one window end over a ring buffer
   (:class:`~brain_motion_node.core.risk.OnlineHic15`).
+- :func:`iir2_run`: one pass of a second-order IIR section over a record (the offline CFC
+  filters of :mod:`~brain_motion_node.core.signal`, in ``scipy.signal.lfilter``'s order of
+  operations, so without importing scipy).
 """
 
 from __future__ import annotations
@@ -62,7 +65,7 @@ from math import cos, exp, sin, sqrt
 
 __all__ = ["brain_rk4_foh", "brain_rk4_foh3", "kalman_shared_update", "kalman_axis_step", "sdof_foh_coefficients",
            "damage_foh_coefficients", "damage_modal_input", "damage_modal_step",
-           "hic_best_start"]
+           "hic_best_start", "iir2_run"]
 
 
 @cython.cfunc
@@ -522,6 +525,29 @@ def hic_best_start(tb: cython.double[:], Sb: cython.double[:], s0: cython.Py_ssi
     if ibest < 0:
         return 0.0, -1
     return sqrt(best2), ibest
+
+
+@cython.boundscheck(False)
+@cython.wraparound(False)
+def iir2_run(x: cython.double[:], y: cython.double[:], b0: cython.double, b1: cython.double,
+             b2: cython.double, a1: cython.double, a2: cython.double, z0: cython.double,
+             z1: cython.double) -> tuple:
+    """``y[k] = b0 x[k] + b1 x[k-1] + b2 x[k-2] - a1 y[k-1] - a2 y[k-2]`` over ``x`` (any
+    unit), transposed direct form II from the delays ``(z0, z1)``, written into ``y`` (the
+    same length). Returns the final delays. The operations and their order are those of
+    ``scipy.signal.lfilter`` (its C loop, a[0] = 1), so the values are the same bit for bit
+    (tests/test_signal.py)."""
+    k: cython.Py_ssize_t
+    n: cython.Py_ssize_t = x.shape[0]
+    xn: cython.double
+    yn: cython.double
+    for k in range(n):
+        xn = x[k]
+        yn = z0 + b0 * xn
+        y[k] = yn
+        z0 = z1 + xn * b1 - yn * a1
+        z1 = xn * b2 - yn * a2
+    return z0, z1
 
 
 # -- which build the package uses ---------------------------------------------------------

@@ -27,7 +27,8 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from scipy import signal as _sps
+
+from .kernels import iir2_run
 
 __all__ = ["cfc_coefficients", "cfc_filter", "central_difference", "CFC_CLASSES"]
 
@@ -80,7 +81,8 @@ def cfc_filter(x, fs_hz: float, cfc: float, axis: int = 0) -> np.ndarray:
     """Phaseless SAE J211-1 CFC low-pass filter (offline).
 
     The 2nd-order Butterworth section of :func:`cfc_coefficients` is run forward
-    and backward (``scipy.signal.filtfilt``), so the magnitude response is the
+    and backward (:func:`filtfilt2`: ``scipy.signal.filtfilt`` bit for bit, without
+    importing scipy, ~0.5 s of start-up), so the magnitude response is the
     square of the single pass one,
 
         |H(f)| = 1 / (1 + (f / (2.0775 CFC))^4)        (analog prototype)
@@ -109,7 +111,53 @@ def cfc_filter(x, fs_hz: float, cfc: float, axis: int = 0) -> np.ndarray:
     b, a = cfc_coefficients(fs_hz, cfc)
     n = x.shape[axis]
     padlen = min(3 * max(len(a), len(b)) * 10, n - 1)
-    return _sps.filtfilt(b, a, x, axis=axis, padtype="odd", padlen=max(padlen, 0))
+    return filtfilt2(b, a, x, axis=axis, padlen=max(padlen, 0))
+
+
+def _lfilter2(b, a, x, zi):
+    """``scipy.signal.lfilter(b, a, x, axis=0, zi=zi)[0]`` for one second-order section
+    (``a[0] == 1``), x of shape (N, ...) and zi of shape (2, ...)."""
+    x2 = x.reshape(x.shape[0], -1)
+    z2 = zi.reshape(2, -1)
+    y = np.empty(x2.shape)
+    b0, b1, b2 = (float(v) for v in b)
+    a1, a2 = float(a[1]), float(a[2])
+    yc = np.empty(x2.shape[0])
+    for j in range(x2.shape[1]):
+        iir2_run(memoryview(np.ascontiguousarray(x2[:, j])), memoryview(yc), b0, b1, b2, a1, a2,
+                 float(z2[0, j]), float(z2[1, j]))
+        y[:, j] = yc
+    return y.reshape(x.shape)
+
+
+def filtfilt2(b, a, x, axis: int = 0, padlen: int = 0) -> np.ndarray:
+    """``scipy.signal.filtfilt(b, a, x, axis, padtype="odd", padlen=padlen)`` for a
+    second-order section (``len(b) == len(a) == 3``, ``a[0] == 1``), the same operations in
+    the same order (odd extension, the step response's steady state from the same
+    ``numpy.linalg.solve``, forward and backward passes of :func:`kernels.iir2_run`): the
+    same values bit for bit (tests/test_signal.py compares them with scipy's)."""
+    b = np.atleast_1d(np.asarray(b, dtype=float))
+    a = np.atleast_1d(np.asarray(a, dtype=float))
+    if b.shape != (3,) or a.shape != (3,) or a[0] != 1.0:
+        raise ValueError("filtfilt2 takes one second-order section with a[0] == 1")
+    x = np.moveaxis(np.asarray(x, dtype=float), axis, 0)
+    n = int(padlen)
+    if x.shape[0] <= n:
+        raise ValueError(f"The length of the input vector x must be greater than padlen, "
+                         f"which is {n}.")
+    if n > 0:  # scipy.signal._arraytools.odd_ext
+        ext = np.concatenate((2 * x[0:1] - x[n:0:-1], x, 2 * x[-1:] - x[-2:-(n + 2):-1]), axis=0)
+    else:
+        ext = x
+    # scipy.signal.lfilter_zi: zi = (I - companion(a)^T)^-1 (b[1:] - a[1:] b[0])
+    i_minus_a = np.eye(2) - np.array([[-a[1], -a[2]], [1.0, 0.0]]).T
+    zi = np.linalg.solve(i_minus_a, b[1:] - a[1:] * b[0])
+    zi = zi.reshape((2,) + (1,) * (x.ndim - 1))
+    y = _lfilter2(b, a, ext, zi * ext[0:1])
+    y = _lfilter2(b, a, y[::-1], zi * y[-1:])[::-1]
+    if n > 0:
+        y = y[n:-n]
+    return np.moveaxis(y, 0, axis)
 
 
 def central_difference(x, fs_hz: float, axis: int = 0) -> np.ndarray:

@@ -23,7 +23,9 @@ computed once per (dt, R) bin (0.5 % wide, so jittered stamps hit the cache) and
 the filter's alpha error is strongly correlated in time, and treating it as white
 overstated the standard deviation 10-25x in a Monte Carlo check (tests/test_uncertainty.py).
 
-Pure module (numpy/scipy at cache fill only); no rclpy.
+Pure module (numpy at cache fill only: the two equations are solved by the small numpy
+routines below, checked against scipy.linalg's solvers in tests/test_uncertainty.py;
+importing scipy.linalg cost ~0.2 s of every evaluate's and node's start-up); no rclpy.
 """
 
 from __future__ import annotations
@@ -31,7 +33,43 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from scipy.linalg import solve_discrete_are, solve_discrete_lyapunov
+
+
+def solve_discrete_are(a, b, q, r, max_iter: int = 64):
+    """X of ``X = a' X a - a' X b (r + b' X b)^-1 b' X a + q`` (``scipy.linalg.
+    solve_discrete_are``'s equation and argument order) by the structure-preserving
+    doubling algorithm (Chu, Fan, Lin & Wang 2004): quadratic convergence, a few 2x2 numpy
+    products per iteration. Raises ``numpy.linalg.LinAlgError`` if it does not converge to
+    a finite symmetric solution (the caller then iterates the Riccati map)."""
+    a = np.asarray(a, float)
+    b = np.asarray(b, float)
+    ak = a.copy()
+    gk = b @ np.linalg.solve(np.atleast_2d(np.asarray(r, float)), b.T)
+    hk = np.asarray(q, float).copy()
+    eye = np.eye(a.shape[0])
+    for _ in range(max_iter):
+        w = eye + gk @ hk
+        w_a = np.linalg.solve(w, ak)             # W^-1 A
+        w_g = np.linalg.solve(w, gk)             # W^-1 G
+        h_next = hk + ak.T @ hk @ w_a
+        gk = gk + ak @ w_g @ ak.T
+        ak = ak @ w_a
+        done = np.max(np.abs(h_next - hk)) <= 1e-15 * np.max(np.abs(h_next))
+        hk = h_next
+        if not np.all(np.isfinite(hk)):
+            break
+        if done:
+            return 0.5 * (hk + hk.T)
+    raise np.linalg.LinAlgError("discrete Riccati equation: the doubling did not converge")
+
+
+def solve_discrete_lyapunov(a, q):
+    """X of ``a X a' - X + q = 0`` by the Kronecker form ``(I - a (x) a) vec X = vec q``
+    (what ``scipy.linalg.solve_discrete_lyapunov`` does for n < 10, its "direct" method)."""
+    a = np.asarray(a, float)
+    q = np.asarray(q, float)
+    lhs = np.eye(a.shape[0] ** 2) - np.kron(a, a)
+    return np.linalg.solve(lhs, q.reshape(-1)).reshape(q.shape)
 
 
 _LOG_BIN = math.log(1.005)

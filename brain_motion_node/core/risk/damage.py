@@ -6,7 +6,6 @@ from __future__ import annotations
 
 import math
 import numpy as np
-import scipy.linalg
 from .. import kernels
 from ..kernels import damage_modal_step as _damage_step
 
@@ -113,6 +112,8 @@ def foh_discretize(A, B, dt_s):
     from expm([[A dt, B dt, 0], [0, 0, I], [0, 0, 0]]) = [[Phi, P1, P2], ...]
     with G1 = P2 and G0 = P1 - P2.
     """
+    import scipy.linalg  # here, not at import: scipy costs ~0.2 s of every command's start-up
+
     n, m = B.shape
     Maug = np.zeros((n + 2 * m, n + 2 * m))
     Maug[:n, :n] = A * dt_s
