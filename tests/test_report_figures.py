@@ -48,3 +48,46 @@ def test_flagged_impacts_by_default_all_on_request(tmp_path):
     for k in figs:
         assert f"demo_impact{k}.png" in text and (tmp_path / "r" / "figures" / f"demo_impact{k}.png").exists()
     assert json.loads((tmp_path / "d" / "summary.json").read_text())["plot_impacts"] == "flagged"
+
+
+def _pngs(d):
+    return {p.name: p.read_bytes() for p in sorted((d / "figures").glob("*.png"))}
+
+
+def test_the_figure_worker_draws_what_the_evaluating_process_draws(tmp_path, monkeypatch):
+    # the figures and report.md drawn in the second process (figure_worker.py) are the
+    # files the evaluating process draws itself; a worker that dies (killed at once) or
+    # cannot start leaves nothing undrawn
+    from brain_motion_node.evaluation import figure_worker
+
+    demo = str(REPO / "bags" / "demo.mcap")
+    started = []
+    real_start = figure_worker.FigureWorker.start
+
+    def start():
+        w = real_start()
+        started.append(w)
+        return w
+
+    monkeypatch.setattr(figure_worker.FigureWorker, "start", classmethod(lambda cls: start()))
+    s_w = evaluate(demo, str(tmp_path / "w"), PipelineConfig(), resume=False, plot_impacts="all")
+    assert started and started[0]._proc is None  # closed at the end
+    monkeypatch.setattr(figure_worker.FigureWorker, "start",
+                        classmethod(lambda cls: figure_worker.FigureWorker(None)))
+    s_i = evaluate(demo, str(tmp_path / "i"), PipelineConfig(), resume=False, plot_impacts="all")
+
+    def killed(cls):
+        w = real_start()
+        w._proc.kill()
+        w._proc.wait()
+        return w
+
+    monkeypatch.setattr(figure_worker.FigureWorker, "start", classmethod(killed))
+    s_k = evaluate(demo, str(tmp_path / "k"), PipelineConfig(), resume=False, plot_impacts="all")
+    pw, pi, pk = _pngs(tmp_path / "w"), _pngs(tmp_path / "i"), _pngs(tmp_path / "k")
+    assert len(pw) == len(s_w["bags"][0]["impacts"]) + 2  # impacts, overview, distributions
+    assert pw == pi == pk
+    rw = (tmp_path / "w" / "report.md").read_text()
+    assert rw == (tmp_path / "i" / "report.md").read_text() == (tmp_path / "k" / "report.md").read_text()
+    rel = lambda s, d: {k: v.replace(str(tmp_path / d), "") for k, v in s["bags"][0]["figures"]["impacts"].items()}  # noqa: E731
+    assert rel(s_w, "w") == rel(s_i, "i") == rel(s_k, "k")

@@ -217,7 +217,7 @@ def _emit(t, states, risks, on_state, on_risk):
 def evaluate_bag(bag: Path, outdir: Path, config: PipelineConfig,
                  config_digest: str | None = None,
                  diagnostics_period_s: float = DIAGNOSTICS_PERIOD_S, name: str | None = None,
-                 figures: str = "none", piece: int | None = None) -> dict:
+                 figures: str = "none", piece: int | None = None, drawer=None) -> dict:
     """Evaluate one bag; write ``outdir/<name>.mcap``; return its summary entry.
 
     ``config_digest``: :func:`config_hash` of ``config`` if the caller has it already.
@@ -227,6 +227,8 @@ def evaluate_bag(bag: Path, outdir: Path, config: PipelineConfig,
     and the flagged impacts) or "all" (every impact); the entry's ``figures`` lists them.
     ``piece``: samples per piece when streaming (default STREAM_PIECE); 0 reads the bag
     whole (the same results and output bytes; tests/test_streaming.py).
+    ``drawer``: a ``figure_worker.FigureWorker`` that draws the figures in its process
+    (``entry["figures"]`` is then set by its ``collect()``); None: drawn here.
     """
     name = name or bag_name(bag)
     report = ReadReport(str(bag))
@@ -235,7 +237,7 @@ def evaluate_bag(bag: Path, outdir: Path, config: PipelineConfig,
     try:
         return _evaluate_bag(bag, outdir, config, name, report,
                              config_digest or config_hash(config, diagnostics_period_s),
-                             diagnostics_period_s, figures, piece)
+                             diagnostics_period_s, figures, piece, drawer)
     finally:
         if gc_was:
             gc.enable()
@@ -258,12 +260,12 @@ def _no_usable(bag, c: dict, notes: list) -> EvaluationError:
 
 def _evaluate_bag(bag: Path, outdir: Path, config: PipelineConfig, name: str,
                   report: ReadReport, digest: str, diagnostics_period_s: float,
-                  figures: str = "none", piece: int | None = None) -> dict:
+                  figures: str = "none", piece: int | None = None, drawer=None) -> dict:
     piece = STREAM_PIECE if piece is None else piece
     if piece > 0:
         try:
             return _evaluate_streaming(bag, outdir, config, name, report, digest,
-                                       diagnostics_period_s, figures, piece)
+                                       diagnostics_period_s, figures, piece, drawer)
         except fastread.NotStreamable:
             report.__init__(report.path)  # start again: the whole-bag reader fills it
     cols = fastread.read_imu(bag, report)  # arrival (log-time) order, as the node sees it
@@ -286,14 +288,16 @@ def _evaluate_bag(bag: Path, outdir: Path, config: PipelineConfig, name: str,
                                            diagnostics=diags)
     entry = _entry(bag, name, out_path, n_written, digest, p, report)
     if figures != "none":
-        entry["figures"] = plot_bag(states, risks, entry["impacts"], outdir / "figures", name,
-                                    config.theta_threshold_rad, figures)
+        figs = plot_bag(states, risks, entry["impacts"], outdir / "figures", name,
+                        config.theta_threshold_rad, figures, drawer, entry)
+        if figs is not None:
+            entry["figures"] = figs
     return entry
 
 
 def _evaluate_streaming(bag: Path, outdir: Path, config: PipelineConfig, name: str,
                         report: ReadReport, digest: str, diagnostics_period_s: float,
-                        figures: str, piece: int) -> dict:
+                        figures: str, piece: int, drawer=None) -> dict:
     """:func:`_evaluate_bag` reading, running and writing piece by piece (the same
     numbers, offline metrics and /diagnostics, and the same output file as the whole-bag
     path; tests/test_streaming.py). Raises fastread.NotStreamable before anything is kept
@@ -341,9 +345,12 @@ def _evaluate_streaming(bag: Path, outdir: Path, config: PipelineConfig, name: s
     if figs_data is not None:
         from .report import plot_bag_figures
         arr, rd = figs_data.arrays()
-        entry["figures"] = plot_bag_figures(arr, rd, entry["impacts"], outdir / "figures", name,
-                                            config.theta_threshold_rad, figures,
-                                            overview=figs_data.overview())
+        args = (arr, rd, entry["impacts"], outdir / "figures", name, config.theta_threshold_rad,
+                figures, figs_data.overview())
+        if drawer is not None:
+            drawer.bag(entry, *args)  # drawn in the worker's process; collect() sets it
+        else:
+            entry["figures"] = plot_bag_figures(*args)
     return entry
 
 
@@ -379,12 +386,16 @@ from .report import state_arrays  # noqa: E402 (re-exported: the figures' arrays
 
 
 def plot_bag(states, risks, impacts, fig_dir: Path, name: str, theta_threshold: float,
-             mode: str) -> dict:
-    """The report figures of one evaluated bag, from its output in memory."""
+             mode: str, drawer=None, entry: dict | None = None) -> dict | None:
+    """The report figures of one evaluated bag, from its output in memory (with a
+    ``drawer``: sent to it for ``entry``, and None returned; its collect() sets them)."""
     from .report import plot_bag_figures
     arr = state_arrays(states)
     rd = [{"stamp_ns": r.stamp_ns, "risk": r.risk, "at_risk": r.at_risk, "impact_id": r.impact_id}
           for _a, _t, r in risks]
+    if drawer is not None and entry is not None:
+        drawer.bag(entry, arr, rd, impacts, fig_dir, name, theta_threshold, mode, None)
+        return None
     return plot_bag_figures(arr, rd, impacts, fig_dir, name, theta_threshold, mode)
 
 
@@ -401,11 +412,12 @@ def _config_for(flat: dict, period_s: float) -> tuple:
     return hit
 
 
-def _worker(args):
+def _worker(args, drawer=None):
     bag, outdir, flat, period_s, name, figures = args
     config, digest = _config_for(flat, period_s)
     try:
-        return evaluate_bag(Path(bag), Path(outdir), config, digest, period_s, name, figures)
+        return evaluate_bag(Path(bag), Path(outdir), config, digest, period_s, name, figures,
+                            drawer=drawer)
     except (EvaluationError, BagError) as exc:
         return {"bag": name, "path": str(bag), "error": str(exc)}
     except OSError as exc:
@@ -543,6 +555,22 @@ def evaluate(path: str, outdir: str, config: PipelineConfig | None = None, jobs:
         raise ValueError(f"plot_impacts must be 'flagged' or 'all', got {plot_impacts!r}")
     figures = plot_impacts if report else "none"
     config = config or PipelineConfig()
+    drawer = None
+    if report:
+        # the figures in a second process, started now: matplotlib's import and the drawing
+        # run beside the evaluation (figure_worker.py)
+        from .figure_worker import FigureWorker
+        drawer = FigureWorker.start()
+    try:
+        return _evaluate(path, outdir, config, jobs, resume, progress, report,
+                         diagnostics_period_s, plot_impacts, figures, drawer)
+    finally:
+        if drawer is not None:
+            drawer.close()
+
+
+def _evaluate(path, outdir, config, jobs, resume, progress, report, diagnostics_period_s,
+              plot_impacts, figures, drawer) -> dict:
     bags = discover_bags(path)
     out = Path(outdir)
     if out.exists() and not out.is_dir():
@@ -634,7 +662,9 @@ def evaluate(path: str, outdir: str, config: PipelineConfig | None = None, jobs:
         else:
             for b in todo:
                 _store(resolved[b], _worker((str(b), str(out), flat, diagnostics_period_s, names[b],
-                                             figures)))
+                                             figures), drawer))
+        if drawer is not None:
+            drawer.collect()  # the figures of the bags above (each entry's "figures")
     finally:
         journal.close()
     # compact the journal to one line per bag (resumed runs append to it)
@@ -668,7 +698,10 @@ def evaluate(path: str, outdir: str, config: PipelineConfig | None = None, jobs:
     if report:
         from .report import write_evaluation_report
         try:
-            write_evaluation_report(summary, out)
+            if drawer is not None:
+                drawer.report(summary, out)
+            else:
+                write_evaluation_report(summary, out)
         except OSError as exc:  # disk full, quota: the writers left nothing half-written
             raise OSError(exc.errno, f"writing the report: {exc.strerror or exc} "
                           "(summary.json and the bags are complete; figures and report.md are "

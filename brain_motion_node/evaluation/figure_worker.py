@@ -1,0 +1,196 @@
+"""The report's figures drawn by a second process while ``evaluate`` goes on.
+
+matplotlib's import (~0.3-0.7 s) and the drawing of a bag's figures (~0.1-0.3 s each) are
+not per-sample work, but a user waits for them: on a machine with two cores they run here,
+beside the evaluation, instead of after it. :class:`FigureWorker` starts
+``python -m brain_motion_node.evaluation.figure_worker`` at the beginning of ``evaluate``
+(it imports matplotlib at once), sends it each bag's figure data (``report.FigureData``:
+impact windows and a min/max overview, bounded in size) as soon as the bag is evaluated,
+and at the end the summary for ``report.md`` and the distributions figure. The figures are
+``report.plot_bag_figures``' and ``report.write_evaluation_report``'s, the same files as
+drawn in-process (tests/test_report_figures.py). If the worker cannot be started or dies,
+whatever it had not drawn is drawn in-process (the same functions): a slower run, never a
+missing figure.
+
+Protocol: pickled tuples on the worker's stdin, pickled replies on its stdout (its own
+prints go to stderr).
+"""
+
+from __future__ import annotations
+
+import os
+import pickle
+import subprocess
+import sys
+from pathlib import Path
+
+
+class FigureWorkerError(Exception):
+    """The worker's process failed (not a drawing error): draw in-process instead."""
+
+
+def _exc_info(exc: BaseException) -> tuple:
+    if isinstance(exc, OSError):
+        return ("OSError", exc.errno, exc.strerror or str(exc), exc.filename)
+    return (type(exc).__name__, str(exc))
+
+
+def _raise(info: tuple):
+    if info[0] == "OSError":
+        raise OSError(info[1], info[2], info[3])
+    raise RuntimeError(f"{info[0]}: {info[1]}")
+
+
+class FigureWorker:
+    """Handle on the drawing process (see the module docstring)."""
+
+    def __init__(self, proc: subprocess.Popen):
+        self._proc = proc
+        self._pending: list = []   # (entry, args) of bags sent and not yet collected
+        self._broken = proc is None
+
+    @classmethod
+    def start(cls) -> "FigureWorker":
+        env = dict(os.environ, MPLBACKEND="Agg")
+        try:
+            proc = subprocess.Popen([sys.executable, "-m", __name__], stdin=subprocess.PIPE,
+                                    stdout=subprocess.PIPE, env=env)
+        except OSError:
+            proc = None  # no second process: everything is drawn in-process
+        return cls(proc)
+
+    def _send(self, msg) -> None:
+        if self._broken:
+            raise FigureWorkerError("not running")
+        try:
+            pickle.dump(msg, self._proc.stdin, protocol=pickle.HIGHEST_PROTOCOL)
+            self._proc.stdin.flush()
+        except (OSError, ValueError) as exc:
+            self._broken = True
+            raise FigureWorkerError(str(exc)) from None
+
+    def _reply(self):
+        try:
+            return pickle.load(self._proc.stdout)
+        except (OSError, EOFError, pickle.UnpicklingError, ValueError) as exc:
+            self._broken = True
+            raise FigureWorkerError(str(exc) or type(exc).__name__) from None
+
+    def bag(self, entry: dict, *args) -> None:
+        """Draw one bag's figures (``report.plot_bag_figures(*args)``); ``entry["figures"]``
+        is set by :meth:`collect`."""
+        self._pending.append((entry, args))
+        try:
+            self._send(("bag", len(self._pending) - 1, args))
+        except FigureWorkerError:
+            pass  # drawn in-process at collect()
+
+    def collect(self) -> None:
+        """Wait for the bags' figures; set each entry's ``figures`` (a bag whose figures
+        failed gets a note and no figures; an OSError, e.g. a full disk, is raised)."""
+        from .report import plot_bag_figures
+
+        pending, self._pending = self._pending, []
+        done: dict = {}
+        try:
+            self._send(("collect",))
+            done = self._reply()
+        except FigureWorkerError:
+            pass
+        for k, (entry, args) in enumerate(pending):
+            res = done.get(k)
+            if res is None:  # the worker is gone: draw here
+                try:
+                    res = ("ok", plot_bag_figures(*args))
+                except OSError:
+                    raise
+                except Exception as exc:  # noqa: BLE001 - as the worker reports it
+                    res = ("error", _exc_info(exc))
+            if res[0] == "ok":
+                entry["figures"] = res[1]
+                continue
+            info = res[1]
+            if info[0] == "OSError":
+                _raise(info)
+            entry["figures"] = {"mode": args[6], "overview": "", "impacts": {}}
+            entry.setdefault("notes", []).append(f"figures not drawn ({info[0]}: {info[1]})")
+
+    def report(self, summary: dict, outdir: Path) -> Path:
+        """``report.write_evaluation_report(summary, outdir)`` in the worker (in-process if
+        it is gone); its errors are raised here."""
+        try:
+            self._send(("report", summary, Path(outdir)))
+            res = self._reply()
+        except FigureWorkerError:
+            from .report import write_evaluation_report
+            return write_evaluation_report(summary, outdir)
+        if res[0] == "ok":
+            return res[1]
+        _raise(res[1])
+
+    def close(self) -> None:
+        """Stop the worker (waits briefly; kills it if it does not exit)."""
+        proc = self._proc
+        if proc is None:
+            return
+        self._proc = None
+        self._broken = True
+        try:
+            if proc.poll() is None:
+                try:
+                    pickle.dump(("exit",), proc.stdin)
+                    proc.stdin.flush()
+                except (OSError, ValueError):
+                    pass
+            proc.stdin.close()
+        except (OSError, ValueError):
+            pass
+        try:
+            proc.wait(timeout=10.0)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait()
+        try:
+            proc.stdout.close()
+        except OSError:
+            pass
+
+
+def main() -> int:
+    out = sys.stdout.buffer
+    sys.stdout = sys.stderr  # replies only on the pipe
+    inp = sys.stdin.buffer
+    import signal
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent stops us (close / kill)
+    from . import report
+    report._plt()  # matplotlib now, while the parent evaluates
+    done: dict = {}
+    while True:
+        try:
+            msg = pickle.load(inp)
+        except EOFError:
+            return 0
+        kind = msg[0]
+        if kind == "bag":
+            _k, key, args = msg
+            try:
+                done[key] = ("ok", report.plot_bag_figures(*args))
+            except Exception as exc:  # noqa: BLE001 - reported to the parent
+                done[key] = ("error", _exc_info(exc))
+        elif kind == "collect":
+            pickle.dump(done, out, protocol=pickle.HIGHEST_PROTOCOL)
+            out.flush()
+            done = {}
+        elif kind == "report":
+            try:
+                res = ("ok", report.write_evaluation_report(msg[1], msg[2]))
+            except Exception as exc:  # noqa: BLE001 - raised in the parent
+                res = ("error", _exc_info(exc))
+            pickle.dump(res, out, protocol=pickle.HIGHEST_PROTOCOL)
+            out.flush()
+        else:
+            return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
