@@ -288,10 +288,8 @@ def _evaluate_bag(bag: Path, outdir: Path, config: PipelineConfig, name: str,
                                            diagnostics=diags)
     entry = _entry(bag, name, out_path, n_written, digest, p, report)
     if figures != "none":
-        figs = plot_bag(states, risks, entry["impacts"], outdir / "figures", name,
-                        config.theta_threshold_rad, figures, drawer, entry)
-        if figs is not None:
-            entry["figures"] = figs
+        entry["figures"] = plot_bag(states, risks, entry["impacts"], outdir / "figures", name,
+                                    config.theta_threshold_rad, figures, drawer)
     return entry
 
 
@@ -336,6 +334,15 @@ def _evaluate_streaming(bag: Path, outdir: Path, config: PipelineConfig, name: s
         c = p.counters()
         if c["processed"] == 0:
             raise _no_usable(bag, c, report.notes())
+        figs = None
+        if figs_data is not None:
+            arr, rd = figs_data.arrays()
+            fig_args = (arr, rd, [asdict(s) for s in p.impacts], outdir / "figures", name,
+                        config.theta_threshold_rad, figures, figs_data.overview())
+            if drawer is not None:
+                # drawn in the worker's process from now on, while the output bag is closed
+                # and synced; its collect() fills ``figs`` in
+                figs = drawer.bag(*fig_args)
         n_written = writer.close()
     except BaseException:
         if writer is not None:
@@ -343,14 +350,10 @@ def _evaluate_streaming(bag: Path, outdir: Path, config: PipelineConfig, name: s
         raise
     entry = _entry(bag, name, out_path, n_written, digest, p, report)
     if figs_data is not None:
-        from .report import plot_bag_figures
-        arr, rd = figs_data.arrays()
-        args = (arr, rd, entry["impacts"], outdir / "figures", name, config.theta_threshold_rad,
-                figures, figs_data.overview())
-        if drawer is not None:
-            drawer.bag(entry, *args)  # drawn in the worker's process; collect() sets it
-        else:
-            entry["figures"] = plot_bag_figures(*args)
+        if figs is None:
+            from .report import plot_bag_figures
+            figs = plot_bag_figures(*fig_args)
+        entry["figures"] = figs
     return entry
 
 
@@ -386,16 +389,15 @@ from .report import state_arrays  # noqa: E402 (re-exported: the figures' arrays
 
 
 def plot_bag(states, risks, impacts, fig_dir: Path, name: str, theta_threshold: float,
-             mode: str, drawer=None, entry: dict | None = None) -> dict | None:
+             mode: str, drawer=None) -> dict:
     """The report figures of one evaluated bag, from its output in memory (with a
-    ``drawer``: sent to it for ``entry``, and None returned; its collect() sets them)."""
+    ``drawer``: sent to it; the dict returned is filled in by its collect())."""
     from .report import plot_bag_figures
     arr = state_arrays(states)
     rd = [{"stamp_ns": r.stamp_ns, "risk": r.risk, "at_risk": r.at_risk, "impact_id": r.impact_id}
           for _a, _t, r in risks]
-    if drawer is not None and entry is not None:
-        drawer.bag(entry, arr, rd, impacts, fig_dir, name, theta_threshold, mode, None)
-        return None
+    if drawer is not None:
+        return drawer.bag(arr, rd, impacts, fig_dir, name, theta_threshold, mode, None)
     return plot_bag_figures(arr, rd, impacts, fig_dir, name, theta_threshold, mode)
 
 
@@ -629,7 +631,11 @@ def _evaluate(path, outdir, config, jobs, resume, progress, report, diagnostics_
         results[key] = res
         if "error" not in res:
             done[key] = res
-            journal.write(json.dumps({"key": key, "result": res}, default=float) + "\n")
+            line = res
+            if (res.get("figures") or {}).get("pending"):
+                # drawn in the figure worker, not yet done: a resumed run draws them again
+                line = {k: v for k, v in res.items() if k != "figures"}
+            journal.write(json.dumps({"key": key, "result": line}, default=float) + "\n")
             journal.flush()
         finished += 1
         if progress:

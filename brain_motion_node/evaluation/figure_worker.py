@@ -46,7 +46,7 @@ class FigureWorker:
 
     def __init__(self, proc: subprocess.Popen):
         self._proc = proc
-        self._pending: list = []   # (entry, args) of bags sent and not yet collected
+        self._pending: list = []   # (figures dict, args) of bags sent and not yet collected
         self._broken = proc is None
 
     @classmethod
@@ -76,18 +76,21 @@ class FigureWorker:
             self._broken = True
             raise FigureWorkerError(str(exc) or type(exc).__name__) from None
 
-    def bag(self, entry: dict, *args) -> None:
-        """Draw one bag's figures (``report.plot_bag_figures(*args)``); ``entry["figures"]``
-        is set by :meth:`collect`."""
-        self._pending.append((entry, args))
+    def bag(self, *args) -> dict:
+        """Draw one bag's figures (``report.plot_bag_figures(*args)``). Returns the dict
+        that :meth:`collect` fills with its result (``{"pending": True}`` until then)."""
+        figs = {"pending": True}
+        self._pending.append((figs, args))
         try:
             self._send(("bag", len(self._pending) - 1, args))
         except FigureWorkerError:
             pass  # drawn in-process at collect()
+        return figs
 
     def collect(self) -> None:
-        """Wait for the bags' figures; set each entry's ``figures`` (a bag whose figures
-        failed gets a note and no figures; an OSError, e.g. a full disk, is raised)."""
+        """Wait for the bags' figures and fill in the dicts :meth:`bag` returned (a bag
+        whose figures failed gets none and the reason as ``error``; an OSError, e.g. a full
+        disk, is raised)."""
         from .report import plot_bag_figures
 
         pending, self._pending = self._pending, []
@@ -97,7 +100,7 @@ class FigureWorker:
             done = self._reply()
         except FigureWorkerError:
             pass
-        for k, (entry, args) in enumerate(pending):
+        for k, (figs, args) in enumerate(pending):
             res = done.get(k)
             if res is None:  # the worker is gone: draw here
                 try:
@@ -106,14 +109,15 @@ class FigureWorker:
                     raise
                 except Exception as exc:  # noqa: BLE001 - as the worker reports it
                     res = ("error", _exc_info(exc))
+            figs.clear()
             if res[0] == "ok":
-                entry["figures"] = res[1]
+                figs.update(res[1])
                 continue
             info = res[1]
             if info[0] == "OSError":
                 _raise(info)
-            entry["figures"] = {"mode": args[6], "overview": "", "impacts": {}}
-            entry.setdefault("notes", []).append(f"figures not drawn ({info[0]}: {info[1]})")
+            figs.update({"mode": args[6], "overview": "", "impacts": {},
+                         "error": f"figures not drawn ({info[0]}: {info[1]})"})
 
     def report(self, summary: dict, outdir: Path) -> Path:
         """``report.write_evaluation_report(summary, outdir)`` in the worker (in-process if
@@ -156,6 +160,20 @@ class FigureWorker:
             pass
 
 
+def _warm_up(plt) -> None:
+    """Draw and render one throw-away figure: the first figure of a process pays for font
+    loading, the PNG writer and matplotlib's caches; now, not after the evaluation."""
+    import io
+    fig, ax = plt.subplots(2, 1, figsize=(4, 3))
+    ax[0].plot([0.0, 1.0], [0.0, 1.0], label="x")
+    ax[0].legend(fontsize=8)
+    ax[1].fill_between([0.0, 1.0], [0.0, 0.5], [1.0, 1.5], alpha=0.2)
+    ax[1].hist([0.1, 0.2, 0.2], bins=3)
+    ax[0].set_title("warm-up")
+    fig.savefig(io.BytesIO(), dpi=30, format="png")
+    plt.close(fig)
+
+
 def main() -> int:
     out = sys.stdout.buffer
     sys.stdout = sys.stderr  # replies only on the pipe
@@ -163,7 +181,7 @@ def main() -> int:
     import signal
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent stops us (close / kill)
     from . import report
-    report._plt()  # matplotlib now, while the parent evaluates
+    _warm_up(report._plt())  # matplotlib now, while the parent evaluates
     done: dict = {}
     while True:
         try:

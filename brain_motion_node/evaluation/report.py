@@ -497,7 +497,7 @@ def write_evaluation_report(summary: dict, outdir: Path) -> Path:
         if "error" in b:
             continue
         figs = b.get("figures")
-        if figs is None or (mode == "all" and figs.get("mode") != "all") or not all(
+        if figs is None or figs.get("pending") or (mode == "all" and figs.get("mode") != "all") or not all(
                 Path(f).exists() for f in [figs.get("overview") or "", *figs.get("impacts", {}).values()]
                 if f):
             # evaluated (resumed) without these figures: draw them from its output bag
