@@ -74,35 +74,57 @@ print(n, time.perf_counter() - t0, time.process_time() - c0)
 """
 
 
-def run(cmd, env=None) -> dict:
-    """Spawn and wait: wall s, CPU s (user + sys, os.wait4), peak RSS MB, stdout.
+def _hwm_kb(pid: int) -> int | None:
+    """VmHWM of a live process (kB), None once it has exited (or is a zombie)."""
+    try:
+        with open(f"/proc/{pid}/status") as fh:
+            for line in fh:
+                if line.startswith("State:") and "Z" in line.split()[1]:
+                    return None
+                if line.startswith("VmHWM:"):
+                    return int(line.split()[1])
+    except (OSError, ValueError):
+        return None
+    return None
 
-    Peak RSS is the process's own ``VmHWM`` (/proc/<pid>/status, polled every 20 ms; the
+
+def _children(pid: int) -> list[int]:
+    try:
+        return [int(c) for c in Path(f"/proc/{pid}/task/{pid}/children").read_text().split()]
+    except (OSError, ValueError):
+        return []
+
+
+def run(cmd, env=None) -> dict:
+    """Spawn and wait: wall s, CPU s (user + sys of it and its children, os.wait4), peak
+    RSS MB of the process and of its child processes (evaluate's figure worker), stdout.
+
+    Peak RSS is each process's own ``VmHWM`` (/proc/<pid>/status, polled every 20 ms; the
     high-water mark of its address space after exec), not ``ru_maxrss``: on Linux that also
-    counts what the process had before exec, i.e. this (parent) process's size."""
+    counts what the process had before exec, i.e. this (parent) process's size.
+    ``rss_children_mb``: the sum over its children of their peaks."""
     t0 = time.perf_counter()
     with open(os.devnull, "w") as dn:
         fo = tempfile.TemporaryFile(mode="w+")
         p = subprocess.Popen(cmd, stdout=fo, stderr=dn, env=env)
         hwm = 0
-        status_path = f"/proc/{p.pid}/status"
+        kids: dict = {}
         while True:
-            try:
-                with open(status_path) as fh:
-                    for line in fh:
-                        if line.startswith("VmHWM:"):
-                            hwm = max(hwm, int(line.split()[1]))
-                        elif line.startswith("State:") and "Z" in line.split()[1]:
-                            raise FileNotFoundError  # exited: its memory is gone
-            except (OSError, ValueError):
+            h = _hwm_kb(p.pid)
+            if h is None:
                 break
+            hwm = max(hwm, h)
+            for c in _children(p.pid):
+                hc = _hwm_kb(c)
+                if hc is not None:
+                    kids[c] = max(kids.get(c, 0), hc)
             time.sleep(0.02)
         _pid, status, ru = os.wait4(p.pid, 0)
         p.returncode = os.waitstatus_to_exitcode(status)
     wall = time.perf_counter() - t0
     fo.seek(0)
     return {"wall_s": wall, "cpu_s": ru.ru_utime + ru.ru_stime, "rss_mb": hwm / 1024.0,
-            "out": fo.read(), "rc": p.returncode}
+            "rss_children_mb": sum(kids.values()) / 1024.0, "out": fo.read(), "rc": p.returncode}
 
 
 def speed(work: Path, reps: int) -> list[dict]:
@@ -158,16 +180,20 @@ def memory(work: Path) -> list[dict]:
         env = ros_env(fresh_domain())
         q = run([str(BIN / "brain-motion"), "play", str(bag), "--rate", "1000", "--wait", "0"], env=env)
         rows.append({"minutes": minutes, "samples": int(60_000 * minutes), "evaluate_rss_mb": r["rss_mb"],
+                     "evaluate_figure_worker_rss_mb": r["rss_children_mb"],
                      "evaluate_wall_s": r["wall_s"], "play_rss_mb": q["rss_mb"], "play_rc": q["rc"],
                      "play_wall_s": q["wall_s"], "load": l0})
-    print("\npeak resident memory (ru_maxrss), 1 kHz bags")
-    print("| bag | samples | evaluate peak MB | evaluate wall s | play peak MB | play wall s | load |")
-    print("|---|---|---|---|---|---|---|")
+    print("\npeak resident memory (VmHWM, polled), 1 kHz bags")
+    print("| bag | samples | evaluate peak MB | its figure worker peak MB | evaluate wall s | play peak MB | play wall s | load |")
+    print("|---|---|---|---|---|---|---|---|")
     for r in rows:
-        print(f"| {r['minutes']} min | {r['samples']} | {r['evaluate_rss_mb']:.0f} | {r['evaluate_wall_s']:.1f} | "
+        print(f"| {r['minutes']} min | {r['samples']} | {r['evaluate_rss_mb']:.0f} | "
+              f"{r['evaluate_figure_worker_rss_mb']:.0f} | {r['evaluate_wall_s']:.1f} | "
               f"{r['play_rss_mb']:.0f} | {r['play_wall_s']:.1f} | {r['load']:.1f} |")
     a, b = rows
-    print(f"10 min / 1 min: evaluate {b['evaluate_rss_mb'] / a['evaluate_rss_mb']:.2f}x, "
+    both = [r["evaluate_rss_mb"] + r["evaluate_figure_worker_rss_mb"] for r in rows]
+    print(f"10 min / 1 min: evaluate {b['evaluate_rss_mb'] / a['evaluate_rss_mb']:.2f}x "
+          f"(with its figure worker {both[1] / both[0]:.2f}x), "
           f"play {b['play_rss_mb'] / a['play_rss_mb']:.2f}x (target <= 1.3x)")
     return rows
 

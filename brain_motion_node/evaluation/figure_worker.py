@@ -174,12 +174,26 @@ def _warm_up(plt) -> None:
     plt.close(fig)
 
 
+def _die_with_parent() -> None:
+    """Linux: SIGKILL when the evaluating process dies (a killed ``evaluate`` leaves no
+    drawing process behind); elsewhere the closed stdin ends the loop."""
+    try:
+        import ctypes
+        ctypes.CDLL(None, use_errno=True).prctl(1, 9)  # PR_SET_PDEATHSIG, SIGKILL
+    except (OSError, AttributeError):
+        pass
+
+
 def main() -> int:
     out = sys.stdout.buffer
     sys.stdout = sys.stderr  # replies only on the pipe
     inp = sys.stdin.buffer
     import signal
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent stops us (close / kill)
+    parent = os.getppid()
+    _die_with_parent()
+    if os.getppid() != parent:
+        return 0  # the parent is gone already
     from . import report
     _warm_up(report._plt())  # matplotlib now, while the parent evaluates
     done: dict = {}
