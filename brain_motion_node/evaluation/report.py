@@ -19,8 +19,6 @@ from pathlib import Path
 
 import numpy as np
 
-from ..io import cdr
-from ..io.bags import RISK_TOPIC, RISK_TYPE, STATE_TOPIC, STATE_TYPE, ReadReport, read_messages
 
 MAX_IMPACT_FIGURES = 40
 
@@ -64,6 +62,9 @@ def write_text_atomic(path: Path, text: str) -> None:
 
 def load_outputs(path) -> dict:
     """Decode an output bag into arrays: state fields by stamp, risk records."""
+    # here, not at import: the figure worker (figure_worker.py) needs no bag reader
+    from ..io import cdr
+    from ..io.bags import RISK_TOPIC, RISK_TYPE, STATE_TOPIC, STATE_TYPE, ReadReport, read_messages
     report = ReadReport(str(path))
     states, risks = [], []
     for m in read_messages(path, {STATE_TOPIC: STATE_TYPE, RISK_TOPIC: RISK_TYPE}, report):
