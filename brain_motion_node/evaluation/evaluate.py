@@ -313,10 +313,12 @@ def _evaluate_streaming(bag: Path, outdir: Path, config: PipelineConfig, name: s
             nonlocal writer
             if writer is None and (states or risks or diags):
                 writer = fastwrite.EvaluationWriter(out_path, config.output_frame_id, p.model_name)
+            # the states as columns once, for the output bag and the figures
+            columns = fastwrite.state_columns(states) if states else None
             if writer is not None:
-                writer.add(states, state_log, risks, diags)
+                writer.add(states, state_log, risks, diags, columns=columns)
             if figs_data is not None:
-                figs_data.add(states, risks)
+                figs_data.add(states, risks, columns=columns)
 
         # one piece in memory at a time (no look-ahead): the end of the stream is its own
         # step after the last piece, at the last sample's log time, as run_columns does it

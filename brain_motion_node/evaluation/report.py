@@ -256,18 +256,18 @@ def _impact_table(impacts: list[dict], with_bag: bool) -> list[str]:
     return lines
 
 
-def state_arrays(states) -> dict:
-    """StateRecords -> the arrays :func:`load_outputs` gives (t in s, one per field)."""
-    from itertools import chain
-
+def state_arrays(states, columns=None) -> dict:
+    """StateRecords -> the arrays :func:`load_outputs` gives (t in s, one per field).
+    ``columns``: ``fastwrite.state_columns(states)`` if the caller has them already."""
     from ..core.pipeline import StateRecord
-    n = len(states)
-    k = len(StateRecord._fields)
-    flat = np.fromiter(chain.from_iterable(states), dtype=np.float64, count=k * n).reshape(n, k)
+    if columns is None:
+        from ..io.fastwrite import state_columns
+        columns = state_columns(states)
+    stamps, flat, impact_ids = columns
     out = {name: flat[:, i] for i, name in enumerate(StateRecord._fields)}
-    # the int fields exactly (a float64 holds every impact id; stamps need int64)
-    out["stamp_ns"] = np.fromiter((s[0] for s in states), dtype=np.int64, count=n)
-    out["impact_id"] = out["impact_id"].astype(np.int64)
+    # the int fields exactly (stamps need int64)
+    out["stamp_ns"] = stamps
+    out["impact_id"] = impact_ids
     out["t"] = out["stamp_ns"] * 1e-9
     return out
 
@@ -296,12 +296,14 @@ class FigureData:
         self._n_bins = 0
         self.risks: list[dict] = []
 
-    def add(self, states, risks) -> None:
+    def add(self, states, risks, columns=None) -> None:
+        """One piece's StateRecords and ``(after, log_ns, RiskRecord)``; ``columns``:
+        ``fastwrite.state_columns(states)`` if the caller has them already."""
         self.risks += [{"stamp_ns": r.stamp_ns, "risk": r.risk, "at_risk": r.at_risk,
                         "impact_id": r.impact_id} for _a, _t, r in risks]
         if not states:
             return
-        a = state_arrays(states)
+        a = state_arrays(states, columns)
         a = {k: a[k] for k in _FIG_KEYS}
         self._add_overview(a)
         self._add_windows(a, final=False)

@@ -66,6 +66,18 @@ def write_evaluation(path, frame_id: str, model: str, states, state_log_ns, risk
         raise
 
 
+def state_columns(states) -> tuple:
+    """StateRecords as columns without a Python object per state: ``(stamp_ns int64 (N,),
+    every field as float64 (N, fields), impact_id int64 (N,))`` (the int fields taken
+    exactly, apart; the output bag's encoder and the report's figures both use them)."""
+    n_s = len(states)
+    nf = len(states[0]) if n_s else 15
+    flat = np.fromiter(chain.from_iterable(states), dtype=np.float64,
+                       count=nf * n_s).reshape(n_s, nf)
+    return (np.fromiter(map(itemgetter(0), states), dtype=np.int64, count=n_s), flat,
+            np.fromiter(map(itemgetter(8), states), dtype=np.int64, count=n_s))
+
+
 class EvaluationWriter:
     """The evaluation's output bag written as it goes (streaming): :meth:`add` the output
     of each piece of the input, :meth:`close` at the end. Full chunks (about CHUNK_SIZE,
@@ -140,11 +152,12 @@ class EvaluationWriter:
             x.write(prefix)
         self._prefix = prefix.end()
 
-    def add(self, states, state_log_ns, risks, diagnostics=()) -> None:
+    def add(self, states, state_log_ns, risks, diagnostics=(), columns=None) -> None:
         """The output of one piece: StateRecords in output order with their log times,
         ``(after, log_ns, RiskRecord)`` with ``after`` counted within this piece, and
         ``(after, log_ns, DiagnosticArray bytes, risks_before)`` (``after`` and
-        ``risks_before`` counted within this piece)."""
+        ``risks_before`` counted within this piece). ``columns``: :func:`state_columns`
+        of ``states`` if the caller has them already."""
         n_s = len(states)
         frame_id, model = self.frame_id, self.model
         # -- the records between states (risks, diagnostics), in output order -----------
@@ -167,14 +180,10 @@ class EvaluationWriter:
         if n_s:
             # columns without a Python object per state (fields 1..7 and 9..14 are floats;
             # the int fields are taken exactly, apart)
-            nf = len(states[0])
-            flat = np.fromiter(chain.from_iterable(states), dtype=np.float64,
-                               count=nf * n_s).reshape(n_s, nf)
-            body = cdr.encode_brain_states(
-                np.fromiter(map(itemgetter(0), states), dtype=np.int64, count=n_s),
-                flat[:, 1:8],
-                np.fromiter(map(itemgetter(8), states), dtype=np.int64, count=n_s), frame_id,
-                model, flat[:, 9:15] if nf > 9 else None)
+            stamps, flat, impact_ids = columns if columns is not None else state_columns(states)
+            nf = flat.shape[1]
+            body = cdr.encode_brain_states(stamps, flat[:, 1:8], impact_ids, frame_id,
+                                           model, flat[:, 9:15] if nf > 9 else None)
             data_len = body.shape[1]
             size = _MSG_HEAD.size + data_len
             recs = np.empty((n_s, size), np.uint8)
