@@ -559,22 +559,17 @@ def evaluate(path: str, outdir: str, config: PipelineConfig | None = None, jobs:
         raise ValueError(f"plot_impacts must be 'flagged' or 'all', got {plot_impacts!r}")
     figures = plot_impacts if report else "none"
     config = config or PipelineConfig()
-    drawer = None
-    if report:
-        # the figures in a second process, started now: matplotlib's import and the drawing
-        # run beside the evaluation (figure_worker.py)
-        from .figure_worker import FigureWorker
-        drawer = FigureWorker.start()
+    started: list = []  # the figure worker, once started (closed here, whatever happens)
     try:
         return _evaluate(path, outdir, config, jobs, resume, progress, report,
-                         diagnostics_period_s, plot_impacts, figures, drawer)
+                         diagnostics_period_s, plot_impacts, figures, started)
     finally:
-        if drawer is not None:
+        for drawer in started:
             drawer.close()
 
 
 def _evaluate(path, outdir, config, jobs, resume, progress, report, diagnostics_period_s,
-              plot_impacts, figures, drawer) -> dict:
+              plot_impacts, figures, started: list) -> dict:
     bags = discover_bags(path)
     out = Path(outdir)
     if out.exists() and not out.is_dir():
@@ -597,6 +592,13 @@ def _evaluate(path, outdir, config, jobs, resume, progress, report, diagnostics_
     for pattern in _PARTIAL_GLOBS:
         for stale in out.glob(pattern):
             stale.unlink(missing_ok=True)
+    drawer = None
+    if report:
+        # the figures in a second process, started before any bag is read: matplotlib's
+        # import and the drawing run beside the evaluation (figure_worker.py)
+        from .figure_worker import FigureWorker
+        drawer = FigureWorker.start()
+        started.append(drawer)
     h = config_hash(config, diagnostics_period_s)
     done = _read_journal(out) if resume else {}
     results: dict[str, dict] = {}

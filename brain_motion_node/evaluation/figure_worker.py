@@ -133,31 +133,24 @@ class FigureWorker:
         _raise(res[1])
 
     def close(self) -> None:
-        """Stop the worker (waits briefly; kills it if it does not exit)."""
+        """Stop the worker at once. Nothing is in flight when evaluate closes it normally
+        (collect and report wait for their replies); interrupted mid-figure, the worker
+        leaves at most a ``*.partial.png``, which the next run removes. Killing rather than
+        asking it to exit: a worker still importing matplotlib (an evaluate that failed
+        early, e.g. no bags) would otherwise delay the error by its import."""
         proc = self._proc
         if proc is None:
             return
         self._proc = None
         self._broken = True
-        try:
-            if proc.poll() is None:
-                try:
-                    pickle.dump(("exit",), proc.stdin)
-                    proc.stdin.flush()
-                except (OSError, ValueError):
-                    pass
-            proc.stdin.close()
-        except (OSError, ValueError):
-            pass
-        try:
-            proc.wait(timeout=10.0)
-        except subprocess.TimeoutExpired:
+        if proc.poll() is None:
             proc.kill()
-            proc.wait()
-        try:
-            proc.stdout.close()
-        except OSError:
-            pass
+        proc.wait()
+        for f in (proc.stdin, proc.stdout):
+            try:
+                f.close()
+            except (OSError, ValueError):
+                pass  # a broken pipe: nothing left to flush
 
 
 def _warm_up(plt) -> None:
