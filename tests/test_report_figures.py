@@ -91,3 +91,21 @@ def test_the_figure_worker_draws_what_the_evaluating_process_draws(tmp_path, mon
     assert rw == (tmp_path / "i" / "report.md").read_text() == (tmp_path / "k" / "report.md").read_text()
     rel = lambda s, d: {k: v.replace(str(tmp_path / d), "") for k, v in s["bags"][0]["figures"]["impacts"].items()}  # noqa: E731
     assert rel(s_w, "w") == rel(s_i, "i") == rel(s_k, "k")
+
+
+def test_a_distributions_figure_drawn_ahead_is_used_only_for_its_own_impacts(tmp_path):
+    # figure_worker draws the distributions figure of a single-bag run beside the bag's
+    # figures; the report keeps it only if it was drawn from exactly the summary's values
+    from brain_motion_node.evaluation import report
+
+    demo = str(REPO / "bags" / "demo.mcap")
+    s = evaluate(demo, str(tmp_path / "d"), PipelineConfig(), resume=False)
+    png = tmp_path / "d" / "figures" / "distributions.png"
+    thr = float(s["parameters"]["theta_threshold_rad"])
+    key = report.distributions_key(s["impacts"], png, thr)
+    png.unlink()
+    report.write_evaluation_report(s, tmp_path / "d", distributions_drawn=key)
+    assert not png.exists()  # taken as drawn: not drawn again
+    other = report.distributions_key(s["impacts"][:-1], png, thr)
+    report.write_evaluation_report(s, tmp_path / "d", distributions_drawn=other)
+    assert png.stat().st_size > 10_000  # another bag's values: drawn for these

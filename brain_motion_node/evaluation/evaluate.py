@@ -620,6 +620,11 @@ def _evaluate(path, outdir, config, jobs, resume, progress, report, diagnostics_
         for line in incomplete:
             progress(0, len(bags), f"not complete, evaluated again: {line}")
     skipped = len(bags) - len(todo)
+    if drawer is not None and len(bags) == 1 and len(todo) == 1:
+        # the only bag: its impacts are the summary's, so the distributions figure can be
+        # drawn beside the bag's own figures (figure_worker.py)
+        drawer.distributions = (out / "figures" / "distributions.png",
+                                float(config.theta_threshold_rad))
     flat = config.flat()
     total = len(bags)
     finished = skipped

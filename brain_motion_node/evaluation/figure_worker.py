@@ -48,10 +48,15 @@ class FigureWorker:
         self._proc = proc
         self._pending: list = []   # (figures dict, args) of bags sent and not yet collected
         self._broken = proc is None
+        #: (png, theta threshold) when the next bag is the run's only one: its impacts are
+        #: then the summary's, and the worker draws the distributions figure beside the
+        #: bag's own figures (a forked child) instead of after them
+        self.distributions = None
 
     @classmethod
     def start(cls) -> "FigureWorker":
-        env = dict(os.environ, MPLBACKEND="Agg")
+        # one BLAS thread: the worker forks (distributions figure) and needs no BLAS pool
+        env = dict(os.environ, MPLBACKEND="Agg", OPENBLAS_NUM_THREADS="1", OMP_NUM_THREADS="1")
         try:
             proc = subprocess.Popen([sys.executable, "-m", __name__], stdin=subprocess.PIPE,
                                     stdout=subprocess.PIPE, env=env)
@@ -81,8 +86,11 @@ class FigureWorker:
         that :meth:`collect` fills with its result (``{"pending": True}`` until then)."""
         figs = {"pending": True}
         self._pending.append((figs, args))
+        dist, self.distributions = self.distributions, None
+        if dist is not None:
+            dist = (args[2], *dist)  # (impacts, png, threshold)
         try:
-            self._send(("bag", len(self._pending) - 1, args))
+            self._send(("bag", len(self._pending) - 1, args, dist))
         except FigureWorkerError:
             pass  # drawn in-process at collect()
         return figs
@@ -177,6 +185,30 @@ def _die_with_parent() -> None:
         pass
 
 
+def _fork_distributions(report, impacts, png, threshold):
+    """Draw the distributions figure in a forked child (beside the parent's drawing of the
+    bag's figures: the second core). Returns (pid, distributions_key), or None where fork
+    is not available (the report draws it then)."""
+    if not hasattr(os, "fork"):
+        return None
+    key = report.distributions_key(impacts, png, threshold)
+    if not impacts:
+        return None
+    try:
+        pid = os.fork()
+    except OSError:
+        return None
+    if pid == 0:  # the child: draw, and leave without running the parent's cleanup
+        code = 1
+        try:
+            _die_with_parent()
+            report.plot_distributions(impacts, Path(png), threshold)
+            code = 0
+        finally:
+            os._exit(code)
+    return pid, key
+
+
 def main() -> int:
     out = sys.stdout.buffer
     sys.stdout = sys.stderr  # replies only on the pipe
@@ -190,6 +222,7 @@ def main() -> int:
     from . import report
     _warm_up(report._plt())  # matplotlib now, while the parent evaluates
     done: dict = {}
+    spec = None  # (pid, distributions_key) of a distributions figure drawn by a child
     while True:
         try:
             msg = pickle.load(inp)
@@ -197,7 +230,9 @@ def main() -> int:
             return 0
         kind = msg[0]
         if kind == "bag":
-            _k, key, args = msg
+            _k, key, args, dist = msg
+            if dist is not None and spec is None:
+                spec = _fork_distributions(report, *dist)
             try:
                 done[key] = ("ok", report.plot_bag_figures(*args))
             except Exception as exc:  # noqa: BLE001 - reported to the parent
@@ -207,8 +242,17 @@ def main() -> int:
             out.flush()
             done = {}
         elif kind == "report":
+            drawn = None
+            if spec is not None:
+                pid, dkey = spec
+                spec = None
+                try:
+                    if os.waitpid(pid, 0)[1] == 0:
+                        drawn = dkey
+                except ChildProcessError:
+                    pass
             try:
-                res = ("ok", report.write_evaluation_report(msg[1], msg[2]))
+                res = ("ok", report.write_evaluation_report(msg[1], msg[2], drawn))
             except Exception as exc:  # noqa: BLE001 - raised in the parent
                 res = ("error", _exc_info(exc))
             pickle.dump(res, out, protocol=pickle.HIGHEST_PROTOCOL)

@@ -462,8 +462,17 @@ def plot_bag_from_output(b: dict, fig_dir: Path, theta_threshold: float, mode: s
     return plot_bag_figures(out, out["risks"], b["impacts"], fig_dir, b["bag"], theta_threshold, mode)
 
 
-def write_evaluation_report(summary: dict, outdir: Path) -> Path:
-    """report.md + PNGs for an ``evaluate`` run."""
+def distributions_key(impacts: list[dict], png: Path, theta_threshold: float) -> tuple:
+    """Everything :func:`plot_distributions` draws from: equal keys, the same figure."""
+    return (str(png), float(theta_threshold),
+            tuple((float(i.get("peak_theta_combined_rad", i["peak_theta_rad"])), float(i["bric"]),
+                   float(i["damage"]), bool(i["at_risk"])) for i in impacts))
+
+
+def write_evaluation_report(summary: dict, outdir: Path, distributions_drawn=None) -> Path:
+    """report.md + PNGs for an ``evaluate`` run. ``distributions_drawn``: the
+    :func:`distributions_key` of a distributions figure already drawn (figure_worker.py);
+    it is drawn again unless that key is this summary's."""
     outdir = Path(outdir)
     fig_dir = outdir / "figures"
     thr = float(summary["parameters"].get("theta_threshold_rad", float("nan")))
@@ -489,7 +498,9 @@ def write_evaluation_report(summary: dict, outdir: Path) -> Path:
             lines.append(f"- rejected in {b['bag']}: {json.dumps(b['samples_rejected'])}")
     lines.append("")
     if impacts:
-        plot_distributions(impacts, fig_dir / "distributions.png", thr)
+        png = fig_dir / "distributions.png"
+        if distributions_drawn is None or distributions_drawn != distributions_key(impacts, png, thr):
+            plot_distributions(impacts, png, thr)
         lines += ["## Across impacts", "", "![distributions](figures/distributions.png)", ""]
         lines += ["## Impacts", ""] + _impact_table(impacts, True) + [""]
     # the figures were drawn by the worker that evaluated each bag (evaluate.plot_bag):
