@@ -219,15 +219,27 @@ def main() -> int:
     _die_with_parent()
     if os.getppid() != parent:
         return 0  # the parent is gone already
+    # messages are read as they come, by a thread: the parent's pickle.dump of a bag's
+    # data (more than a pipe buffer) must not wait until matplotlib is imported or the
+    # figure before is drawn
+    import queue
+    import threading
+    inbox: queue.Queue = queue.Queue()
+
+    def read():
+        try:
+            while True:
+                inbox.put(pickle.load(inp))
+        except Exception:  # noqa: BLE001 - EOF (the parent closed) or anything unreadable:
+            inbox.put(("exit",))  # stop; the parent draws what is left itself
+
+    threading.Thread(target=read, daemon=True).start()
     from . import report
     _warm_up(report._plt())  # matplotlib now, while the parent evaluates
     done: dict = {}
     spec = None  # (pid, distributions_key) of a distributions figure drawn by a child
     while True:
-        try:
-            msg = pickle.load(inp)
-        except EOFError:
-            return 0
+        msg = inbox.get()
         kind = msg[0]
         if kind == "bag":
             _k, key, args, dist = msg
