@@ -209,6 +209,52 @@ def _fork_distributions(report, impacts, png, threshold):
     return pid, key
 
 
+def _draw_bag(report, args) -> dict:
+    """``report.plot_bag_figures(*args)``, its impact figures shared with a forked child
+    when there are two or more (the second core; ``--plot-impacts all`` draws up to 40):
+    the child draws every other impact, this process the overview and the others. The
+    same files and the same dict (in the impacts' order); what the child did not report
+    is drawn here."""
+    mode = args[6]
+    ids = [s["impact_id"] for s in report.impacts_to_plot(args[2], mode)]
+    if len(ids) < 2 or not hasattr(os, "fork"):
+        return report.plot_bag_figures(*args)
+    mine, theirs = set(ids[1::2]), set(ids[0::2])
+    r, w = os.pipe()
+    try:
+        pid = os.fork()
+    except OSError:
+        os.close(r)
+        os.close(w)
+        return report.plot_bag_figures(*args)
+    if pid == 0:  # the child
+        code = 1
+        try:
+            os.close(r)
+            _die_with_parent()
+            part = report.plot_bag_figures(*args, only_impacts=theirs, overview_figure=False)
+            data = pickle.dumps(part["impacts"])
+            while data:
+                data = data[os.write(w, data):]
+            code = 0
+        finally:
+            os._exit(code)
+    os.close(w)
+    try:
+        out = report.plot_bag_figures(*args, only_impacts=mine)
+    finally:
+        with os.fdopen(r, "rb") as fh:
+            data = fh.read()
+        status = os.waitpid(pid, 0)[1]
+    theirs_drawn = pickle.loads(data) if status == 0 and data else None
+    if theirs_drawn is None:  # the child failed: its share here
+        theirs_drawn = report.plot_bag_figures(*args, only_impacts=theirs,
+                                               overview_figure=False)["impacts"]
+    both = {**out["impacts"], **theirs_drawn}
+    out["impacts"] = {str(i): both[str(i)] for i in ids if str(i) in both}
+    return out
+
+
 def main() -> int:
     out = sys.stdout.buffer
     sys.stdout = sys.stderr  # replies only on the pipe
@@ -246,7 +292,7 @@ def main() -> int:
             if dist is not None and spec is None:
                 spec = _fork_distributions(report, *dist)
             try:
-                done[key] = ("ok", report.plot_bag_figures(*args))
+                done[key] = ("ok", _draw_bag(report, args))
             except Exception as exc:  # noqa: BLE001 - reported to the parent
                 done[key] = ("error", _exc_info(exc))
         elif kind == "collect":

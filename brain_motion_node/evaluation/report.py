@@ -432,19 +432,25 @@ def impacts_to_plot(impacts: list[dict], mode: str) -> list[dict]:
 
 
 def plot_bag_figures(arr: dict, risks: list[dict], impacts: list[dict], fig_dir: Path,
-                     name: str, theta_threshold: float, mode: str, overview: dict | None = None) -> dict:
+                     name: str, theta_threshold: float, mode: str, overview: dict | None = None,
+                     only_impacts=None, overview_figure: bool = True) -> dict:
     """An evaluated bag's figures: the overview (decimated) and the chosen impacts.
     ``arr``: state arrays as :func:`load_outputs` gives them. Returns the PNG paths:
-    ``{"overview": path, "impacts": {"<impact_id>": path}}``."""
+    ``{"overview": path, "impacts": {"<impact_id>": path}}``. ``only_impacts`` (a set of
+    impact ids) and ``overview_figure``: draw only part of them (figure_worker.py shares
+    a bag's figures between two processes)."""
     fig_dir = Path(fig_dir)
     out = {"mode": mode, "overview": "", "impacts": {}}
     if len(arr["t"]) == 0 and (overview is None or len(overview["t"]) == 0):
         return out
-    ov = fig_dir / f"{name}_overview.png"
-    plot_states(overview if overview is not None else arr, ov, theta_threshold,
-                f"{name}: whole bag", risks)
-    out["overview"] = str(ov)
+    if overview_figure:
+        ov = fig_dir / f"{name}_overview.png"
+        plot_states(overview if overview is not None else arr, ov, theta_threshold,
+                    f"{name}: whole bag", risks)
+        out["overview"] = str(ov)
     for s in impacts_to_plot(impacts, mode):
+        if only_impacts is not None and s["impact_id"] not in only_impacts:
+            continue
         w = impact_window(arr["t"], arr["impact_id"], s["impact_id"])
         if w is None:
             continue
