@@ -217,7 +217,7 @@ def _emit(t, states, risks, on_state, on_risk):
 def evaluate_bag(bag: Path, outdir: Path, config: PipelineConfig,
                  config_digest: str | None = None,
                  diagnostics_period_s: float = DIAGNOSTICS_PERIOD_S, name: str | None = None,
-                 figures: str = "none", piece: int | None = None) -> dict:
+                 figures: str = "none", piece: int | None = None, drawer=None) -> dict:
     """Evaluate one bag; write ``outdir/<name>.mcap``; return its summary entry.
 
     ``config_digest``: :func:`config_hash` of ``config`` if the caller has it already.
@@ -227,6 +227,8 @@ def evaluate_bag(bag: Path, outdir: Path, config: PipelineConfig,
     and the flagged impacts) or "all" (every impact); the entry's ``figures`` lists them.
     ``piece``: samples per piece when streaming (default STREAM_PIECE); 0 reads the bag
     whole (the same results and output bytes; tests/test_streaming.py).
+    ``drawer``: a ``figure_worker.FigureWorker`` that draws the figures in its process
+    (``entry["figures"]`` is then set by its ``collect()``); None: drawn here.
     """
     name = name or bag_name(bag)
     report = ReadReport(str(bag))
@@ -235,7 +237,7 @@ def evaluate_bag(bag: Path, outdir: Path, config: PipelineConfig,
     try:
         return _evaluate_bag(bag, outdir, config, name, report,
                              config_digest or config_hash(config, diagnostics_period_s),
-                             diagnostics_period_s, figures, piece)
+                             diagnostics_period_s, figures, piece, drawer)
     finally:
         if gc_was:
             gc.enable()
@@ -258,12 +260,12 @@ def _no_usable(bag, c: dict, notes: list) -> EvaluationError:
 
 def _evaluate_bag(bag: Path, outdir: Path, config: PipelineConfig, name: str,
                   report: ReadReport, digest: str, diagnostics_period_s: float,
-                  figures: str = "none", piece: int | None = None) -> dict:
+                  figures: str = "none", piece: int | None = None, drawer=None) -> dict:
     piece = STREAM_PIECE if piece is None else piece
     if piece > 0:
         try:
             return _evaluate_streaming(bag, outdir, config, name, report, digest,
-                                       diagnostics_period_s, figures, piece)
+                                       diagnostics_period_s, figures, piece, drawer)
         except fastread.NotStreamable:
             report.__init__(report.path)  # start again: the whole-bag reader fills it
     cols = fastread.read_imu(bag, report)  # arrival (log-time) order, as the node sees it
@@ -287,13 +289,13 @@ def _evaluate_bag(bag: Path, outdir: Path, config: PipelineConfig, name: str,
     entry = _entry(bag, name, out_path, n_written, digest, p, report)
     if figures != "none":
         entry["figures"] = plot_bag(states, risks, entry["impacts"], outdir / "figures", name,
-                                    config.theta_threshold_rad, figures)
+                                    config.theta_threshold_rad, figures, drawer)
     return entry
 
 
 def _evaluate_streaming(bag: Path, outdir: Path, config: PipelineConfig, name: str,
                         report: ReadReport, digest: str, diagnostics_period_s: float,
-                        figures: str, piece: int) -> dict:
+                        figures: str, piece: int, drawer=None) -> dict:
     """:func:`_evaluate_bag` reading, running and writing piece by piece (the same
     numbers, offline metrics and /diagnostics, and the same output file as the whole-bag
     path; tests/test_streaming.py). Raises fastread.NotStreamable before anything is kept
@@ -311,10 +313,12 @@ def _evaluate_streaming(bag: Path, outdir: Path, config: PipelineConfig, name: s
             nonlocal writer
             if writer is None and (states or risks or diags):
                 writer = fastwrite.EvaluationWriter(out_path, config.output_frame_id, p.model_name)
+            # the states as columns once, for the output bag and the figures
+            columns = fastwrite.state_columns(states) if states else None
             if writer is not None:
-                writer.add(states, state_log, risks, diags)
+                writer.add(states, state_log, risks, diags, columns=columns)
             if figs_data is not None:
-                figs_data.add(states, risks)
+                figs_data.add(states, risks, columns=columns)
 
         # one piece in memory at a time (no look-ahead): the end of the stream is its own
         # step after the last piece, at the last sample's log time, as run_columns does it
@@ -332,6 +336,15 @@ def _evaluate_streaming(bag: Path, outdir: Path, config: PipelineConfig, name: s
         c = p.counters()
         if c["processed"] == 0:
             raise _no_usable(bag, c, report.notes())
+        figs = None
+        if figs_data is not None:
+            arr, rd = figs_data.arrays()
+            fig_args = (arr, rd, [asdict(s) for s in p.impacts], outdir / "figures", name,
+                        config.theta_threshold_rad, figures, figs_data.overview())
+            if drawer is not None:
+                # drawn in the worker's process from now on, while the output bag is closed
+                # and synced; its collect() fills ``figs`` in
+                figs = drawer.bag(*fig_args)
         n_written = writer.close()
     except BaseException:
         if writer is not None:
@@ -339,11 +352,10 @@ def _evaluate_streaming(bag: Path, outdir: Path, config: PipelineConfig, name: s
         raise
     entry = _entry(bag, name, out_path, n_written, digest, p, report)
     if figs_data is not None:
-        from .report import plot_bag_figures
-        arr, rd = figs_data.arrays()
-        entry["figures"] = plot_bag_figures(arr, rd, entry["impacts"], outdir / "figures", name,
-                                            config.theta_threshold_rad, figures,
-                                            overview=figs_data.overview())
+        if figs is None:
+            from .report import plot_bag_figures
+            figs = plot_bag_figures(*fig_args)
+        entry["figures"] = figs
     return entry
 
 
@@ -379,12 +391,15 @@ from .report import state_arrays  # noqa: E402 (re-exported: the figures' arrays
 
 
 def plot_bag(states, risks, impacts, fig_dir: Path, name: str, theta_threshold: float,
-             mode: str) -> dict:
-    """The report figures of one evaluated bag, from its output in memory."""
+             mode: str, drawer=None) -> dict:
+    """The report figures of one evaluated bag, from its output in memory (with a
+    ``drawer``: sent to it; the dict returned is filled in by its collect())."""
     from .report import plot_bag_figures
     arr = state_arrays(states)
     rd = [{"stamp_ns": r.stamp_ns, "risk": r.risk, "at_risk": r.at_risk, "impact_id": r.impact_id}
           for _a, _t, r in risks]
+    if drawer is not None:
+        return drawer.bag(arr, rd, impacts, fig_dir, name, theta_threshold, mode, None)
     return plot_bag_figures(arr, rd, impacts, fig_dir, name, theta_threshold, mode)
 
 
@@ -401,11 +416,12 @@ def _config_for(flat: dict, period_s: float) -> tuple:
     return hit
 
 
-def _worker(args):
+def _worker(args, drawer=None):
     bag, outdir, flat, period_s, name, figures = args
     config, digest = _config_for(flat, period_s)
     try:
-        return evaluate_bag(Path(bag), Path(outdir), config, digest, period_s, name, figures)
+        return evaluate_bag(Path(bag), Path(outdir), config, digest, period_s, name, figures,
+                            drawer=drawer)
     except (EvaluationError, BagError) as exc:
         return {"bag": name, "path": str(bag), "error": str(exc)}
     except OSError as exc:
@@ -543,6 +559,17 @@ def evaluate(path: str, outdir: str, config: PipelineConfig | None = None, jobs:
         raise ValueError(f"plot_impacts must be 'flagged' or 'all', got {plot_impacts!r}")
     figures = plot_impacts if report else "none"
     config = config or PipelineConfig()
+    started: list = []  # the figure worker, once started (closed here, whatever happens)
+    try:
+        return _evaluate(path, outdir, config, jobs, resume, progress, report,
+                         diagnostics_period_s, plot_impacts, figures, started)
+    finally:
+        for drawer in started:
+            drawer.close()
+
+
+def _evaluate(path, outdir, config, jobs, resume, progress, report, diagnostics_period_s,
+              plot_impacts, figures, started: list) -> dict:
     bags = discover_bags(path)
     out = Path(outdir)
     if out.exists() and not out.is_dir():
@@ -565,6 +592,13 @@ def evaluate(path: str, outdir: str, config: PipelineConfig | None = None, jobs:
     for pattern in _PARTIAL_GLOBS:
         for stale in out.glob(pattern):
             stale.unlink(missing_ok=True)
+    drawer = None
+    if report:
+        # the figures in a second process, started before any bag is read: matplotlib's
+        # import and the drawing run beside the evaluation (figure_worker.py)
+        from .figure_worker import FigureWorker
+        drawer = FigureWorker.start()
+        started.append(drawer)
     h = config_hash(config, diagnostics_period_s)
     done = _read_journal(out) if resume else {}
     results: dict[str, dict] = {}
@@ -586,6 +620,11 @@ def evaluate(path: str, outdir: str, config: PipelineConfig | None = None, jobs:
         for line in incomplete:
             progress(0, len(bags), f"not complete, evaluated again: {line}")
     skipped = len(bags) - len(todo)
+    if drawer is not None and len(bags) == 1 and len(todo) == 1:
+        # the only bag: its impacts are the summary's, so the distributions figure can be
+        # drawn beside the bag's own figures (figure_worker.py)
+        drawer.distributions = (out / "figures" / "distributions.png",
+                                float(config.theta_threshold_rad))
     flat = config.flat()
     total = len(bags)
     finished = skipped
@@ -601,7 +640,11 @@ def evaluate(path: str, outdir: str, config: PipelineConfig | None = None, jobs:
         results[key] = res
         if "error" not in res:
             done[key] = res
-            journal.write(json.dumps({"key": key, "result": res}, default=float) + "\n")
+            line = res
+            if (res.get("figures") or {}).get("pending"):
+                # drawn in the figure worker, not yet done: a resumed run draws them again
+                line = {k: v for k, v in res.items() if k != "figures"}
+            journal.write(json.dumps({"key": key, "result": line}, default=float) + "\n")
             journal.flush()
         finished += 1
         if progress:
@@ -634,7 +677,9 @@ def evaluate(path: str, outdir: str, config: PipelineConfig | None = None, jobs:
         else:
             for b in todo:
                 _store(resolved[b], _worker((str(b), str(out), flat, diagnostics_period_s, names[b],
-                                             figures)))
+                                             figures), drawer))
+        if drawer is not None:
+            drawer.collect()  # the figures of the bags above (each entry's "figures")
     finally:
         journal.close()
     # compact the journal to one line per bag (resumed runs append to it)
@@ -668,7 +713,10 @@ def evaluate(path: str, outdir: str, config: PipelineConfig | None = None, jobs:
     if report:
         from .report import write_evaluation_report
         try:
-            write_evaluation_report(summary, out)
+            if drawer is not None:
+                drawer.report(summary, out)
+            else:
+                write_evaluation_report(summary, out)
         except OSError as exc:  # disk full, quota: the writers left nothing half-written
             raise OSError(exc.errno, f"writing the report: {exc.strerror or exc} "
                           "(summary.json and the bags are complete; figures and report.md are "
