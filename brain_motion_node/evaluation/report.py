@@ -19,8 +19,6 @@ from pathlib import Path
 
 import numpy as np
 
-from ..io import cdr
-from ..io.bags import RISK_TOPIC, RISK_TYPE, STATE_TOPIC, STATE_TYPE, ReadReport, read_messages
 
 MAX_IMPACT_FIGURES = 40
 
@@ -64,6 +62,9 @@ def write_text_atomic(path: Path, text: str) -> None:
 
 def load_outputs(path) -> dict:
     """Decode an output bag into arrays: state fields by stamp, risk records."""
+    # here, not at import: the figure worker (figure_worker.py) needs no bag reader
+    from ..io import cdr
+    from ..io.bags import RISK_TOPIC, RISK_TYPE, STATE_TOPIC, STATE_TYPE, ReadReport, read_messages
     report = ReadReport(str(path))
     states, risks = [], []
     for m in read_messages(path, {STATE_TOPIC: STATE_TYPE, RISK_TOPIC: RISK_TYPE}, report):
@@ -255,18 +256,18 @@ def _impact_table(impacts: list[dict], with_bag: bool) -> list[str]:
     return lines
 
 
-def state_arrays(states) -> dict:
-    """StateRecords -> the arrays :func:`load_outputs` gives (t in s, one per field)."""
-    from itertools import chain
-
+def state_arrays(states, columns=None) -> dict:
+    """StateRecords -> the arrays :func:`load_outputs` gives (t in s, one per field).
+    ``columns``: ``fastwrite.state_columns(states)`` if the caller has them already."""
     from ..core.pipeline import StateRecord
-    n = len(states)
-    k = len(StateRecord._fields)
-    flat = np.fromiter(chain.from_iterable(states), dtype=np.float64, count=k * n).reshape(n, k)
+    if columns is None:
+        from ..io.fastwrite import state_columns
+        columns = state_columns(states)
+    stamps, flat, impact_ids = columns
     out = {name: flat[:, i] for i, name in enumerate(StateRecord._fields)}
-    # the int fields exactly (a float64 holds every impact id; stamps need int64)
-    out["stamp_ns"] = np.fromiter((s[0] for s in states), dtype=np.int64, count=n)
-    out["impact_id"] = out["impact_id"].astype(np.int64)
+    # the int fields exactly (stamps need int64)
+    out["stamp_ns"] = stamps
+    out["impact_id"] = impact_ids
     out["t"] = out["stamp_ns"] * 1e-9
     return out
 
@@ -295,12 +296,14 @@ class FigureData:
         self._n_bins = 0
         self.risks: list[dict] = []
 
-    def add(self, states, risks) -> None:
+    def add(self, states, risks, columns=None) -> None:
+        """One piece's StateRecords and ``(after, log_ns, RiskRecord)``; ``columns``:
+        ``fastwrite.state_columns(states)`` if the caller has them already."""
         self.risks += [{"stamp_ns": r.stamp_ns, "risk": r.risk, "at_risk": r.at_risk,
                         "impact_id": r.impact_id} for _a, _t, r in risks]
         if not states:
             return
-        a = state_arrays(states)
+        a = state_arrays(states, columns)
         a = {k: a[k] for k in _FIG_KEYS}
         self._add_overview(a)
         self._add_windows(a, final=False)
@@ -429,19 +432,25 @@ def impacts_to_plot(impacts: list[dict], mode: str) -> list[dict]:
 
 
 def plot_bag_figures(arr: dict, risks: list[dict], impacts: list[dict], fig_dir: Path,
-                     name: str, theta_threshold: float, mode: str, overview: dict | None = None) -> dict:
+                     name: str, theta_threshold: float, mode: str, overview: dict | None = None,
+                     only_impacts=None, overview_figure: bool = True) -> dict:
     """An evaluated bag's figures: the overview (decimated) and the chosen impacts.
     ``arr``: state arrays as :func:`load_outputs` gives them. Returns the PNG paths:
-    ``{"overview": path, "impacts": {"<impact_id>": path}}``."""
+    ``{"overview": path, "impacts": {"<impact_id>": path}}``. ``only_impacts`` (a set of
+    impact ids) and ``overview_figure``: draw only part of them (figure_worker.py shares
+    a bag's figures between two processes)."""
     fig_dir = Path(fig_dir)
     out = {"mode": mode, "overview": "", "impacts": {}}
     if len(arr["t"]) == 0 and (overview is None or len(overview["t"]) == 0):
         return out
-    ov = fig_dir / f"{name}_overview.png"
-    plot_states(overview if overview is not None else arr, ov, theta_threshold,
-                f"{name}: whole bag", risks)
-    out["overview"] = str(ov)
+    if overview_figure:
+        ov = fig_dir / f"{name}_overview.png"
+        plot_states(overview if overview is not None else arr, ov, theta_threshold,
+                    f"{name}: whole bag", risks)
+        out["overview"] = str(ov)
     for s in impacts_to_plot(impacts, mode):
+        if only_impacts is not None and s["impact_id"] not in only_impacts:
+            continue
         w = impact_window(arr["t"], arr["impact_id"], s["impact_id"])
         if w is None:
             continue
@@ -459,8 +468,17 @@ def plot_bag_from_output(b: dict, fig_dir: Path, theta_threshold: float, mode: s
     return plot_bag_figures(out, out["risks"], b["impacts"], fig_dir, b["bag"], theta_threshold, mode)
 
 
-def write_evaluation_report(summary: dict, outdir: Path) -> Path:
-    """report.md + PNGs for an ``evaluate`` run."""
+def distributions_key(impacts: list[dict], png: Path, theta_threshold: float) -> tuple:
+    """Everything :func:`plot_distributions` draws from: equal keys, the same figure."""
+    return (str(png), float(theta_threshold),
+            tuple((float(i.get("peak_theta_combined_rad", i["peak_theta_rad"])), float(i["bric"]),
+                   float(i["damage"]), bool(i["at_risk"])) for i in impacts))
+
+
+def write_evaluation_report(summary: dict, outdir: Path, distributions_drawn=None) -> Path:
+    """report.md + PNGs for an ``evaluate`` run. ``distributions_drawn``: the
+    :func:`distributions_key` of a distributions figure already drawn (figure_worker.py);
+    it is drawn again unless that key is this summary's."""
     outdir = Path(outdir)
     fig_dir = outdir / "figures"
     thr = float(summary["parameters"].get("theta_threshold_rad", float("nan")))
@@ -486,7 +504,9 @@ def write_evaluation_report(summary: dict, outdir: Path) -> Path:
             lines.append(f"- rejected in {b['bag']}: {json.dumps(b['samples_rejected'])}")
     lines.append("")
     if impacts:
-        plot_distributions(impacts, fig_dir / "distributions.png", thr)
+        png = fig_dir / "distributions.png"
+        if distributions_drawn is None or distributions_drawn != distributions_key(impacts, png, thr):
+            plot_distributions(impacts, png, thr)
         lines += ["## Across impacts", "", "![distributions](figures/distributions.png)", ""]
         lines += ["## Impacts", ""] + _impact_table(impacts, True) + [""]
     # the figures were drawn by the worker that evaluated each bag (evaluate.plot_bag):
@@ -497,7 +517,7 @@ def write_evaluation_report(summary: dict, outdir: Path) -> Path:
         if "error" in b:
             continue
         figs = b.get("figures")
-        if figs is None or (mode == "all" and figs.get("mode") != "all") or not all(
+        if figs is None or figs.get("pending") or (mode == "all" and figs.get("mode") != "all") or not all(
                 Path(f).exists() for f in [figs.get("overview") or "", *figs.get("impacts", {}).values()]
                 if f):
             # evaluated (resumed) without these figures: draw them from its output bag
