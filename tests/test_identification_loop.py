@@ -246,11 +246,16 @@ def mouthguard_halves(measured_dir, tmp_path_factory):
     import_mouthguard_pairs(src, bags)
     imps = usable(load_impacts(bags), "sensing")
     halves = disjoint_parts(imps, 2)  # the halves of scripts/real_pairs_loop.py
-    got = []
-    for h in halves:
-        tr, te = split_impacts(h)
-        got.append(run_layer("sensing", tr, te, folds=5).result)
-    return got
+    # the two halves are independent runs: one process each (the 2-core CI machine does
+    # them side by side; the numbers are the same as one after the other)
+    from concurrent.futures import ProcessPoolExecutor
+    import multiprocessing
+    with ProcessPoolExecutor(2, mp_context=multiprocessing.get_context("fork")) as ex:
+        return list(ex.map(_diagnose_half, [split_impacts(h) for h in halves]))
+
+
+def _diagnose_half(split):
+    return run_layer("sensing", split[0], split[1], folds=5).result
 
 
 def test_mouthguard_halves_agree_on_the_misalignment_and_stay_unexplained(mouthguard_halves):
