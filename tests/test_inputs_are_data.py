@@ -138,7 +138,13 @@ def test_source_never_unpickles_or_evals_inputs():
     bad = re.compile(r"\bpickle\.loads?\(|\beval\(|\bexec\(|yaml\.load\((?!.*SafeLoader)|"
                      r"yaml\.unsafe_load|allow_pickle\s*=\s*True|marshal\.loads?\(")
     hits = []
+    # the one exception: evaluate's figure worker talks pickle with its own parent over
+    # the anonymous pipes the parent created (never a file or a socket; its docstring)
+    ipc = REPO / "brain_motion_node" / "evaluation" / "figure_worker.py"
     for f in sorted((REPO / "brain_motion_node").rglob("*.py")):
+        if f == ipc:
+            assert not re.search(r"\bopen\(", f.read_text()), "figure_worker must not open files"
+            continue
         for i, line in enumerate(f.read_text().splitlines(), 1):
             if bad.search(line.split("#", 1)[0]):
                 hits.append(f"{f.relative_to(REPO)}:{i}: {line.strip()}")

@@ -563,6 +563,18 @@ def evaluate(path: str, outdir: str, config: PipelineConfig | None = None, jobs:
     try:
         return _evaluate(path, outdir, config, jobs, resume, progress, report,
                          diagnostics_period_s, plot_impacts, figures, started)
+    except BaseException:
+        # stopped (Ctrl-C, an error): the figure worker, killed mid-figure, and its forked
+        # children leave their temporary PNGs; once they are gone those are nobody's
+        for drawer in started:
+            drawer.close()
+        if started:
+            import time
+            for _ in range(2):  # a forked child may still be dying on the first pass
+                for stale in Path(outdir).glob("figures/*.partial.png"):
+                    stale.unlink(missing_ok=True)
+                time.sleep(0.05)
+        raise
     finally:
         for drawer in started:
             drawer.close()

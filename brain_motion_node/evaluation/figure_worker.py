@@ -3,7 +3,8 @@
 matplotlib's import (~0.3-0.7 s) and the drawing of a bag's figures (~0.1-0.3 s each) are
 not per-sample work, but a user waits for them: on a machine with two cores they run here,
 beside the evaluation, instead of after it. :class:`FigureWorker` starts
-``python -m brain_motion_node.evaluation.figure_worker`` at the beginning of ``evaluate``
+the module ``brain_motion_node.evaluation.figure_worker`` in a second interpreter
+(``sys.executable``) at the beginning of ``evaluate``
 (it imports matplotlib at once), sends it each bag's figure data (``report.FigureData``:
 impact windows and a min/max overview, bounded in size) as soon as the bag is evaluated,
 and at the end the summary for ``report.md`` and the distributions figure. The figures are
@@ -13,7 +14,9 @@ whatever it had not drawn is drawn in-process (the same functions): a slower run
 missing figure.
 
 Protocol: pickled tuples on the worker's stdin, pickled replies on its stdout (its own
-prints go to stderr).
+prints go to stderr). Pickle is safe here, and only here: both ends are this package, over
+the anonymous pipes evaluate creates for its own child; no input file or socket is ever
+unpickled (tests/test_inputs_are_data.py allows this one module).
 """
 
 from __future__ import annotations
@@ -143,7 +146,7 @@ class FigureWorker:
     def close(self) -> None:
         """Stop the worker at once. Nothing is in flight when evaluate closes it normally
         (collect and report wait for their replies); interrupted mid-figure, the worker
-        leaves at most a ``*.partial.png``, which the next run removes. Killing rather than
+        leaves at most a ``*.partial.png``, which evaluate removes (and so would the next run). Killing rather than
         asking it to exit: a worker still importing matplotlib (an evaluate that failed
         early, e.g. no bags) would otherwise delay the error by its import."""
         proc = self._proc
