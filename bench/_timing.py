@@ -1,7 +1,10 @@
-"""Shared helpers of the per-step benchmarks (bench_estimator_step, bench_risk_step)."""
+"""Shared helpers of the benchmarks: the per-step floor and timing (bench_estimator_step,
+bench_risk_step) and the JSON result file of the DDS benchmarks."""
 
+import json
 import math
 import time
+from pathlib import Path
 
 
 class Floor:
@@ -22,3 +25,13 @@ def per_sample_us(fn, n, repeat=3):
         fn(n)
         best = min(best, time.perf_counter() - t0)
     return best / n * 1e6
+
+
+def write_result(path, **payload) -> Path:
+    """``{"date_utc": now, **payload}`` as indented JSON at ``path`` (folders made); says so."""
+    out = Path(path)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(json.dumps({"date_utc": time.strftime("%Y-%m-%d %H:%M:%S", time.gmtime()), **payload},
+                              indent=1))
+    print(f"wrote {out}")
+    return out

@@ -35,6 +35,8 @@ from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO / "tests"))
+sys.path.insert(0, str(REPO / "bench"))
+from _timing import write_result  # noqa: E402
 SHIPPED = REPO / "config" / "fastdds_brain_motion.xml"
 
 
@@ -171,10 +173,7 @@ def main(argv=None) -> int:
         print(f"| {r['stop_s']:.1f} | {r['node']} | {r['sender']} | {r['sent']} | {r['samples_in']} | "
               f"{r['sent'] - (r['samples_in'] or 0)} | {r['lost_in_transport']} | {r['lost_in_transport_estimated']} | "
               f"{r['sent_during_stop']} ({r['expected_during_stop']}) | {r['load']:.1f} |")
-    out = Path(a.json)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(json.dumps({"date_utc": time.strftime("%Y-%m-%d %H:%M:%S", time.gmtime()), "rows": rows}, indent=1))
-    print(f"wrote {out}")
+    write_result(a.json, rows=rows)
     return 0
 
 

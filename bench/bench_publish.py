@@ -21,13 +21,13 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import subprocess
 import sys
 import tempfile
 import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _timing import write_result  # noqa: E402
 import bench_realtime as rt  # noqa: E402
 
 
@@ -151,11 +151,7 @@ def main(argv=None) -> int:
             print(f"  {kind:11s} {states:3d} states ({r['bytes']} B): CPU {r['cpu_us_per_publish']:.1f} us per "
                   f"publish ({th}); call p50 {r['call_p50_us']:.1f} p99 {r['call_p99_us']:.1f} us; "
                   f"received {r.get('received', '-')} of {r['count']}; load {load0:.1f}", flush=True)
-    out = Path(a.json)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(json.dumps({"date_utc": time.strftime("%Y-%m-%d %H:%M:%S", time.gmtime()), "rows": rows},
-                              indent=1))
-    print(f"wrote {out}")
+    write_result(a.json, rows=rows)
     return 0
 
 

@@ -34,13 +34,13 @@ from __future__ import annotations
 import argparse
 import json
 import re
-import subprocess
 import sys
 import tempfile
 import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _timing import write_result  # noqa: E402
 import bench_realtime as rt  # noqa: E402
 
 
@@ -161,10 +161,7 @@ def main(argv=None) -> int:
     ok = [r["sensors"] for r in rows if r["kind"] == "node" and r["no_loss"]]
     print(f"\nlargest number of {a.rate / 1000:g} kHz sensors served with no loss: "
           f"{max(ok) if ok else 0} (of {a.sensors}); load average now {Path('/proc/loadavg').read_text().split()[0]}")
-    out = Path(a.json)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(json.dumps({"date_utc": time.strftime("%Y-%m-%d %H:%M:%S", time.gmtime()), "rows": rows}, indent=1))
-    print(f"wrote {out}")
+    write_result(a.json, rows=rows)
     return 0
 
 
@@ -195,11 +192,7 @@ def soak(a, work: Path) -> int:
         if a.figure:
             plot_soak(r, Path(a.figure))
             print(f"wrote {a.figure}")
-    out = Path(a.json)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(json.dumps({"date_utc": time.strftime("%Y-%m-%d %H:%M:%S", time.gmtime()), "soak": r},
-                              indent=1))
-    print(f"wrote {out}")
+    write_result(a.json, soak=r)
     return 0
 
 
