@@ -237,7 +237,8 @@ def test_fit_and_diagnose_read_sqlite3_and_compressed_bags(tmp_path):
             # what is read is under test, not the bias bootstrap: off (it is the slow part)
             r = subprocess.run([str(BIN / "brain-motion"), cmd, str(d), "-o", str(o), "--quiet",
                                 "--bias-draws", "0"]
-                               + (["--no-figures"] if cmd == "diagnose" else []),
+                               + (["--no-figures", "--no-discovery", "--folds", "2"]
+                                  if cmd == "diagnose" else []),
                                capture_output=True, text=True, timeout=600)
             assert r.returncode == 0, r.stderr
             res = {}

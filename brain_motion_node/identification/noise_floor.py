@@ -296,6 +296,10 @@ def above_floor(test_nrmse: float, floor: dict) -> dict:
 #: Half-length of the flexible model's non-causal FIR, s (+/- 20 ms: longer than the
 #: impulse response of the band limits and the mount the list holds).
 FLEX_TAPS_S = 0.02
+#: At most this many taps per channel: at 1 kHz every sample of +/- 20 ms; at higher rates
+#: the taps are spaced evenly (10 kHz: every 10th sample), so that the least-squares problem
+#: does not grow with the rate (12 x 401 columns at 10 kHz took 15 s for two impacts).
+FLEX_MAX_TAPS = 41
 
 
 def flexible_bound(train, test, taps_s: float = FLEX_TAPS_S, ridge: float = 1e-6) -> dict | None:
@@ -318,11 +322,13 @@ def flexible_bound(train, test, taps_s: float = FLEX_TAPS_S, ridge: float = 1e-6
     def design(g):
         M, N, C = g.est.shape
         L = int(round(taps_s / g.dt_s))
-        X = np.zeros((M, N, C * (2 * L + 1)))
+        step = max(1, math.ceil((2 * L + 1) / FLEX_MAX_TAPS))
+        lags = [i * step for i in range(-(L // step), L // step + 1)]
+        X = np.zeros((M, N, C * len(lags)))
         k = 0
         for c in range(C):
             x = g.est[..., c]
-            for lag in range(-L, L + 1):
+            for lag in lags:
                 if lag >= 0:
                     X[:, lag:, k] = x[:, :N - lag]
                 else:
@@ -366,7 +372,8 @@ def flexible_bound(train, test, taps_s: float = FLEX_TAPS_S, ridge: float = 1e-6
             per.append(row)
     med = np.median(np.array(per), axis=0)
     return {"nrmse": float(np.mean(med)), "per_channel": {ch: float(v) for ch, v in zip(CHANNELS, med)},
-            "taps_s": taps_s, "parameters_per_channel": int(len(W[0])),
+            "taps_s": taps_s, "max_taps_per_channel": FLEX_MAX_TAPS,
+            "parameters_per_channel": int(len(W[0])),
             "method": "non-causal FIR of the 12 estimated channels per reference channel, least squares on "
                       "train, scored on test: an upper bound of the floor, reached only if what is missing is "
                       "linear and time-invariant"}
