@@ -22,7 +22,6 @@ import errno
 import gc
 import hashlib
 import json
-import os
 import sys
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import asdict
@@ -32,6 +31,7 @@ from pathlib import Path
 import numpy as np
 
 from ..io import cdr, fastread, fastwrite
+from ..io.atomic import atomic_file, write_text_atomic
 from ..core import kernels
 from ..io.bags import IMU_TOPIC, BagError, ReadReport, bag_name, discover_bags
 from ..core.offline_metrics import FILTER_CLASSES
@@ -695,7 +695,7 @@ def _evaluate(path, outdir, config, jobs, resume, progress, report, diagnostics_
     finally:
         journal.close()
     # compact the journal to one line per bag (resumed runs append to it)
-    _atomic_write(out / JOURNAL, "".join(json.dumps({"key": k, "result": v}, default=float) + "\n"
+    write_text_atomic(out / JOURNAL, "".join(json.dumps({"key": k, "result": v}, default=float) + "\n"
                                          for k, v in done.items()))
     (out / "evaluated.json").unlink(missing_ok=True)  # the resume state of older versions
 
@@ -720,7 +720,7 @@ def _evaluate(path, outdir, config, jobs, resume, progress, report, diagnostics_
         # the numbers do not depend on it (the builds agree bit for bit); the speed does
         "kernels": kernels.describe(),
     }
-    _atomic_write(out / "summary.json", json.dumps(summary, indent=1, default=float))
+    write_text_atomic(out / "summary.json", json.dumps(summary, indent=1, default=float))
     _write_csv(out / "summary.csv", summary["impacts"])
     if report:
         from .report import write_evaluation_report
@@ -760,34 +760,12 @@ def imp_entry(r: dict, index: int, s: dict) -> dict:
     }
 
 
-def _atomic_write(path: Path, text: str) -> None:
-    """Write ``path`` whole or not at all (a failed write, e.g. disk full, leaves no file)."""
-    tmp = path.with_name(path.name + ".partial")
-    try:
-        with open(tmp, "w") as fh:
-            fh.write(text)
-            fh.flush()
-            os.fsync(fh.fileno())  # ENOSPC shows here at the latest, not after the rename
-        os.replace(tmp, path)
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
-
-
 def _write_csv(path: Path, rows: list[dict]) -> None:
-    tmp = path.with_name(path.name + ".partial")
-    try:
-        with open(tmp, "w", newline="") as fh:
-            w = csv.DictWriter(fh, fieldnames=SUMMARY_FIELDS)
-            w.writeheader()
-            for r in rows:
-                w.writerow({k: (json.dumps(v) if isinstance(v, (dict, list)) else v) for k, v in r.items()})
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
+    with atomic_file(path, newline="") as fh:
+        w = csv.DictWriter(fh, fieldnames=SUMMARY_FIELDS)
+        w.writeheader()
+        for r in rows:
+            w.writerow({k: (json.dumps(v) if isinstance(v, (dict, list)) else v) for k, v in r.items()})
 
 
 def progress_printer(stream=sys.stderr):

@@ -19,6 +19,8 @@ from pathlib import Path
 
 import numpy as np
 
+from ..io.atomic import write_text_atomic
+
 
 MAX_IMPACT_FIGURES = 40
 
@@ -40,21 +42,6 @@ def save_png(fig, png: Path, dpi: int = 90) -> None:
         with open(tmp, "rb+") as fh:
             os.fsync(fh.fileno())  # a full disk shows here, not after the rename
         os.replace(tmp, png)
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
-
-
-def write_text_atomic(path: Path, text: str) -> None:
-    """``path`` whole or not at all: a failed write (disk full, interrupt) leaves no file."""
-    path = Path(path)
-    tmp = path.with_name(path.name + ".partial")
-    try:
-        with open(tmp, "w") as fh:
-            fh.write(text)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
     except BaseException:
         tmp.unlink(missing_ok=True)
         raise

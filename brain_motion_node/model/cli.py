@@ -24,6 +24,7 @@ from pathlib import Path
 import numpy as np
 
 from ..core.plausibility import KINEMATICS_LIMITS
+from ..io.atomic import atomic_file
 from .params import PARAMETER_SETS, load_params
 from .simulate import MODELS, N_FRAME_COLUMNS, OUTPUT_COLUMNS, simulate
 
@@ -86,22 +87,13 @@ def read_kinematics_csv(path: Path) -> dict[str, np.ndarray]:
 
 def write_output_csv(path: Path, out: dict[str, np.ndarray]) -> None:
     """Write ``t, theta_b, theta_b_dot, x_b, z_b`` with full double precision."""
-    import os
     data = np.column_stack([out[c] for c in OUTPUT_COLUMNS])
-    tmp = Path(path).with_name(Path(path).name + ".partial")
     try:  # whole or not at all: a full disk or an interrupt leaves no half-written CSV
-        with open(tmp, "w") as fh:
+        with atomic_file(path) as fh:
             np.savetxt(fh, data, delimiter=",", header=",".join(OUTPUT_COLUMNS), comments="",
                        fmt="%.17g")
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
     except OSError as exc:
-        tmp.unlink(missing_ok=True)
         raise _InputError(str(path), f"cannot write ({exc.strerror or exc})") from None
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
 
 
 def run_simulate(args: argparse.Namespace) -> int:
