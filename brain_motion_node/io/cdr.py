@@ -51,22 +51,28 @@ class ImuSample:
     linear_acceleration_covariance: tuple
 
 
+def _read_header(data, off: int = 4) -> tuple[int, str, int]:
+    """``std_msgs/Header`` at byte ``off`` (4-aligned): ``(stamp_ns, frame_id, end)``,
+    ``end`` the offset after the frame_id's NUL. Raises CdrError / struct.error."""
+    sec, nsec = _STAMP.unpack_from(data, off)
+    (n,) = _U32.unpack_from(data, off + 8)
+    end = off + 12 + n
+    if n < 1 or end > len(data):
+        raise CdrError("bad frame_id length %d" % n)
+    return sec * 1_000_000_000 + nsec, bytes(data[off + 12: end - 1]).decode("utf-8", "replace"), end
+
+
 def decode_imu(data: bytes | memoryview) -> ImuSample:
     """Decode the CDR bytes of a ``sensor_msgs/msg/Imu``; raises CdrError."""
     try:
         if bytes(data[0:2]) != b"\x00\x01":
             raise CdrError("not little-endian CDR (encapsulation %r)" % bytes(data[0:4]))
-        sec, nsec = _STAMP.unpack_from(data, 4)
-        (n,) = _U32.unpack_from(data, 12)
-        if n < 1 or 16 + n > len(data):
-            raise CdrError("bad frame_id length %d" % n)
-        frame_id = bytes(data[16 : 16 + n - 1]).decode("utf-8", "replace")
-        off = 4 + _align(12 + n, 8)
-        v = _IMU_BODY.unpack_from(data, off)
+        stamp_ns, frame_id, end = _read_header(data)
+        v = _IMU_BODY.unpack_from(data, 4 + _align(end - 4, 8))
     except struct.error as exc:
         raise CdrError("truncated Imu message (%s)" % exc) from None
     return ImuSample(
-        stamp_ns=sec * 1_000_000_000 + nsec,
+        stamp_ns=stamp_ns,
         frame_id=frame_id,
         angular_velocity=v[13:16],
         angular_velocity_covariance=v[16:25],
@@ -211,15 +217,11 @@ def encode_vector3_stamped(stamp_ns: int, frame_id: str, vector) -> bytes:
 def decode_vector3_stamped(data: bytes | memoryview) -> tuple[int, str, tuple]:
     """Decode a ``geometry_msgs/msg/Vector3Stamped`` -> (stamp_ns, frame_id, (x, y, z))."""
     try:
-        sec, nsec = _STAMP.unpack_from(data, 4)
-        (n,) = _U32.unpack_from(data, 12)
-        if n < 1 or 16 + n > len(data):
-            raise CdrError("bad frame_id length %d" % n)
-        frame_id = bytes(data[16 : 16 + n - 1]).decode("utf-8", "replace")
-        v = _VEC3.unpack_from(data, 4 + _align(12 + n, 8))
+        stamp_ns, frame_id, end = _read_header(data)
+        v = _VEC3.unpack_from(data, 4 + _align(end - 4, 8))
     except struct.error as exc:
         raise CdrError("truncated Vector3Stamped message (%s)" % exc) from None
-    return sec * 1_000_000_000 + nsec, frame_id, v
+    return stamp_ns, frame_id, v
 
 
 _BRAIN_STATE_BODY = struct.Struct("<7dI")
@@ -403,13 +405,8 @@ def read_brain_state(data, off: int = 4) -> tuple[dict, int]:
     relative to byte 4, the end of the encapsulation header). Returns ``(fields, end)``,
     ``end`` the offset after it (for a sequence of them). Raises CdrError."""
     try:
-        off = 4 + _align(off - 4, 4)
-        sec, nsec = _STAMP.unpack_from(data, off)
-        (n,) = _U32.unpack_from(data, off + 8)
-        if n < 1 or off + 12 + n > len(data):
-            raise CdrError("bad frame_id length %d" % n)
-        frame_id = bytes(data[off + 12: off + 12 + n - 1]).decode("utf-8", "replace")
-        off = 4 + _align(off + 12 + n - 4, 8)
+        stamp_ns, frame_id, end = _read_header(data, 4 + _align(off - 4, 4))
+        off = 4 + _align(end - 4, 8)
         vals = _BRAIN_STATE_BODY.unpack_from(data, off)
         off += _BRAIN_STATE_BODY.size
         off = 4 + _align(off - 4, 4)
@@ -424,7 +421,7 @@ def read_brain_state(data, off: int = 4) -> tuple[dict, int]:
         raise CdrError("truncated BrainState message (%s)" % exc) from None
     out = dict(zip(BRAIN_STATE_FIELDS, vals))
     out.update(zip(BRAIN_STATE_PLANE_FIELDS, planes))
-    out["stamp_ns"] = sec * 1_000_000_000 + nsec
+    out["stamp_ns"] = stamp_ns
     out["frame_id"] = frame_id
     out["model"] = model
     return out, off
@@ -440,12 +437,8 @@ def decode_brain_state_batch(data: bytes | memoryview) -> tuple[int, str, list[d
     each state a dict as :func:`decode_brain_state` gives (read with
     :func:`read_brain_state` at its offset in the sequence)."""
     try:
-        sec, nsec = _STAMP.unpack_from(data, 4)
-        (n,) = _U32.unpack_from(data, 12)
-        if n < 1 or 16 + n > len(data):
-            raise CdrError("bad frame_id length %d" % n)
-        frame_id = bytes(data[16: 16 + n - 1]).decode("utf-8", "replace")
-        off = 4 + _align(12 + n, 4)
+        stamp_ns, frame_id, end = _read_header(data)
+        off = 4 + _align(end - 4, 4)
         (k,) = _U32.unpack_from(data, off)
         off += 4
         if k > len(data):  # each element takes far more than a byte
@@ -459,7 +452,7 @@ def decode_brain_state_batch(data: bytes | memoryview) -> tuple[int, str, list[d
         except CdrError as exc:
             raise CdrError("truncated BrainStateBatch message (%s)" % exc) from None
         states.append(st)
-    return sec * 1_000_000_000 + nsec, frame_id, states
+    return stamp_ns, frame_id, states
 
 
 _RISK_DOUBLES = struct.Struct("<8d")
