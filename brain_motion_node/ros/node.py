@@ -191,47 +191,38 @@ class SensorChannel:
     # -- per burst / per sample -----------------------------------------------------
     def _on_imu(self, data: bytes) -> None:
         """Subscription callback (any executor): this sample and the rest of its burst."""
-        now = time.monotonic()
-        self.last_rx = now
-        self.bursts += 1
-        states = []
-        risks = []
-        self._sample(data, None, states, risks)
-        take = self._take
-        if take is not None:
-            for _ in range(self.MAX_DRAIN - 1):
-                got = take(Imu, True)  # the rest of the burst, if it is already queued
-                if got is None:
-                    break
-                self._sample(got[0], got[1].get("publication_sequence_number"), states, risks)
-        self._publish(states, risks)
-        self._load(now)
+        self._burst(data, None)
 
     def take_burst(self) -> int:
         """The node's own receive loop (``burst_loop.BurstLoop``): take what is queued (at
         most ``MAX_DRAIN``, every sample with its sequence number), process it, publish it
         once. Returns the number of samples taken (0: nothing was queued)."""
         take = self._take
-        if take is None:
-            return 0
-        got = take(Imu, True)
+        got = take(Imu, True) if take is not None else None
         if got is None:
             return 0
+        return self._burst(got[0], got[1].get("publication_sequence_number"))
+
+    def _burst(self, data, seq) -> int:
+        """One burst: the sample ``data`` (DDS sequence number ``seq`` or None), then what
+        is already queued behind it, up to ``MAX_DRAIN`` in all; its states published
+        together. Returns the number of samples."""
         now = time.monotonic()
         self.last_rx = now
         self.bursts += 1
         states = []
         risks = []
         sample = self._sample
+        sample(data, seq, states, risks)
         n = 1
-        while True:
-            sample(got[0], got[1].get("publication_sequence_number"), states, risks)
-            if n >= self.MAX_DRAIN:
-                break
-            got = take(Imu, True)
-            if got is None:
-                break
-            n += 1
+        take = self._take
+        if take is not None:
+            while n < self.MAX_DRAIN:
+                got = take(Imu, True)  # the rest of the burst, if it is already queued
+                if got is None:
+                    break
+                sample(got[0], got[1].get("publication_sequence_number"), states, risks)
+                n += 1
         self._publish(states, risks)
         self._load(now)
         return n
