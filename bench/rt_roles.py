@@ -247,7 +247,6 @@ def sink(a) -> int:
     ready = False
     last_seen_n = 0
     last_change = time.monotonic()
-    cpu0 = None
     cpu_first = cpu_last = None
     while not stop["flag"] and rclpy.ok():
         spin_once(timeout_sec=0.05)

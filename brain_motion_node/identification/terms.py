@@ -72,7 +72,7 @@ class BrainKind:
     def text(self, sh=None) -> str:
         if self.shape is None:
             return self.formula
-        name, unit = self.shape[0], self.shape[1]
+        unit = self.shape[1]
         v = float(sh)
         shown = f"{v * 1e3:.3g} m{unit}" if unit == "s" else (f"{v:.3g} {unit}" if unit else f"{v:.3g}")
         return self.formula.replace("{sh}", shown)
