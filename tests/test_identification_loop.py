@@ -301,8 +301,10 @@ def _noise_free_impacts(cs, kin, theta, idx, tag="nf"):
                    brain=theta[i].copy()) for j, i in enumerate(idx)]
 
 
-def test_the_zeta_bias_of_the_old_study_was_the_truths_central_difference_input():
-    """Where the bias came from, measured: noise-free IMU and brain, 24 impacts, fitted as
+def test_the_zeta_bias_of_the_old_study_was_the_truths_central_difference_input(measured_dir):
+    """Where the bias came from, measured: noise-free IMU and brain, 24 of the measured
+    impacts' skull kinematics (the study's; without them the synthetic stand-ins have other
+    spectra and another sign of the small central-difference bias: skipped), fitted as
     ``fit`` does. Truth driven by theta_s'' from central differences of omega (truth_sim's
     form, the study before): zeta comes out +0.00016 high, 1.2 x the spread over replicates.
     Truth driven by the 5-point derivative (a head's d omega / dt to 1e-4): the same
