@@ -112,6 +112,22 @@ def test_truncated_imu_is_a_cdr_error(cut):
         cdr.decode_imu(data[:cut])
 
 
+def test_corrupt_injury_risk_is_a_cdr_error():
+    """Every cut of an InjuryRisk, and a frame_id length of 0 or past the end, is a CdrError."""
+    import struct
+    data = cdr.encode_injury_risk(5, "mouthguard", True, 0.7, 0.05, 0.6, 0.4, 250.0, 30.0, 6e3,
+                                  800.0, 3, True, False, 0.01, 0.3, 0.33, "axial")
+    assert cdr.decode_injury_risk(data)["frame_id"] == "mouthguard"
+    for cut in range(len(data)):
+        with pytest.raises(cdr.CdrError):
+            cdr.decode_injury_risk(data[:cut])
+    for n in (0, len(data), 2 ** 31):
+        bad = bytearray(data)
+        struct.pack_into("<I", bad, 12, n)
+        with pytest.raises(cdr.CdrError):
+            cdr.decode_injury_risk(bytes(bad))
+
+
 def test_non_finite_values_survive_the_codec():
     data = cdr.encode_imu(1, "imu", (math.nan, math.inf, -math.inf), (0, 0, 0))
     s = cdr.decode_imu(data)

@@ -505,9 +505,7 @@ def encode_injury_risk(
 def decode_injury_risk(data: bytes | memoryview) -> dict:
     """Decode a ``brain_motion_msgs/msg/InjuryRisk`` into a dict of its fields."""
     try:
-        sec, nsec = _STAMP.unpack_from(data, 4)
-        (n,) = _U32.unpack_from(data, 12)
-        off = 16 + n
+        stamp_ns, frame_id, off = _read_header(data)
         at_risk = bool(data[off])
         off = 4 + _align(off + 1 - 4, 8)
         d = _RISK_DOUBLES.unpack_from(data, off)
@@ -523,8 +521,8 @@ def decode_injury_risk(data: bytes | memoryview) -> dict:
     except (struct.error, IndexError) as exc:
         raise CdrError("truncated InjuryRisk message (%s)" % exc) from None
     out = dict(zip(INJURY_RISK_FIELDS, (at_risk, *d, *tail, *planes, plane)))
-    out["stamp_ns"] = sec * 1_000_000_000 + nsec
-    out["frame_id"] = bytes(data[16 : 16 + n - 1]).decode("utf-8", "replace")
+    out["stamp_ns"] = stamp_ns
+    out["frame_id"] = frame_id
     return out
 
 
