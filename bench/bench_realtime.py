@@ -412,7 +412,7 @@ def plot_rates(results: list[dict], path: Path) -> None:
              "relay": "relay (raw in -> raw out)",
              "node": "brain_motion_node", "node_nostate": "node, publish_state:=false",
              "node_batch": "node, batch only", "node_both": "node, per-sample + batch"}
-    fig, axes = plt.subplots(1, 2, figsize=(10, 3.8))
+    fig, axes = plt.subplots(1, 2, figsize=(10, 4.6))
     w = 0.8 / len(kinds)
     for j, k in enumerate(kinds):
         by = {r["phases"][0]["rate_hz"]: r for r in results if r["kind"] == k}
@@ -427,11 +427,18 @@ def plot_rates(results: list[dict], path: Path) -> None:
     axes[0].set_yscale("log")
     axes[0].set_ylabel("CPU per message, us (process under test)")
     axes[1].set_ylabel("loss, % of sent (at the last receiver)")
-    axes[0].legend(fontsize=7.5)
+    if not any(r["loss_pct"] for r in results):
+        # an all-zero panel would show an axis around 0 and nothing else
+        axes[1].set_ylim(0.0, 1.0)
+        axes[1].text(0.5, 0.5, "no sample lost in any run", transform=axes[1].transAxes,
+                     ha="center", va="center", fontsize=10)
+    # the legend below the bars: inside the axes it covered the budget marks
+    handles, labels = axes[0].get_legend_handles_labels()
+    fig.legend(handles, labels, fontsize=8, loc="lower center", ncol=3)
     loads = [r["load_start"] for r in results] + [r["load_end"] for r in results]
     fig.suptitle(f"brain_motion real time over DDS, 10 s per bar, one run; machine load average "
                  f"{min(loads):.1f}-{max(loads):.1f} on 2 CPUs", fontsize=9)
-    fig.tight_layout()
+    fig.tight_layout(rect=(0, 0.12, 1, 1))
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=110)
     plt.close(fig)
