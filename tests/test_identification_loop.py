@@ -282,6 +282,42 @@ def test_mouthguard_halves_give_the_same_effects(mouthguard_halves):
                                       for r in mouthguard_halves]
 
 
+def test_mouthguard_halves_report_shows_their_ambiguous_groups(mouthguard_halves):
+    """report.md names every ambiguous group of diagnosis.json (half A of the real pairs
+    had one last session: gravity_preload or sensor_gain)."""
+    from brain_motion_node.identification.report import report_markdown
+    for r in mouthguard_halves:
+        md = report_markdown(r, [])
+        groups = r["stability"].get("ambiguous", [])
+        assert r["selected"]["ambiguous"] == groups
+        for g in groups:
+            assert f"**Ambiguous: one of {' or '.join(g['effects'])}**" in md, md
+        assert md.count("**Ambiguous:") == len(groups)
+
+
+def test_ambiguous_groups_are_near_tied_pairs_the_folds_hold_one_of():
+    """Two effects near-tied at a greedy step, each in fewer than 80 % of the folds, one of
+    them in every fold: one ambiguous group. Not tied, or covering too few folds: none."""
+    from brain_motion_node.identification.diagnose import ambiguous_groups, tie_pairs
+    steps = [[{"added": "sensor_misalignment", "tied_with": []},
+              {"added": "sensor_gain", "tied_with": [{"effect": "sensor_bandwidth_zero_phase"}]}]]
+    ties = tie_pairs(steps)
+    assert ties == {frozenset(("sensor_gain", "sensor_bandwidth_zero_phase"))}
+    folds = [["sensor_misalignment", "sensor_gain"], ["sensor_misalignment", "sensor_bandwidth_zero_phase"],
+             ["sensor_misalignment", "sensor_gain"], ["sensor_misalignment", "sensor_bandwidth_zero_phase"],
+             ["sensor_misalignment", "sensor_bandwidth_zero_phase", "gravity_preload"]]
+    freq = {"sensor_misalignment": 1.0, "sensor_gain": 0.4, "sensor_bandwidth_zero_phase": 0.6,
+            "gravity_preload": 0.2}
+    g = ambiguous_groups(folds, freq, ties)
+    assert [x["effects"] for x in g] == [["sensor_bandwidth_zero_phase", "sensor_gain"]]
+    assert g[0]["folds_with_one"] == 1.0
+    assert ambiguous_groups(folds, freq, set()) == []  # never tied: not a group
+    # one of the pair in only 3 of 5 folds: below the 80 % rule, no group
+    few = [f for f in folds[:3]] + [["sensor_misalignment"], ["sensor_misalignment"]]
+    few_freq = {"sensor_misalignment": 1.0, "sensor_gain": 0.4, "sensor_bandwidth_zero_phase": 0.2}
+    assert ambiguous_groups(few, few_freq, ties) == []
+
+
 # -- intervals that cover the truth --------------------------------------------------
 
 def _coverage_study():

@@ -249,6 +249,12 @@ def report_markdown(res: dict, pngs: list[str]) -> str:
         L.append("Per fold: " + "; ".join(f"{p['fold'] + 1}: {'+'.join(p['effects']) or 'nothing'}"
                                         + (f" + {', '.join(p['discovered'])}" if p.get("discovered") else "")
                                         + f" ({p['test_nrmse']:.4f})" for p in st["per_fold"]))
+        for g in st.get("ambiguous", []):
+            fr = ", ".join(f"{e} {g['frequency'][e]:.0%}" for e in g["effects"])
+            L.append(f"\n**Ambiguous: one of {' or '.join(g['effects'])}** - the folds' final models hold "
+                     f"one of them in {g['folds_with_one']:.0%} of the folds ({fr}), neither alone in "
+                     f"{st['min_frequency']:.0%}: the data support one of them, not which (not added to the "
+                     "reported model).")
         if s.get("stability_note"):
             L.append(f"\n{s['stability_note']}.")
         fi = st.get("final_model_fold_intervals", {})
