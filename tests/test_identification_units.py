@@ -218,3 +218,28 @@ def test_split_is_by_impact_deterministic_and_disjoint():
     assert len(te) == 10 and not ({i.name for i in tr} & {i.name for i in te})
     with pytest.raises(DatasetError):
         split_impacts(imps[:1])
+
+
+def test_per_channel_forms_match_shared_forms_and_the_butterworth_magnitude():
+    # the per-channel forms of scripts/per_channel_probe.py (not candidates: docs/results.md)
+    from brain_motion_node.identification.sensing_layer import BAND_KEYS, GAIN_KEYS
+    rng = np.random.default_rng(3)
+    dt, n = 1e-3, 2000
+    est = rng.normal(0, 1.0, (2, n, 12))
+    data = _sensing_data(est, np.zeros((2, n, 6)))
+    shared = {"fcw0_hz": 55.0, "fcf0_hz": 38.0, "gain_w": -0.05, "gain_f": -0.25}
+    per = {**{k: (55.0 if c < 3 else 38.0) for c, k in enumerate(BAND_KEYS)},
+           **{k: (-0.05 if c < 3 else -0.25) for c, k in enumerate(GAIN_KEYS)}}
+    a, b = predict_sensing(data, [shared, per])
+    assert np.allclose(a, b, rtol=1e-12, atol=1e-12)
+    # forward-backward 2nd-order Butterworth: |H(fc)| = 1/sqrt(2) squared = 1/2 at each
+    # channel's own corner (a sinusoid at the corner, amplitude read in the middle)
+    fcs = (20.0, 35.0, 50.0, 70.0, 90.0, 120.0)
+    t = np.arange(n) * dt
+    est = np.zeros((1, n, 12))
+    for c, fc in enumerate(fcs):
+        est[0, :, (0, 1, 2, 6, 7, 8)[c]] = np.sin(2 * np.pi * fc * t)
+    out = predict_sensing(_sensing_data(est, np.zeros((1, n, 6))), [dict(zip(BAND_KEYS, fcs))])[0, 0]
+    mid = slice(n // 4, 3 * n // 4)
+    for c in range(6):
+        assert abs(np.max(np.abs(out[mid, c])) - 0.5) < 0.01, (c, np.max(np.abs(out[mid, c])))

@@ -30,6 +30,12 @@ in this order (each absent unless its parameters are given):
   mean over the first ``ZERO_WINDOW_S`` of the impact (as the estimator's pre-impact
   baseline does) and the reference's common static level ``b`` is added:
   ``pred = est - mean_pre(est) + b``.
+
+Two per-channel forms, not in the candidate list (``scripts/per_channel_probe.py`` measured
+them on the mouthguard pairs: the held-out data do not support them, docs/results.md "What
+remains"): ``gain_<channel>`` [-], one gain error per channel, applied after the shared
+gain; ``fc0_<channel>_hz`` [Hz], one zero-phase corner per channel (the band limit of
+``sensor_bandwidth_zero_phase`` with six corners), applied after the shared band limits.
 """
 
 from __future__ import annotations
@@ -52,6 +58,9 @@ ZERO_WINDOW_S = 0.02
 
 CHANNELS = ("omega_x", "omega_y", "omega_z", "f_x", "f_y", "f_z")
 CHANNEL_UNITS = ("rad/s",) * 3 + ("m/s^2",) * 3
+#: Parameters of the per-channel forms: a zero-phase corner [Hz] and a gain error [-] per channel.
+BAND_KEYS = tuple(f"fc0_{ch}_hz" for ch in CHANNELS)
+GAIN_KEYS = tuple(f"gain_{ch}" for ch in CHANNELS)
 
 
 @dataclass
@@ -143,11 +152,17 @@ def predict_one(data: SensingData, p: dict) -> np.ndarray:
         w = w * (1.0 + float(p["gain_w"]))
         f = f * (1.0 + float(p["gain_f"]))
     out = np.concatenate([w, f], axis=-1)
+    if GAIN_KEYS[0] in p:
+        out = out * (1.0 + np.array([float(p[k]) for k in GAIN_KEYS]))
     for kw, kf, zero_phase in (("fcw_hz", "fcf_hz", False), ("fcw0_hz", "fcf0_hz", True)):
         if kw in p:
             # the reference is band-limited relative to the IMU: its filter applied to the prediction
             out = np.concatenate([_band_limit(out[..., :3], float(p[kw]), dt, zero_phase),
                                   _band_limit(out[..., 3:], float(p[kf]), dt, zero_phase)], axis=-1)
+    if BAND_KEYS[0] in p:
+        # one zero-phase corner per channel
+        out = np.stack([_band_limit(out[..., c:c + 1], float(p[k]), dt, True)[..., 0]
+                        for c, k in enumerate(BAND_KEYS)], axis=-1)
     terms = sensing_terms_in(p)
     if terms:
         # discovered library terms (:mod:`.terms`), additive per channel, on the raw estimate
