@@ -194,8 +194,29 @@ def _row_md(r) -> str:
             f"{', '.join(r['at_bound']) or '-'} | {r['flags']} of {r['impacts']} | {r['peak_error']:.1%} | {ps} |")
 
 
+def summary(parts: list[dict]) -> str:
+    """One row per part: the shared-corner forms against the per-channel ones (test nrmse,
+    change, paired z over the test impacts - negative: per-channel better - train AIC
+    difference, flags) and the two linear bounds."""
+    L = ["| part | misalignment + band: shared -> per channel (change, paired z, train dAIC) | corners per channel, Hz "
+         "(omega_x, y, z, f_x, y, z) | flags | + shared gain: shared band -> per-channel band (change, z) | "
+         "misalignment + gain + band, all per channel (change, z; flags) | FIR bounds: 12 channels / per channel |",
+         "|---|---|---|---|---|---|---|"]
+    for p in parts:
+        r = p["rows"]
+        a, b = r[0], r[2]
+        va, vb, vc = b["vs_shared"], r[4]["vs_shared"], r[6]["vs_shared"]
+        cs = ", ".join(f"{b['params'][k]:.0f}" for k in BAND_KEYS)
+        L.append(f"| {p['label']} | {a['test_nrmse']:.4f} -> {b['test_nrmse']:.4f} ({-va['relative_drop']:+.1%}, "
+                 f"{va['z']:+.1f}, {-va['daic']:.0f}) | {cs} | {a['flags']} -> {b['flags']} of {a['impacts']} | "
+                 f"{r[1]['test_nrmse']:.4f} -> {r[4]['test_nrmse']:.4f} ({-vb['relative_drop']:+.1%}, {vb['z']:+.1f}) | "
+                 f"{r[6]['test_nrmse']:.4f} ({-vc['relative_drop']:+.1%}, {vc['z']:+.1f}; {r[1]['flags']} -> "
+                 f"{r[6]['flags']}) | {p['flexible_bound']:.4f} / {p['diagonal_fir']:.4f} |")
+    return "\n".join(L) + "\n\n"
+
+
 def markdown(parts: list[dict]) -> str:
-    L = []
+    L = [summary(parts)]
     for p in parts:
         L.append(f"{p['label']} ({p['n_train']} train / {p['n_test']} test): baseline {p['baseline_test_nrmse']:.4f}, "
                  f"flexible bound (FIR of all 12 channels) {p['flexible_bound']:.4f}, per-channel FIR bound "
@@ -209,7 +230,7 @@ def markdown(parts: list[dict]) -> str:
         for r in p["rows"]:
             v = r.get("vs_shared")
             if v:
-                L.append(f"- {_name(r['effects'])} vs {_name(v['twin'])}: test nrmse {v['relative_drop']:+.1%} lower, "
+                L.append(f"- {_name(r['effects'])} vs {_name(v['twin'])}: test nrmse {-v['relative_drop']:+.1%}, "
                          f"paired per-impact difference {v['mean_diff']:+.4f} (z {v['z']:+.1f}), train AIC "
                          f"{v['daic']:.0f} lower")
         L.append("")
