@@ -1,11 +1,12 @@
 #!/usr/bin/env python3
 """Is the mouthguard's band limit (or gain) per channel? (docs/results.md, issue 15, "What remains")
 
-    .venv/bin/python scripts/per_channel_probe.py OUT [--measured DIR] [--parts all|halves|both]
+    .venv/bin/python scripts/per_channel_probe.py OUT [--measured DIR] [--parts all|halves|both] [--folds K]
 
 Fits fixed combinations of sensing effects jointly on train of the all-pairs split (67 train /
 33 test, the split of ``scripts/real_pairs_loop.py``'s table of fixed combinations) and,
-with ``--parts both``, of the two disjoint halves: the shared-corner forms of the candidate
+with ``--parts both``, of the two disjoint halves (and with ``--folds K`` of the K stability
+folds of all pairs, :func:`.diagnose.fold_assignment`): the shared-corner forms of the candidate
 list (``sensor_bandwidth_zero_phase``: one corner for the rates, one for the accelerations;
 ``sensor_gain``: one gain for each sensor) against per-channel forms (one zero-phase corner
 per channel, ``fc0_<channel>_hz``; one gain per channel, ``gain_<channel>``; the forward
