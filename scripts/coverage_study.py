@@ -108,6 +108,107 @@ def mouthguard_imu(kin):
     return out
 
 
+#: --correction: which sensing effects correct the mouthguard (fitted on the other half)
+CORRECTIONS = {"selected": None,  # what the sensing diagnosis of the other half reports (its `selected`)
+               "misalignment": ("sensor_misalignment",),
+               "misalignment+bandwidth_zero_phase": ("sensor_misalignment", "sensor_bandwidth_zero_phase"),
+               "misalignment+gain+bandwidth_zero_phase": ("sensor_misalignment", "sensor_gain",
+                                                          "sensor_bandwidth_zero_phase"),
+               "misalignment+gain": ("sensor_misalignment", "sensor_gain"),
+               "misalignment+lever_arm+bandwidth_zero_phase": ("sensor_lever_arm", "sensor_misalignment",
+                                                               "sensor_bandwidth_zero_phase")}
+
+
+def _measured_dir() -> Path:
+    import os
+    return Path(os.environ.get("BRAIN_MOTION_MEASURED") or REPO / ".." / "shared" / "data" / "measured")
+
+
+def sensing_halves(measured=None):
+    """The 100 mouthguard pairs as ``brain-motion diagnose`` reads them (imported into bags
+    in a temporary folder, :func:`.dataset.load_impacts`), in the two disjoint halves of
+    :func:`.dataset.disjoint_parts` (those of scripts/real_pairs_loop.py and the halves
+    test), and the npz row of each impact name."""
+    import tempfile
+
+    from brain_motion_node.identification.dataset import disjoint_parts, load_impacts, usable
+    from brain_motion_node.importers.mouthguard import import_mouthguard_pairs
+    npz = Path(measured or _measured_dir()) / "mouthguard_pairs.npz"
+    ids = np.load(npz)["impact_id"].tolist()
+    with tempfile.TemporaryDirectory() as tmp:
+        import_mouthguard_pairs(npz, Path(tmp) / "bags")
+        imps = usable(load_impacts(Path(tmp) / "bags"), "sensing")
+    row = {i.name: ids.index(int(i.name.split("_")[1].split("#")[0])) for i in imps}
+    return disjoint_parts(imps, 2), row
+
+
+def fit_correction(imps, which: str, folds: int = 5) -> dict:
+    """The sensing correction fitted on ``imps`` (sensing impacts): ``which`` = "selected":
+    the whole sensing diagnosis (:func:`.diagnose.run_layer` as ``brain-motion diagnose``
+    runs it: the usual hash split, list, floor, discovery, ``folds``-fold stability), its
+    reported selection read by :func:`.sensing_correction.correction_from_diagnosis`;
+    otherwise the fixed set of effects ``CORRECTIONS[which]`` fitted jointly on all of
+    ``imps`` (each effect's start from its own fit, as scripts/real_pairs_loop.py's
+    combinations)."""
+    from brain_motion_node.identification.candidates import candidates_for
+    from brain_motion_node.identification.sensing_correction import APPLICABLE, correction_from_diagnosis
+    t = time.perf_counter()
+    if CORRECTIONS[which] is None:
+        from brain_motion_node.identification.dataset import split_impacts
+        from brain_motion_node.identification.diagnose import run_layer
+        r = run_layer("sensing", *split_impacts(imps), folds=folds).result
+        c = correction_from_diagnosis({"layer": "sensing", "selected": r["selected"]})
+        c["test_nrmse"] = {"baseline": r["baseline"]["test"]["nrmse"], "selected": r["selected"]["test"]["nrmse"]}
+        c["unexplained"] = r["unexplained"]
+    else:
+        from brain_motion_node.identification.fitting import Problem, fit_model, start_grid
+        from brain_motion_node.identification.sensing_layer import prepare_sensing
+        from brain_motion_node.model import load_params
+        C = {c.name: c for c in candidates_for("sensing")}
+        prob = Problem("sensing", prepare_sensing(imps), load_params("default"))
+        start = {}
+        for n in CORRECTIONS[which]:
+            start = dict(fit_model(prob, [(p.name, p.lo, p.hi) for p in C[n].params], dict(start),
+                                   start_grid(C[n].params), max_nfev=40).params)
+        fr = fit_model(prob, [(p.name, p.lo, p.hi) for n in CORRECTIONS[which] for p in C[n].params], {}, [start])
+        c = {"effects": list(CORRECTIONS[which]), "source": f"fixed set fitted on {len(imps)} impacts",
+             "params": {k: float(fr.params[k]) for e in CORRECTIONS[which] for k in APPLICABLE[e]},
+             "train_nrmse": {"baseline": prob.metrics({})["nrmse"], "selected": prob.metrics(fr.params)["nrmse"]}}
+    c["elapsed_s"] = time.perf_counter() - t
+    return c
+
+
+def half_corrections(which: str, measured=None, cache=None, folds: int = 5) -> dict:
+    """For each half of :func:`sensing_halves` the correction fitted on the OTHER half
+    (no impact corrects itself): ``{"which", "names": [half 0 names, half 1 names],
+    "corrections": [for half 0 (fitted on half 1), for half 1 (fitted on half 0)],
+    "row_correction": {npz row: params}}``. ``cache``: a JSON file read if it holds this
+    ``which``, else written (the diagnosis runs take minutes)."""
+    if cache and Path(cache).is_file():
+        d = json.loads(Path(cache).read_text())
+        if d.get("which") == which:
+            d["row_correction"] = {int(k): v for k, v in d["row_correction"].items()}
+            return d
+    halves, row = sensing_halves(measured)
+    corr = [fit_correction(halves[1 - h], which, folds) for h in range(2)]
+    d = {"which": which, "names": [[i.name for i in h] for h in halves], "corrections": corr,
+         "row_correction": {row[i.name]: corr[h]["params"] for h in range(2) for i in halves[h]}}
+    if cache:
+        Path(cache).write_text(json.dumps(d, indent=1))
+    return d
+
+
+def mouthguard_corrected_imu(kin, corrections):
+    """:func:`mouthguard_imu` with each impact's sensing correction (fitted on the other
+    half, :func:`half_corrections`) as its ``sensing_correction``: the misalignment
+    rotation, gain and band limits applied to its smoothed kinematics
+    (:func:`.sensing_correction.apply_to_kinematics`; the rotation is what the node's
+    ``sensor_to_head_rotation`` does, to rounding - tests - but the two halves have two
+    rotations and one fit sees both)."""
+    rc = corrections["row_correction"]
+    return [(w, f, dict(rc[i])) for i, (w, f) in enumerate(mouthguard_imu(kin))]
+
+
 def replicate(r, kin, theta, truth, n_impacts, folds, seed, imu=None, bias_draws=BOOTSTRAP_DRAWS,
               imu_noise_scale=1.0, config=None):
     """One replicate: ``n_impacts`` drawn impacts with new noise, fitted as ``brain-motion
@@ -118,14 +219,16 @@ def replicate(r, kin, theta, truth, n_impacts, folds, seed, imu=None, bias_draws
     for j, i in enumerate(idx):
         k = kin[i]
         n = k["t"].size
+        corr = None
         if imu is None:
             gyro = k["omega"] + rng.normal(0.0, GYRO_NOISE_RAD_S * imu_noise_scale, (n, 3))
             acc = _specific_force(k) + rng.normal(0.0, ACCEL_NOISE_M_S2 * imu_noise_scale, (n, 3))
         else:
-            gyro, acc = imu[i]
+            gyro, acc, *rest = imu[i]
+            corr = rest[0] if rest else None
         th = theta[i] + rng.normal(0.0, BRAIN_NOISE_RAD, n)
         imps.append(Impact(f"rep{r}#{j}", k["t"].copy(), 0, float(k["t"][1] - k["t"][0]), gyro, acc,
-                           brain=th))
+                           brain=th, sensing_correction=corr))
     return fit_brain_baseline(imps, truth, config, folds, bias_draws, seed=r)[4]
 
 
@@ -146,9 +249,16 @@ def main(argv=None) -> int:
     ap.add_argument("--alpha", choices=("five_point", "central"), default="five_point",
                     help="the truth's theta_s'' from omega: 5-point derivative (default) or truth_sim's "
                          "central differences (the study before this change)")
-    ap.add_argument("--imu", choices=("white", "mouthguard"), default="white",
+    ap.add_argument("--imu", choices=("white", "mouthguard", "mouthguard_corrected"), default="white",
                     help="white: the truth's kinematics + white noise (the model is right); mouthguard: "
-                         "the mouthguard's own channels of the same impacts (real sensor errors)")
+                         "the mouthguard's own channels of the same impacts (real sensor errors); "
+                         "mouthguard_corrected: those channels corrected by the sensing layer's model "
+                         "fitted on the other half of the pairs (--correction)")
+    ap.add_argument("--correction", choices=tuple(CORRECTIONS), default="selected",
+                    help="mouthguard_corrected: the effects of the correction: what the sensing diagnosis "
+                         "of the other half selects (default), or a fixed set fitted on it")
+    ap.add_argument("--correction-cache", default=None, metavar="FILE.json",
+                    help="read the fitted corrections from this file if it holds --correction's, else write them")
     a = ap.parse_args(argv)
     truth = truth_params()
     config = None
@@ -157,7 +267,15 @@ def main(argv=None) -> int:
         config = EstimatorConfig(smoother_jerk_psd_rad2_s5=a.smoother_jerk_psd)
     t0 = time.perf_counter()
     kin, theta = make_truth_bank(truth, alpha=a.alpha)
-    imu = mouthguard_imu(kin) if a.imu == "mouthguard" else None
+    imu, corrections = None, None
+    if a.imu == "mouthguard":
+        imu = mouthguard_imu(kin)
+    elif a.imu == "mouthguard_corrected":
+        corrections = half_corrections(a.correction, cache=a.correction_cache, folds=a.folds)
+        for h, c in enumerate(corrections["corrections"]):
+            print(f"half {h}: correction fitted on half {1 - h}: {'+'.join(c['effects']) or 'nothing'} "
+                  + ", ".join(f"{k} {v:.4g}" for k, v in c["params"].items()) + f" ({c['elapsed_s']:.0f} s)", flush=True)
+        imu = mouthguard_corrected_imu(kin, corrections)
     print(f"truth: f_n {truth.f_n_hz:.3f} Hz, zeta {truth.zeta:.3f} (k {truth.k:.3f}, c {truth.c:.4f}); "
           f"{len(kin)} kinematics ({kin[0]['source'].split(' ')[0]}), truth bank {time.perf_counter() - t0:.1f} s")
     hits = {q: {k: 0 for k in KINDS} for q in ("f_n_hz", "zeta")}
@@ -187,6 +305,9 @@ def main(argv=None) -> int:
                "folds": a.folds, "seed": a.seed, "imu": a.imu, "alpha": a.alpha,
                "bias_draws": a.bias_draws, "imu_noise_scale": a.imu_noise_scale,
                "smoother_jerk_psd": a.smoother_jerk_psd, "coverage": {}}
+    if corrections is not None:
+        summary["correction"] = {"which": a.correction,
+                                 "per_half": [{k: v for k, v in c.items()} for c in corrections["corrections"]]}
     for q in hits:
         vals = np.array([row[q] for row in rows])
         summary["coverage"][q] = {"mean_estimate": float(vals.mean()), "sd_estimate": float(vals.std(ddof=1)),

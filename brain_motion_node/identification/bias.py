@@ -42,6 +42,7 @@ model's frequencies).
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -94,7 +95,8 @@ def _draw_impacts(problem, impacts, params, config, rng, draws):
     for g, pred in zip(problem.groups, problem.predict([params])):
         for j, name in enumerate(g.names):
             imp = by_name[name]
-            sk = skull_kinematics(imp, c)
+            # before the impact's sensing correction: the draws carry it and go through it again
+            sk = skull_kinematics(dataclasses.replace(imp, sensing_correction=None), c)
             # sensor-frame gyro of the smoothed head-frame rate (g_head = R g_sensor)
             truth[name] = (sk.omega @ R, pred[0, j, :imp.n])
     out = []
@@ -107,7 +109,7 @@ def _draw_impacts(problem, impacts, params, config, rng, draws):
                 brain = th + s_meas * rng.standard_normal(imp.n)
                 brain[~np.isfinite(imp.brain)] = np.nan
                 out.append(Impact(f"{name}@{b}", imp.t_s, imp.t0_ns, imp.dt_s, gyro0 + e[:, :3],
-                                  imp.accel + e[:, 3:], None, None, brain))
+                                  imp.accel + e[:, 3:], None, None, brain, imp.sensing_correction))
     return out, s_imu, s_meas
 
 

@@ -46,8 +46,12 @@ def cmd_fit(a) -> int:
         draws = BOOTSTRAP_DRAWS if a.bias_draws is None else a.bias_draws
         if draws < 0 or draws == 1:
             raise ValueError(f"--bias-draws must be 0 (off) or >= 2, got {draws}")
+        corr = None
+        if a.sensing_correction:
+            from .sensing_correction import correction_from_diagnosis
+            corr = correction_from_diagnosis(a.sensing_correction)
         res = fit(a.bags, a.output, a.layer, prior, config, progress=log, folds=a.folds,
-                  bias_draws=draws)
+                  bias_draws=draws, sensing_correction=corr)
     except (DatasetError, BagError, ValueError, TypeError, OSError) as exc:
         return _err("fit", str(exc).splitlines()[0] if str(exc) else type(exc).__name__)
     print(f"fit ({res['layer']} layer, {res['impacts']} impacts) -> {res['params_file']}, "
@@ -109,6 +113,11 @@ def add_subcommands(subparsers) -> None:
                    help="K of the fold-jackknife intervals (baseline refitted K times; default 5, 0 = off)")
     p.add_argument("--bias-draws", type=int, default=None,
                    help="draws of the bootstrap bias correction (brain layer; default 16, 0 = off)")
+    p.add_argument("--sensing-correction", default=None, metavar="DIAGNOSIS_JSON",
+                   help="brain layer: correct the IMU by the effects a sensing-layer diagnosis of this "
+                        "sensor selected (diagnosis.json of brain-motion diagnose on IMU/reference pairs): "
+                        "misalignment and lever arm into the placement, gain and band limits applied to "
+                        "the smoothed kinematics")
     p.set_defaults(func=cmd_fit)
     p = subparsers.add_parser("diagnose", help="find the residual of the baseline, trace it to an effect, "
                                                "report the error before and after")

@@ -59,6 +59,10 @@ class Impact:
     brain : ndarray (N,) or None
         Measured sagittal brain rotation relative to the skull (``vector.y``), rad; NaN
         where not measured.
+    sensing_correction : dict or None
+        Sensing-layer parameters (gain, band limits, ...) applied to the smoothed skull
+        kinematics of this impact (:mod:`.sensing_correction`; ``fit --sensing-correction``);
+        None: the kinematics as estimated.
     """
 
     name: str
@@ -70,6 +74,7 @@ class Impact:
     ref_gyro: Optional[np.ndarray] = None
     ref_accel: Optional[np.ndarray] = None
     brain: Optional[np.ndarray] = None
+    sensing_correction: Optional[dict] = None
 
     @property
     def n(self) -> int:

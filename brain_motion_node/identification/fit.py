@@ -258,17 +258,36 @@ def _plot_transmissibility(freq, path):
 
 
 def fit(path, outdir, layer=None, prior="default", config: EstimatorConfig | None = None,
-        progress=None, folds: int = 5, bias_draws: int = BOOTSTRAP_DRAWS) -> dict:
+        progress=None, folds: int = 5, bias_draws: int = BOOTSTRAP_DRAWS, sensing_correction=None) -> dict:
     """Identify the baseline of the layer from every usable impact under ``path``; write
-    the params file, ``fit.json`` and a figure into ``outdir``. Returns the json dict."""
+    the params file, ``fit.json`` and a figure into ``outdir``. Returns the json dict.
+
+    ``sensing_correction`` (brain layer): a sensing diagnosis's selection
+    (:func:`.sensing_correction.correction_from_diagnosis`) applied to the IMU's kinematics
+    before the fit: its placement composed into the config's ``sensor_to_head_rotation`` and
+    ``lever_arm_m``, its gain and band limits applied to the smoothed kinematics."""
     log = progress or (lambda s: None)
     impacts = load_impacts(path)
     layer = detect_layer(impacts, layer)
     imps = usable(impacts, layer)
+    config = config or EstimatorConfig()
+    corr_json = None
+    if sensing_correction is not None:
+        if layer != "brain":
+            raise ValueError("a sensing correction applies to the brain layer (bags with "
+                             "/head/brain_rotation_measured), not to the sensing layer")
+        from .sensing_correction import correct_impacts
+        imps, config = correct_impacts(imps, sensing_correction["params"], config)
+        corr_json = {"source": sensing_correction.get("source"), "effects": sensing_correction["effects"],
+                     "params": sensing_correction["params"],
+                     "estimator": {"sensor_to_head_rotation": [list(r) for r in config.sensor_to_head_rotation],
+                                   "lever_arm_m": list(config.lever_arm_m)},
+                     "applied_to_kinematics": (imps[0].sensing_correction or {}) if imps else {},
+                     "note": "estimator: what a node params file carries; applied_to_kinematics: "
+                             "offline only (the node has no parameter for it)"}
     out = Path(outdir)
     out.mkdir(parents=True, exist_ok=True)
     prior = load_params(prior or "default")
-    config = config or EstimatorConfig()
     if layer == "brain":
         prob, base, fps, boot, derived = fit_brain_baseline(imps, prior, config, folds, bias_draws)
         groups = prob.groups
@@ -287,6 +306,8 @@ def fit(path, outdir, layer=None, prior="default", config: EstimatorConfig | Non
                "frequency_domain": {k: v for k, v in freq.items() if k not in ("f_hz", "T", "coherence",
                                                                                   "T_fit", "f_fit_hz")},
                "params_file": str(yaml_path)}
+        if corr_json is not None:
+            res["sensing_correction"] = corr_json
         log(f"fit: f_n {derived['f_n_hz']['value']:.2f} Hz, zeta {derived['zeta']['value']:.3f} -> {yaml_path}")
     else:
         groups = prepare_sensing(imps, config)

@@ -118,7 +118,8 @@ def skull_kinematics(impact, config: EstimatorConfig | None = None) -> SkullKine
     ``omega_head = R gyro`` smoothed per axis (:func:`rts_smooth_uniform`, density
     ``config.smoother_jerk_psd_rad2_s5``, variance ``config.gyro_noise_rad_s**2``);
     ``f_cg = R f_s - alpha x r - omega x (omega x r)`` with the declared placement
-    ``R = config.sensor_to_head_rotation``, ``r = config.lever_arm_m``.
+    ``R = config.sensor_to_head_rotation``, ``r = config.lever_arm_m``; then the impact's
+    ``sensing_correction`` if it has one (:func:`.sensing_correction.apply_to_kinematics`).
     """
     c = config if config is not None else EstimatorConfig()
     rot = np.asarray(c.sensor_to_head_rotation, dtype=float)
@@ -133,4 +134,9 @@ def skull_kinematics(impact, config: EstimatorConfig | None = None) -> SkullKine
     f = impact.accel @ rot.T
     f = f - np.cross(alpha, r) - np.cross(omega, np.cross(omega, r))
     df = np.gradient(f, impact.dt_s, axis=0)
-    return SkullKinematics(omega, alpha, f, df)
+    sk = SkullKinematics(omega, alpha, f, df)
+    corr = getattr(impact, "sensing_correction", None)
+    if corr:
+        from .sensing_correction import apply_to_kinematics
+        sk = apply_to_kinematics(sk, impact.dt_s, corr)
+    return sk

@@ -160,7 +160,8 @@ def _input_noise_rms(problem, impacts, params, config, rng, reps):
                 s = imu_sigma
                 e = rng.standard_normal((imp.n, 6)) * s
                 noisy.append(Impact(imp.name, imp.t_s, imp.t0_ns, imp.dt_s, imp.gyro + e[:, :3],
-                                    imp.accel + e[:, 3:], imp.ref_gyro, imp.ref_accel, imp.brain))
+                                    imp.accel + e[:, 3:], imp.ref_gyro, imp.ref_accel, imp.brain,
+                                    imp.sensing_correction))
             pg = prep(noisy, config)[0]
             sub = Problem(problem.layer, [pg], problem.prior, scale=problem.scale)
             pred1 = sub.predict([params])[0][0]
