@@ -15,6 +15,15 @@ refits, the bootstrap bias correction). For f_n and zeta and each interval kind 
 local, ``ci95_robust`` impact-cluster, ``ci95_fold`` fold jackknife, ``ci95_bias_corrected``)
 it counts how often the interval holds
 the truth, with a 95 % Clopper-Pearson interval of that rate.
+
+``--imu mouthguard``: the fit's IMU is the mouthguard's own channels of the same impacts
+(real sensor errors; the truth stays driven by the reference). ``--imu
+mouthguard_corrected``: those channels corrected by the sensing layer fitted on the OTHER
+half of the pairs (the halves of :func:`.dataset.disjoint_parts`; no impact corrects
+itself): ``--correction selected`` takes the effects and parameters the sensing diagnosis
+of that half reports (``brain-motion diagnose``'s :func:`.diagnose.run_layer`, its
+``selected``), the other choices fit a fixed set of effects on it; the correction is
+applied as ``fit --sensing-correction`` applies it (:mod:`.sensing_correction`).
 """
 
 from __future__ import annotations
@@ -209,6 +218,27 @@ def mouthguard_corrected_imu(kin, corrections):
     return [(w, f, dict(rc[i])) for i, (w, f) in enumerate(mouthguard_imu(kin))]
 
 
+def hybrid_imu(kin, corrections, reference: str):
+    """Where the corrected mouthguard's bias comes from: one group of channels from the
+    reference (the truth's own kinematics, noise-free), the other from the corrected
+    mouthguard. ``reference`` = "rotation": omega from the reference, the specific force the
+    corrected mouthguard's (its smoothed, corrected f_cg, given to the fit as the IMU); "force":
+    the other way round. (Smoothing the corrected mouthguard's kinematics a second time
+    changes the f_n bias of the fully corrected case by < 0.001 Hz, measured on 8 replicates.)"""
+    from brain_motion_node.identification.kinematics import skull_kinematics
+    out = []
+    for i, (w, f, c) in enumerate(mouthguard_corrected_imu(kin, corrections)):
+        k = kin[i]
+        sk = skull_kinematics(Impact("hybrid", k["t"], 0, float(k["t"][1] - k["t"][0]), w, f, sensing_correction=c))
+        if reference == "rotation":
+            out.append((k["omega"].copy(), sk.f_cg))
+        elif reference == "force":
+            out.append((sk.omega, _specific_force(k)))
+        else:
+            raise ValueError(f"reference must be rotation or force, not {reference!r}")
+    return out
+
+
 def replicate(r, kin, theta, truth, n_impacts, folds, seed, imu=None, bias_draws=BOOTSTRAP_DRAWS,
               imu_noise_scale=1.0, config=None):
     """One replicate: ``n_impacts`` drawn impacts with new noise, fitted as ``brain-motion
@@ -257,6 +287,9 @@ def main(argv=None) -> int:
     ap.add_argument("--correction", choices=tuple(CORRECTIONS), default="selected",
                     help="mouthguard_corrected: the effects of the correction: what the sensing diagnosis "
                          "of the other half selects (default), or a fixed set fitted on it")
+    ap.add_argument("--reference-channels", choices=("rotation", "force"), default=None,
+                    help="mouthguard_corrected: take these channels from the reference (noise-free) and the "
+                         "others from the corrected mouthguard (where the bias left comes from)")
     ap.add_argument("--correction-cache", default=None, metavar="FILE.json",
                     help="read the fitted corrections from this file if it holds --correction's, else write them")
     a = ap.parse_args(argv)
@@ -275,7 +308,8 @@ def main(argv=None) -> int:
         for h, c in enumerate(corrections["corrections"]):
             print(f"half {h}: correction fitted on half {1 - h}: {'+'.join(c['effects']) or 'nothing'} "
                   + ", ".join(f"{k} {v:.4g}" for k, v in c["params"].items()) + f" ({c['elapsed_s']:.0f} s)", flush=True)
-        imu = mouthguard_corrected_imu(kin, corrections)
+        imu = (hybrid_imu(kin, corrections, a.reference_channels) if a.reference_channels
+               else mouthguard_corrected_imu(kin, corrections))
     print(f"truth: f_n {truth.f_n_hz:.3f} Hz, zeta {truth.zeta:.3f} (k {truth.k:.3f}, c {truth.c:.4f}); "
           f"{len(kin)} kinematics ({kin[0]['source'].split(' ')[0]}), truth bank {time.perf_counter() - t0:.1f} s")
     hits = {q: {k: 0 for k in KINDS} for q in ("f_n_hz", "zeta")}
@@ -306,7 +340,7 @@ def main(argv=None) -> int:
                "bias_draws": a.bias_draws, "imu_noise_scale": a.imu_noise_scale,
                "smoother_jerk_psd": a.smoother_jerk_psd, "coverage": {}}
     if corrections is not None:
-        summary["correction"] = {"which": a.correction,
+        summary["correction"] = {"which": a.correction, "reference_channels": a.reference_channels,
                                  "per_half": [{k: v for k, v in c.items()} for c in corrections["corrections"]]}
     for q in hits:
         vals = np.array([row[q] for row in rows])

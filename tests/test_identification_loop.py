@@ -371,26 +371,63 @@ def test_bootstrap_one_gauss_newton_step_matches_full_refits():
     assert np.all(np.abs(one["draws"] - full["draws"]) < 0.05 * se), (one["draws"] - full["draws"]) / se
 
 
-def test_impact_level_intervals_hold_where_the_local_ones_fail(measured_dir):
-    """The issue's failure, reproduced and measured: a brain truth with f_n 15.0 Hz and
-    zeta 0.25 driven by the reference kinematics, while the IMU is the mouthguard of the
-    same impacts (real sensor errors: the model is not right). The first 12 replicates
-    (24 of the 100 impacts each) of the documented study (scripts/coverage_study.py
-    --imu mouthguard, seed 0; docs/identification.md): the local intervals of f_n mostly
-    exclude the truth, the impact-level ones mostly hold it. The shortfall from 95 % is a
-    bias of the mouthguard's own (docs), which no interval built from these data removes."""
+MOUTHGUARD_REPLICATES = 12
+
+
+@pytest.fixture(scope="module")
+def mouthguard_study(measured_dir):
+    """The brain truth (f_n 15.0 Hz, zeta 0.25) driven by the reference kinematics of the
+    100 measured pairs, and the first 12 replicates (24 impacts each, seed 0, no folds, no
+    bootstrap) of scripts/coverage_study.py --imu mouthguard: the IMU is the mouthguard of
+    the same impacts (real sensor errors: the model is not right)."""
     cs = _coverage_study()
     truth = cs.truth_params()
     kin, theta = cs.make_truth_bank(truth, n_kin=100)
     imu = cs.mouthguard_imu(kin)
+    reps = [cs.replicate(r, kin, theta, truth, 24, 0, seed=0, imu=imu, bias_draws=0)
+            for r in range(MOUTHGUARD_REPLICATES)]
+    return cs, truth, kin, theta, reps
+
+
+def test_impact_level_intervals_hold_where_the_local_ones_fail(mouthguard_study):
+    """The issue's failure, reproduced and measured on the first 12 replicates of the
+    documented study (scripts/coverage_study.py --imu mouthguard, seed 0;
+    docs/identification.md): the local intervals of f_n mostly exclude the truth, the
+    impact-level ones mostly hold it. The shortfall from 95 % is a bias of the mouthguard's
+    own (docs), which no interval built from these data removes."""
+    cs, _truth, _kin, _theta, reps = mouthguard_study
     hits = {"ci95": 0, "ci95_robust": 0}
-    for r in range(12):
-        d = cs.replicate(r, kin, theta, truth, 24, 0, seed=0, imu=imu, bias_draws=0)
+    for d in reps:
         for kind in hits:
             lo, hi = d["f_n_hz"][kind]
             hits[kind] += int(lo <= cs.F_N_HZ <= hi)
     assert hits["ci95"] <= 3, hits
     assert hits["ci95_robust"] >= hits["ci95"] + 6, hits
+
+
+def test_the_sensing_correction_removes_the_mouthguards_zeta_bias_and_part_of_its_f_n_bias(mouthguard_study):
+    """The loop the product promises: the sensing layer fitted on the pairs of one half
+    (misalignment + zero-phase band limit, the effects the sensing diagnosis reports on the
+    halves; a fixed set here, the diagnosis itself takes minutes) corrects the mouthguard of
+    the other half (scripts/coverage_study.py --imu mouthguard_corrected --correction
+    misalignment+bandwidth_zero_phase), same 12 replicates as the uncorrected ones.
+    Measured (docs/identification.md, 40 replicates): the zeta bias goes from -0.0055 to
+    ~0 and the f_n bias shrinks by ~40 %; what is left of it comes from the linear
+    acceleration channels, which the candidate list does not correct."""
+    cs, truth, kin, theta, reps = mouthguard_study
+    imu = cs.mouthguard_corrected_imu(kin, cs.half_corrections("misalignment+bandwidth_zero_phase"))
+    corr = [cs.replicate(r, kin, theta, truth, 24, 0, seed=0, imu=imu, bias_draws=0)
+            for r in range(MOUTHGUARD_REPLICATES)]
+    bias = {name: {q: float(np.mean([d[q]["value"] for d in ds])) - tv for q, tv in (("f_n_hz", cs.F_N_HZ),
+                                                                                     ("zeta", cs.ZETA))}
+            for name, ds in (("plain", reps), ("corrected", corr))}
+    hits = {name: {q: sum(int(d[q]["ci95"][0] <= tv <= d[q]["ci95"][1]) for d in ds)
+                   for q, tv in (("f_n_hz", cs.F_N_HZ), ("zeta", cs.ZETA))}
+            for name, ds in (("plain", reps), ("corrected", corr))}
+    print("MEASURED", bias, hits)
+    assert abs(bias["corrected"]["zeta"]) < 0.2 * abs(bias["plain"]["zeta"]), bias
+    assert abs(bias["corrected"]["f_n_hz"]) < 0.8 * abs(bias["plain"]["f_n_hz"]), bias
+    assert hits["corrected"]["zeta"] >= hits["plain"]["zeta"] + 3, hits
 
 
 def test_impact_level_intervals_cover_when_the_model_is_right(measured_dir):
