@@ -151,6 +151,11 @@ def test_fit_with_the_sensing_correction_recovers_the_truth(corrected_case, tmp_
     sc = res["sensing_correction"]
     np.testing.assert_allclose(np.array(sc["estimator"]["sensor_to_head_rotation"]), _rodrigues(PHI), atol=1e-12)
     assert sc["applied_to_kinematics"] == {"fcw0_hz": FC_HZ, "fcf0_hz": FC_HZ}
+    # the placement part as a node params file the node's own loader reads
+    from brain_motion_node.core.pipeline import PipelineConfig
+    from brain_motion_node.ros.param_check import load_pipeline_params
+    est = PipelineConfig.from_flat(load_pipeline_params(sc["sensor_params_file"])).estimator
+    np.testing.assert_allclose(np.asarray(est.sensor_to_head_rotation), _rodrigues(PHI), atol=1e-8)
 
 
 @pytest.mark.parametrize("diag, msg", [

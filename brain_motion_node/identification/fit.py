@@ -307,6 +307,12 @@ def fit(path, outdir, layer=None, prior="default", config: EstimatorConfig | Non
                                                                                   "T_fit", "f_fit_hz")},
                "params_file": str(yaml_path)}
         if corr_json is not None:
+            # the part of the correction the node applies online: its placement parameters
+            sp = out / "sensor_params.yaml"
+            _write_sensor_params(sp, f"corrected by the sensing diagnosis {corr_json['source']} "
+                                 "(`brain-motion fit --sensing-correction`); its gain and band limits "
+                                 "are offline only", config.sensor_to_head_rotation, config.lever_arm_m)
+            corr_json["sensor_params_file"] = str(sp)
             res["sensing_correction"] = corr_json
         log(f"fit: f_n {derived['f_n_hz']['value']:.2f} Hz, zeta {derived['zeta']['value']:.3f} -> {yaml_path}")
     else:
@@ -323,12 +329,7 @@ def fit(path, outdir, layer=None, prior="default", config: EstimatorConfig | Non
         Rn = R @ R0
         rn = R @ (r0 + np.array([P["rx_m"], P["ry_m"], P["rz_m"]]))
         yaml_path = out / "sensor_params.yaml"
-        yaml_path.write_text(
-            f"# Sensor placement identified by `brain-motion fit` (sensing layer) from {path}.\n"
-            "# Use: brain-motion evaluate BAGS --params THIS_FILE, or merge into the node's params file.\n"
-            "brain_motion:\n  ros__parameters:\n    estimator:\n"
-            f"      sensor_to_head_rotation: [{', '.join(f'{v:.9g}' for v in Rn.ravel())}]\n"
-            f"      lever_arm_m: [{', '.join(f'{v:.9g}' for v in rn)}]\n")
+        _write_sensor_params(yaml_path, f"identified by `brain-motion fit` (sensing layer) from {path}", Rn, rn)
         spectra = _sensing_gains(groups)
         res = {"layer": "sensing", "impacts": len(imps),
                "time_domain": {"params": _param_report(placement, robust=True),
@@ -340,6 +341,16 @@ def fit(path, outdir, layer=None, prior="default", config: EstimatorConfig | Non
         log(f"fit: placement -> {yaml_path}")
     (out / "fit.json").write_text(json.dumps(res, indent=1, default=float))
     return res
+
+
+def _write_sensor_params(path, what: str, R, r) -> None:
+    """A node params file holding only the sensor placement (``estimator.*``)."""
+    Path(path).write_text(
+        f"# Sensor placement {what}.\n"
+        "# Use: brain-motion evaluate BAGS --params THIS_FILE, or merge into the node's params file.\n"
+        "brain_motion:\n  ros__parameters:\n    estimator:\n"
+        f"      sensor_to_head_rotation: [{', '.join(f'{v:.9g}' for v in np.asarray(R).ravel())}]\n"
+        f"      lever_arm_m: [{', '.join(f'{v:.9g}' for v in np.asarray(r).ravel())}]\n")
 
 
 def _sensing_gains(groups, bands=((10, 40), (40, 100), (100, 200))) -> dict:
