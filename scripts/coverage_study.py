@@ -307,7 +307,8 @@ def main(argv=None) -> int:
         corrections = half_corrections(a.correction, cache=a.correction_cache, folds=a.folds)
         for h, c in enumerate(corrections["corrections"]):
             print(f"half {h}: correction fitted on half {1 - h}: {'+'.join(c['effects']) or 'nothing'} "
-                  + ", ".join(f"{k} {v:.4g}" for k, v in c["params"].items()) + f" ({c['elapsed_s']:.0f} s)", flush=True)
+                  + ", ".join(f"{k} {v:.4g}" for k, v in c["params"].items()) + f" ({c['elapsed_s']:.0f} s)",
+                  flush=True)
         imu = (hybrid_imu(kin, corrections, a.reference_channels) if a.reference_channels
                else mouthguard_corrected_imu(kin, corrections))
     print(f"truth: f_n {truth.f_n_hz:.3f} Hz, zeta {truth.zeta:.3f} (k {truth.k:.3f}, c {truth.c:.4f}); "
