@@ -180,3 +180,52 @@ def test_correction_from_diagnosis_reads_the_selection():
                                          "gain_f": -0.1, "theta0": 9.0}))
     assert c["effects"] == ["sensor_misalignment", "sensor_gain"]
     assert c["params"] == {"phix_rad": 0.1, "phiy_rad": 0.2, "phiz_rad": 0.3, "gain_w": 0.05, "gain_f": -0.1}
+
+
+def test_the_loop_diagnose_the_sensor_then_fit_the_brain_with_its_correction(tmp_path):
+    """The user's path end to end with the shipped commands: ``diagnose`` on IMU/reference
+    pairs of a misaligned sensor (truth_sim's sensing case, phi = (0.06, -0.12, 0.09) rad),
+    then ``fit --sensing-correction`` on brain bags recorded with the same sensor (its IMU
+    misaligned the same way): the diagnosis's diagnosis.json is read as it is written, and
+    the corrected fit is closer to the truth than the plain one."""
+    from brain_motion_node.identification.truth_sim import SENSING_CASES, write_case
+    from brain_motion_node.model import load_params
+    kin = synthetic_kinematics(9, seed=11)
+    write_case(tmp_path / "pairs.mcap", "sensing", "sensor_misalignment", kin)
+    assert main(["diagnose", str(tmp_path / "pairs.mcap"), "-o", str(tmp_path / "sens"), "--quiet", "--folds", "0",
+                 "--no-discovery", "--no-figures"]) == 0
+    diag = json.loads((tmp_path / "sens" / "diagnosis.json").read_text())
+    # (with a noise-free reference the diagnosis may add a high band limit: the reference is
+    # smoother than the noisy IMU; applicable too)
+    assert "sensor_misalignment" in diag["selected"]["effects"], diag["selected"]["effects"]
+    phi = np.array(SENSING_CASES["sensor_misalignment"][1]["phi_rad"])
+    # brain bags of the same sensor: write_case's null brain case with the IMU rotated into the sensor frame
+    from brain_motion_node.io import cdr
+    from brain_motion_node.io.bags import BRAIN_MEASURED_TOPIC, IMU_TOPIC, IMU_TYPE, VECTOR3_STAMPED_TYPE, BagWriter
+    from brain_motion_node.identification.truth_sim import BRAIN_NOISE_RAD, brain_truth
+    rng = np.random.default_rng(12)
+    R = _rodrigues(phi)
+    start = 1_700_000_000_000_000_000
+    with BagWriter(tmp_path / "brain.mcap") as wr:
+        for k in synthetic_kinematics(12, seed=13):
+            n = k["t"].size
+            th = brain_truth(k, None, {}) + rng.normal(0, BRAIN_NOISE_RAD, n)
+            g = (k["omega"] + rng.normal(0, 0.07, (n, 3))) @ R
+            f = (_specific_force(k) + rng.normal(0, 0.6, (n, 3))) @ R
+            for i in range(n):
+                st = start + i * 1_000_000
+                wr.write(IMU_TOPIC, IMU_TYPE, st, cdr.encode_imu(st, "mouthguard", g[i], f[i]))
+                wr.write(BRAIN_MEASURED_TOPIC, VECTOR3_STAMPED_TYPE, st,
+                         cdr.encode_vector3_stamped(st, "head", (0.0, th[i], 0.0)))
+            start += n * 1_000_000 + 1_000_000_000
+    truth = load_params("subject1")
+    plain = _fit(tmp_path, tmp_path / "plain")["time_domain"]["derived"]
+    corr = _fit(tmp_path, tmp_path / "corr", "--sensing-correction", str(tmp_path / "sens" / "diagnosis.json"))
+    d = corr["time_domain"]["derived"]
+    err = {"plain": abs(plain["f_n_hz"]["value"] - truth.f_n_hz), "corrected": abs(d["f_n_hz"]["value"] - truth.f_n_hz),
+           "plain_zeta": abs(plain["zeta"]["value"] - truth.zeta), "corrected_zeta": abs(d["zeta"]["value"] - truth.zeta)}
+    # measured: f_n off by 0.0105 -> 0.0060 Hz, zeta by 0.0021 -> 0.00015 (the synthetic
+    # pulses are mostly sagittal, so the misalignment moves f_n little)
+    assert err["corrected"] < 0.75 * err["plain"] and err["corrected_zeta"] < 0.25 * err["plain_zeta"], err
+    np.testing.assert_allclose(np.array(corr["sensing_correction"]["estimator"]["sensor_to_head_rotation"]), R,
+                               atol=0.02)
