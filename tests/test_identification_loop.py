@@ -386,7 +386,7 @@ def mouthguard_study(measured_dir):
     imu = cs.mouthguard_imu(kin)
     reps = [cs.replicate(r, kin, theta, truth, 24, 0, seed=0, imu=imu, bias_draws=0)
             for r in range(MOUTHGUARD_REPLICATES)]
-    return cs, truth, kin, theta, reps
+    return cs, truth, kin, theta, reps, measured_dir
 
 
 def test_impact_level_intervals_hold_where_the_local_ones_fail(mouthguard_study):
@@ -395,7 +395,7 @@ def test_impact_level_intervals_hold_where_the_local_ones_fail(mouthguard_study)
     docs/identification.md): the local intervals of f_n mostly exclude the truth, the
     impact-level ones mostly hold it. The shortfall from 95 % is a bias of the mouthguard's
     own (docs), which no interval built from these data removes."""
-    cs, _truth, _kin, _theta, reps = mouthguard_study
+    cs, _truth, _kin, _theta, reps, _measured = mouthguard_study
     hits = {"ci95": 0, "ci95_robust": 0}
     for d in reps:
         for kind in hits:
@@ -417,8 +417,8 @@ def test_the_sensing_correction_removes_the_mouthguards_zeta_bias_and_part_of_it
     -0.171 -> -0.118 Hz, -0.0055 -> -0.0004; 29 -> 35 and 34 -> 39 of 40). What is left of
     the f_n bias comes from the linear-acceleration channels, which the list does not
     correct (docs)."""
-    cs, truth, kin, theta, reps = mouthguard_study
-    imu = cs.mouthguard_corrected_imu(kin, cs.half_corrections("misalignment+bandwidth_zero_phase"))
+    cs, truth, kin, theta, reps, measured = mouthguard_study
+    imu = cs.mouthguard_corrected_imu(kin, cs.half_corrections("misalignment+bandwidth_zero_phase", measured))
     corr = [cs.replicate(r, kin, theta, truth, 24, 0, seed=0, imu=imu, bias_draws=0)
             for r in range(MOUTHGUARD_REPLICATES)]
     truths = (("f_n_hz", cs.F_N_HZ), ("zeta", cs.ZETA))
