@@ -229,3 +229,15 @@ def test_the_loop_diagnose_the_sensor_then_fit_the_brain_with_its_correction(tmp
     assert err["corrected"] < 0.75 * err["plain"] and err["corrected_zeta"] < 0.25 * err["plain_zeta"], err
     np.testing.assert_allclose(np.array(corr["sensing_correction"]["estimator"]["sensor_to_head_rotation"]), R,
                                atol=0.02)
+
+
+def test_the_bootstrap_goes_through_the_correction_once(corrected_case, tmp_path):
+    """The bias bootstrap rebuilds the IMU from the smoothed kinematics and runs the input
+    pipeline again: with a band-limit correction its draws must start from the uncorrected
+    kinematics (else they are filtered twice and the 'bias' is the second filter's). On the
+    corrected case the fit is unbiased, so the bootstrap's f_n bias estimate is ~0
+    (measured -0.0006 Hz; with the draws built from the corrected kinematics +0.030 Hz)."""
+    assert main(["fit", str(corrected_case / "brain.mcap"), "-o", str(tmp_path), "--quiet", "--folds", "0",
+                 "--bias-draws", "8", "--sensing-correction", str(corrected_case / "diagnosis.json")]) == 0
+    res = json.loads((tmp_path / "fit.json").read_text())["time_domain"]["derived"]["f_n_hz"]
+    assert abs(res["bias_estimate"]) < 0.01, res
