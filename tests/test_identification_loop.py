@@ -507,3 +507,6 @@ def test_robust_cov_is_the_delete_one_impact_jackknife():
     jk = np.array([np.linalg.lstsq(J[idx != g], y[idx != g], rcond=None)[0] for g in range(G)])
     Cj = (G - 1) / G * (jk - jk.mean(0)).T @ (jk - jk.mean(0))
     np.testing.assert_allclose(C, Cj, rtol=1e-10)
+    # the rows in any order (they are grouped per impact inside)
+    perm = rng.permutation(G * m)
+    np.testing.assert_allclose(robust_cov(J[perm], (J @ x - y)[perm], idx[perm], G), Cj, rtol=1e-10)

@@ -271,10 +271,19 @@ def robust_cov(J: np.ndarray, r: np.ndarray, impact_index: np.ndarray, n_impacts
     if G < 3 or J.size == 0 or J.shape[0] != impact_index.size:
         return None
     p = J.shape[1]
+    idx = np.asarray(impact_index)
+    if np.any(idx[1:] < idx[:-1]):  # rows grouped by impact (the residual's order already is)
+        order = np.argsort(idx, kind="stable")
+        idx, J, r = idx[order], J[order], r[order]
+    # per impact, over its contiguous rows: one small product each (np.add.at of the
+    # (rows, p, p) outer products took a fifth of a sensing diagnosis)
+    bounds = np.searchsorted(idx, np.arange(G + 1))
     S = np.zeros((G, p))
-    np.add.at(S, impact_index, J * r[:, None])
     H = np.zeros((G, p, p))
-    np.add.at(H, impact_index, J[:, :, None] * J[:, None, :])
+    for g in range(G):
+        Jg = J[bounds[g]:bounds[g + 1]]
+        S[g] = Jg.T @ r[bounds[g]:bounds[g + 1]]
+        H[g] = Jg.T @ Jg
     A = H.sum(axis=0)
     D = np.zeros((G, p))
     for g in range(G):

@@ -48,7 +48,7 @@ from scipy import signal
 
 from .brain_layer import shift
 from .kinematics import skull_kinematics
-from .terms import sensing_term_signal, sensing_terms_in
+from .terms import butter2, sensing_term_signal, sensing_terms_in
 
 __all__ = ["SensingData", "prepare_sensing", "predict_sensing", "CHANNELS", "CHANNEL_UNITS"]
 
@@ -118,7 +118,7 @@ def _band_limit(x: np.ndarray, fc_hz: float, dt: float, zero_phase: bool) -> np.
     """2nd-order Butterworth low-pass along the time axis (1) of (M, N, 3): causal
     (``lfilter``, from rest) or zero-phase (``filtfilt``: 4th-order magnitude, no lag, the
     way crash-test channels are filtered under SAE J211)."""
-    b, a = signal.butter(2, min(fc_hz, 0.45 / dt), fs=1.0 / dt)
+    b, a = butter2(float(fc_hz), float(dt))
     if zero_phase:
         return signal.filtfilt(b, a, x, axis=1, padtype="constant" if x.shape[1] > 9 else None)
     return signal.lfilter(b, a, x, axis=1)

@@ -20,6 +20,7 @@ and :func:`sensing_terms` evaluate them for :mod:`.brain_layer` / :mod:`.sensing
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 from typing import Callable, Optional
@@ -31,9 +32,20 @@ __all__ = ["BrainKind", "BRAIN_KINDS", "brain_terms_in", "BrainMoment", "lowpass
            "delay", "SENSING_SOURCES", "sensing_term_signal", "sensing_terms_in", "sensing_formula"]
 
 
+@functools.lru_cache(maxsize=4096)
+def butter2(fc_hz: float, dt: float) -> tuple:
+    """``signal.butter(2, min(fc_hz, 0.45 / dt), fs=1 / dt)`` as read-only arrays, cached:
+    a fit asks for the same corners thousands of times (the design took ~6 % of a
+    sensing diagnosis)."""
+    b, a = signal.butter(2, min(float(fc_hz), 0.45 / dt), fs=1.0 / dt)
+    b.setflags(write=False)
+    a.setflags(write=False)
+    return b, a
+
+
 def lowpass2(x: np.ndarray, fc_hz, dt: float, axis: int = -1) -> np.ndarray:
     """2nd-order Butterworth low-pass (bilinear, prewarped) along ``axis``, from rest."""
-    b, a = signal.butter(2, min(float(fc_hz), 0.45 / dt), fs=1.0 / dt)
+    b, a = butter2(float(fc_hz), float(dt))
     return signal.lfilter(b, a, x, axis=axis)
 
 
