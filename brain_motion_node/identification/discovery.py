@@ -119,13 +119,18 @@ class _Grams:
 
     def cv(self, idx):
         per = []
+        if len(idx):
+            # every impact's sub-blocks in one fancy index (np.ix_ per impact cost more than
+            # the arithmetic); the same products as before, so the same numbers
+            bs = self.b[:, idx]
+            Gs = self.G[:, idx][:, :, idx]
         for te in self.folds:
             G = self.Gt - self.G[te].sum(0)
             b = self.bt - self.b[te].sum(0)
             beta = _solve(G, b, idx)
             for i in te:
                 if len(idx):
-                    ee = self.yy[i] - 2 * beta @ self.b[i][idx] + beta @ self.G[i][np.ix_(idx, idx)] @ beta
+                    ee = self.yy[i] - 2 * beta @ bs[i] + beta @ Gs[i] @ beta
                 else:
                     ee = self.yy[i]
                 per.append(math.sqrt(max(ee, 0.0) / self.n[i]) / self.peaks[i])
