@@ -34,7 +34,7 @@ def compiled_kernels():
     build_src = here / "build" / "cython" / package_name / "core" / "_ckernels.py"
     build_src.parent.mkdir(parents=True, exist_ok=True)
     generated = (text[:begin] + "import cython\n"
-                 "from cython.cimports.libc.math import cos, exp, sin, sqrt\n" + text[end:])
+                 "from cython.cimports.libc.math import ceil, cos, exp, sin, sqrt\n" + text[end:])
     if not build_src.exists() or build_src.read_text() != generated:
         build_src.write_text(generated)
     (here / package_name / "core" / "_ckernels.sha256").write_text(

@@ -143,6 +143,22 @@ class TransportGaps:
         elif d < self.gap_ns:
             self.lost += int(round(d / p)) - 1
 
+    def add_run(self, stamps, start: int, stop: int) -> None:
+        """:meth:`add` of ``stamps[start:stop]`` (ints), the steady steps in a kernel."""
+        from . import kernels
+
+        i = start
+        while i < stop:
+            if self.last is None or self.period is None:
+                self.add(stamps[i])
+                i += 1
+                continue
+            i, self.last, self.period = kernels.gaps_steady_run(stamps, i, stop, self.last,
+                                                                self.period)
+            if i < stop:
+                self.add(stamps[i])
+                i += 1
+
 
 # -- CDR of diagnostic_msgs/msg/DiagnosticArray ------------------------------------------
 _U32 = struct.Struct("<I")

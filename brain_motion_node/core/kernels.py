@@ -34,6 +34,9 @@ Functions (units of the callers: rad, rad/s, rad/s^2, m/s^2, s):
   (:class:`~brain_motion_node.core.risk.OnlineDamage`).
 - :func:`hic_best_start`: the best window start for one window end over a ring buffer
   (:class:`~brain_motion_node.core.risk.OnlineHic15`).
+- :func:`quiet_run`: the pipeline's common case (a valid sample on a steady timeline, no
+  impact open or starting) over a run of samples, the state of the per-sample classes in
+  C locals (:meth:`~brain_motion_node.core.pipeline.Pipeline.process_run`).
 - :func:`iir2_run`: one pass of a second-order IIR section over a record (the offline CFC
   filters of :mod:`~brain_motion_node.core.signal`, in ``scipy.signal.lfilter``'s order of
   operations, so without importing scipy).
@@ -41,7 +44,7 @@ Functions (units of the callers: rad, rad/s, rad/s^2, m/s^2, s):
 
 from __future__ import annotations
 
-# BEGIN python-imports (setup.py puts `import cython` and libc.math's cos, exp, sin, sqrt here
+# BEGIN python-imports (setup.py puts `import cython` and libc.math's ceil, cos, exp, sin, sqrt here
 # for the compiled build: the same libm functions, called from C)
 try:
     import cython
@@ -60,12 +63,12 @@ except ImportError:  # no Cython here: the Python build needs nothing from it
             return f
 
         inline = cfunc
-from math import cos, exp, sin, sqrt
+from math import ceil, cos, exp, sin, sqrt
 # END python-imports
 
 __all__ = ["brain_rk4_foh", "brain_rk4_foh3", "kalman_shared_update", "kalman_axis_step", "sdof_foh_coefficients",
            "damage_foh_coefficients", "damage_modal_input", "damage_modal_step",
-           "hic_best_start", "iir2_run"]
+           "hic_best_start", "iir2_run", "quiet_run", "gaps_steady_run"]
 
 
 @cython.cfunc
@@ -548,6 +551,713 @@ def iir2_run(x: cython.double[:], y: cython.double[:], b0: cython.double, b1: cy
         z0 = z1 + xn * b1 - yn * a1
         z1 = xn * b2 - yn * a2
     return z0, z1
+
+
+# -- the quiet-sample fast path of the pipeline (core/pipeline.py, Pipeline.process_run) ------
+
+@cython.cfunc
+@cython.inline
+def _fin(x: cython.double) -> cython.bint:
+    """x is finite (x - x is 0.0 for a finite x, NaN for inf and NaN), in both builds."""
+    return x - x == 0.0
+
+
+@cython.boundscheck(False)
+@cython.wraparound(False)
+def quiet_run(stamps: list, frames: list, gyros: list, accels: list, gcovs: list,
+              i0: cython.Py_ssize_t, i1: cython.Py_ssize_t, out: list, cfg: tuple, st: tuple,
+              pay: cython.double[:, :], calls: tuple, lts: object,
+              next_log: cython.longlong) -> tuple:
+    """The pipeline's common case over the samples ``i0 .. i1 - 1`` of a piece of columns:
+    valid, on the locked timeline with steady stamps, gyro and accelerometer within full
+    scale, covariance absent or usable, filters running, gravity baseline ready, no impact
+    open and no sample that triggers one (``Pipeline.process_run`` has the contract).
+
+    Each sample is computed with the same operations, in the same order, as
+    ``Pipeline.process`` / ``_process_valid`` and the classes they call (estimator,
+    Kalman filter, plane models, DAMAGE, theta variance, segmenter), on local copies of
+    their state; a sample that would leave the common case anywhere is not committed:
+    the run stops before it (the caller hands it to ``Pipeline.process``). Callbacks
+    ``calls = (process_noise, theta_ratios, new_tuple, StateRecord)`` are the Python
+    methods the classes call for a new dt (their caches stay the classes' own).
+
+    ``cfg``, ``st``: constants and state as ``Pipeline._fast_args`` packs them. Appends
+    ``(StateRecord,)`` per sample to ``out``; writes each sample's segmenter payload and
+    offline-series values into the rows of ``pay`` (16 columns; 20 with the clip tracker's
+    history: its clock and the raw gyro). ``lts``: the log times
+    [ns] of the samples or None; with a list, the run stops before the first sample whose
+    log time reaches ``next_log`` (a ``/diagnostics`` status is due there).
+    Returns ``(k, state)``: the number of samples run and the state after the last.
+    """
+    # constants
+    lg: cython.double
+    la: cython.double
+    gap_ns: cython.longlong
+    gsat: cython.double
+    asat: cython.double
+    identity: cython.bint
+    r_zero: cython.bint
+    r_default: cython.double
+    max_gap: cython.double
+    floor: cython.double
+    ceil_: cython.double
+    var_default: cython.double
+    hmax: cython.double
+    seg_gap: cython.double
+    lin_thr: cython.double
+    ang_thr: cython.double
+    has_alien: cython.bint
+    alien: cython.longlong = 0
+    (lg, la, gap_ns, gsat, asat, identity, rot, rot2, r_zero, lever, r_default, max_gap,
+     floor, ceil_, var_default, hmax, c0, c1, c2, Vflat, modes, seg_gap, lin_thr,
+     ang_thr) = cfg
+    R00: cython.double
+    R01: cython.double
+    R02: cython.double
+    R10: cython.double
+    R11: cython.double
+    R12: cython.double
+    R20: cython.double
+    R21: cython.double
+    R22: cython.double
+    S00: cython.double
+    S01: cython.double
+    S02: cython.double
+    S10: cython.double
+    S11: cython.double
+    S12: cython.double
+    S20: cython.double
+    S21: cython.double
+    S22: cython.double
+    R00, R01, R02, R10, R11, R12, R20, R21, R22 = rot
+    S00, S01, S02, S10, S11, S12, S20, S21, S22 = rot2
+    rx: cython.double
+    ry: cython.double
+    rz: cython.double
+    rx, ry, rz = lever
+    mw1: cython.double
+    mz1: cython.double
+    mw2: cython.double
+    mz2: cython.double
+    mw3: cython.double
+    mz3: cython.double
+    mw1, mz1, mw2, mz2, mw3, mz3 = modes
+    process_noise, theta_ratios, new_tuple, record, q_memo = calls
+    # state
+    last: cython.longlong
+    hold: cython.longlong
+    seg_t: cython.double
+    gb0: cython.double
+    gb1: cython.double
+    gb2: cython.double
+    b0: cython.double
+    b1: cython.double
+    b2: cython.double
+    (frame, alien_at, last, hold, seg_t, gbias, base, x, p, s, prev, q, u0, peak2, d_dt, d_c,
+     q_dt, q_c, memo, clip_t) = st
+    has_clips: cython.bint = clip_t is not None
+    et: cython.double = 0.0  # the estimator's clock since its reset (the clip tracker's)
+    if has_clips:
+        et = clip_t
+    has_alien = alien_at is not None
+    if has_alien:
+        alien = alien_at
+    gb0, gb1, gb2 = gbias
+    b0, b1, b2 = base
+    # Kalman state
+    wx: cython.double
+    wy: cython.double
+    wz: cython.double
+    ax: cython.double
+    ay: cython.double
+    az: cython.double
+    wx, wy, wz, ax, ay, az = x
+    P00x: cython.double
+    P00y: cython.double
+    P00z: cython.double
+    P01x: cython.double
+    P01y: cython.double
+    P01z: cython.double
+    P11x: cython.double
+    P11y: cython.double
+    P11z: cython.double
+    P00x, P00y, P00z, P01x, P01y, P01z, P11x, P11y, P11z = p
+    i0x: cython.double = 0.0
+    i0y: cython.double = 0.0
+    i0z: cython.double = 0.0
+    # planes
+    th0: cython.double
+    om0: cython.double
+    th1: cython.double
+    om1: cython.double
+    th2: cython.double
+    om2: cython.double
+    th0, om0, th1, om1, th2, om2 = s
+    pu0: cython.double
+    pu1: cython.double
+    pu2: cython.double
+    pu3: cython.double
+    pu4: cython.double
+    pu5: cython.double
+    pu6: cython.double
+    pu7: cython.double
+    pu8: cython.double
+    pu9: cython.double
+    pu10: cython.double
+    pu11: cython.double
+    pu0, pu1, pu2, pu3, pu4, pu5, pu6, pu7, pu8, pu9, pu10, pu11 = prev
+    # DAMAGE
+    q1: cython.double
+    r1: cython.double
+    q2: cython.double
+    r2: cython.double
+    q3: cython.double
+    r3: cython.double
+    q1, r1, q2, r2, q3, r3 = q
+    mu1: cython.double
+    mu2: cython.double
+    mu3: cython.double
+    mu1, mu2, mu3 = u0
+    v00: cython.double
+    v01: cython.double
+    v02: cython.double
+    v10: cython.double
+    v11: cython.double
+    v12: cython.double
+    v20: cython.double
+    v21: cython.double
+    v22: cython.double
+    v00, v01, v02, v10, v11, v12, v20, v21, v22 = Vflat
+    dd_dt: cython.double = -1.0  # dt of the coefficients below (-1: none yet)
+    a11: cython.double = 0.0
+    a12: cython.double = 0.0
+    a21: cython.double = 0.0
+    a22: cython.double = 0.0
+    a0a: cython.double = 0.0
+    a0b: cython.double = 0.0
+    a1a: cython.double = 0.0
+    a1b: cython.double = 0.0
+    e11: cython.double = 0.0
+    e12: cython.double = 0.0
+    e21: cython.double = 0.0
+    e22: cython.double = 0.0
+    e0a: cython.double = 0.0
+    e0b: cython.double = 0.0
+    e1a: cython.double = 0.0
+    e1b: cython.double = 0.0
+    c11: cython.double = 0.0
+    c12: cython.double = 0.0
+    c21: cython.double = 0.0
+    c22: cython.double = 0.0
+    c0a: cython.double = 0.0
+    c0b: cython.double = 0.0
+    c1a: cython.double = 0.0
+    c1b: cython.double = 0.0
+    if d_dt is not None:
+        dd_dt = d_dt
+        (a11, a12, a21, a22, a0a, a0b, a1a, a1b, e11, e12, e21, e22, e0a, e0b, e1a, e1b,
+         c11, c12, c21, c22, c0a, c0b, c1a, c1b) = d_c
+    d2: cython.double = 0.0
+    pk2: cython.double = peak2
+    # process noise of the last dt (the filter's own memo)
+    qq_dt: cython.double = -1.0
+    q00: cython.double = 0.0
+    q01: cython.double = 0.0
+    q11: cython.double = 0.0
+    if q_dt is not None:
+        qq_dt = q_dt
+        q00, q01, q11 = q_c
+    # the pipeline's memo of the theta variance ratios
+    vm_ok: cython.bint = memo is not None
+    vm_dt: cython.double = 0.0
+    vm_r0: cython.double = 0.0
+    vm_r1: cython.double = 0.0
+    vm_r2: cython.double = 0.0
+    ra: cython.double = 0.0
+    ra_c: cython.double = 0.0
+    ra_a: cython.double = 0.0
+    if vm_ok:
+        vm_dt, vm_r0, vm_r1, vm_r2, rr = memo
+        ra, ra_c, ra_a = rr
+    pv: cython.double = 0.0
+    pv_c: cython.double = 0.0
+    pv_a: cython.double = 0.0
+    # last accepted inputs (estimator.gyro_head, _last_accel)
+    hw0: cython.double = 0.0
+    hw1: cython.double = 0.0
+    hw2: cython.double = 0.0
+    la0: cython.double = 0.0
+    la1: cython.double = 0.0
+    la2: cython.double = 0.0
+    # per-sample temporaries
+    stamp: cython.longlong
+    d: cython.longlong
+    dt: cython.double
+    t: cython.double
+    gx: cython.double
+    gy: cython.double
+    gz: cython.double
+    fx_: cython.double
+    fy_: cython.double
+    fz_: cython.double
+    cv0: cython.double = 0.0
+    cv4: cython.double = 0.0
+    cv8: cython.double = 0.0
+    has_cov: cython.bint = False
+    last_co: object = None
+    w0: cython.double
+    w1: cython.double
+    w2: cython.double
+    v0: cython.double
+    v1: cython.double
+    v2: cython.double
+    vr0: cython.double
+    vr1: cython.double
+    vr2: cython.double
+    k0: cython.double
+    k1: cython.double
+    n00: cython.double
+    n01: cython.double
+    n11: cython.double
+    ww: cython.double
+    y0: cython.double
+    y1: cython.double
+    y2: cython.double
+    nwx: cython.double
+    nwy: cython.double
+    nwz: cython.double
+    nax: cython.double
+    nay: cython.double
+    naz: cython.double
+    N00x: cython.double
+    N00y: cython.double
+    N00z: cython.double
+    N01x: cython.double
+    N01y: cython.double
+    N01z: cython.double
+    N11x: cython.double
+    N11y: cython.double
+    N11z: cython.double
+    f0: cython.double
+    f1: cython.double
+    f2: cython.double
+    sfx: cython.double
+    sfy: cython.double
+    sfz: cython.double
+    cx: cython.double
+    cy: cython.double
+    cz: cython.double
+    lx: cython.double
+    ly: cython.double
+    lz: cython.double
+    lin: cython.double
+    an: cython.double
+    nsub: cython.Py_ssize_t
+    h: cython.double
+    u0_: cython.double
+    u1_: cython.double
+    u2_: cython.double
+    u3_: cython.double
+    u4_: cython.double
+    u5_: cython.double
+    u6_: cython.double
+    u7_: cython.double
+    u8_: cython.double
+    u9_: cython.double
+    u10_: cython.double
+    u11_: cython.double
+    nth0: cython.double
+    nom0: cython.double
+    nth1: cython.double
+    nom1: cython.double
+    nth2: cython.double
+    nom2: cython.double
+    m1: cython.double
+    m2: cython.double
+    m3: cython.double
+    n1: cython.double
+    nr1: cython.double
+    n2: cython.double
+    nr2: cython.double
+    n3: cython.double
+    nr3: cython.double
+    nd2: cython.double
+    npv: cython.double
+    npv_c: cython.double
+    npv_a: cython.double
+    th_abs: cython.double
+    abs_c: cython.double
+    abs_a: cython.double
+    lt_i: cython.longlong
+    k: cython.Py_ssize_t = 0
+    i: cython.Py_ssize_t
+    for i in range(i0, i1):
+        so = stamps[i]
+        if type(so) is not int:
+            break
+        try:
+            stamp = so
+        except OverflowError:
+            break
+        fr = frames[i]
+        if fr is not frame and fr != frame:
+            break
+        if lts is not None:
+            lt_i = lts[i]
+            if lt_i >= next_log:
+                break
+        g = gyros[i]
+        a = accels[i]
+        if (type(g) is not list and type(g) is not tuple) or len(g) != 3 or (
+                type(a) is not list and type(a) is not tuple) or len(a) != 3:
+            break
+        o0 = g[0]
+        o1 = g[1]
+        o2 = g[2]
+        o3 = a[0]
+        o4 = a[1]
+        o5 = a[2]
+        if (type(o0) is not float or type(o1) is not float or type(o2) is not float
+                or type(o3) is not float or type(o4) is not float or type(o5) is not float):
+            break
+        gx = o0
+        gy = o1
+        gz = o2
+        fx_ = o3
+        fy_ = o4
+        fz_ = o5
+        # Pipeline.process: plausible values, steady forward stamps on this timeline
+        if not (-lg <= gx <= lg and -lg <= gy <= lg and -lg <= gz <= lg and -la <= fx_ <= la
+                and -la <= fy_ <= la and -la <= fz_ <= la):
+            break
+        if has_alien and 0 < stamp - alien < gap_ns:
+            break
+        if stamp <= last:
+            break
+        d = stamp - last
+        if d >= gap_ns or d > hold:
+            break
+        dt = d * 1e-9
+        t = stamp * 1e-9
+        # the message's gyro covariance (diagonal; ROS markers mean "not given")
+        co = gcovs[i]
+        if co is None:
+            has_cov = False
+            last_co = None
+        elif co is not last_co:
+            if (type(co) is not list and type(co) is not tuple) or len(co) != 9:
+                break
+            o0 = co[0]
+            o1 = co[4]
+            o2 = co[8]
+            if type(o0) is not float or type(o1) is not float or type(o2) is not float:
+                break
+            cv0 = o0
+            cv4 = o1
+            cv8 = o2
+            has_cov = (cv0 != 0.0 or cv4 != 0.0 or cv8 != 0.0) and cv0 != -1.0
+            if has_cov and not (cv0 > 0.0 and cv4 > 0.0 and cv8 > 0.0 and _fin(cv0 + cv4 + cv8)):
+                break  # counted as bad_covariance by the estimator
+            last_co = co
+        # SkullKinematicsEstimator.step_values: gyro within full scale, head axes
+        if not (-gsat < gx < gsat and -gsat < gy < gsat and -gsat < gz < gsat):
+            break
+        if identity:
+            w0 = gx - gb0
+            w1 = gy - gb1
+            w2 = gz - gb2
+        else:
+            w0 = R00 * gx + R01 * gy + R02 * gz - gb0
+            w1 = R10 * gx + R11 * gy + R12 * gz - gb1
+            w2 = R20 * gx + R21 * gy + R22 * gz - gb2
+        v0 = v1 = v2 = r_default
+        vr0 = vr1 = vr2 = var_default
+        if has_cov:
+            if identity:
+                v0 = cv0
+                v1 = cv4
+                v2 = cv8
+            else:
+                v0 = S00 * cv0 + S01 * cv4 + S02 * cv8
+                v1 = S10 * cv0 + S11 * cv4 + S12 * cv8
+                v2 = S20 * cv0 + S21 * cv4 + S22 * cv8
+            # Pipeline._propagate_variance weighs them the same way, identity or not
+            vr0 = S00 * cv0 + S01 * cv4 + S02 * cv8
+            vr1 = S10 * cv0 + S11 * cv4 + S12 * cv8
+            vr2 = S20 * cv0 + S21 * cv4 + S22 * cv8
+        # SkullKinematicsFilter._step3 (initialized, no gap reset, every axis measured)
+        if not dt <= max_gap:
+            break
+        if dt != qq_dt:
+            q00, q01, q11 = process_noise(dt)
+            qq_dt = dt
+        if (v0 == v1 == v2 and P00x == P00y == P00z and P01x == P01y == P01z
+                and P11x == P11y == P11z and _fin(w0 + w1 + w2)):
+            k0, k1, n00, n01, n11 = _kalman_covariance(dt, q00, q01, q11, v0, P00x, P01x, P11x,
+                                                       floor, ceil_)
+            ww = wx + dt * ax
+            y0 = w0 - ww
+            nwx = ww + k0 * y0
+            nax = ax + k1 * y0
+            ww = wy + dt * ay
+            y1 = w1 - ww
+            nwy = ww + k0 * y1
+            nay = ay + k1 * y1
+            ww = wz + dt * az
+            y2 = w2 - ww
+            nwz = ww + k0 * y2
+            naz = az + k1 * y2
+            N00x = N00y = N00z = n00
+            N01x = N01y = N01z = n01
+            N11x = N11y = N11z = n11
+        else:
+            if not (_fin(w0) and _fin(w1) and _fin(w2)):
+                break
+            k0, k1, N00x, N01x, N11x = _kalman_covariance(dt, q00, q01, q11, v0, P00x, P01x,
+                                                          P11x, floor, ceil_)
+            ww = wx + dt * ax
+            y0 = w0 - ww
+            nwx = ww + k0 * y0
+            nax = ax + k1 * y0
+            k0, k1, N00y, N01y, N11y = _kalman_covariance(dt, q00, q01, q11, v1, P00y, P01y,
+                                                          P11y, floor, ceil_)
+            ww = wy + dt * ay
+            y1 = w1 - ww
+            nwy = ww + k0 * y1
+            nay = ay + k1 * y1
+            k0, k1, N00z, N01z, N11z = _kalman_covariance(dt, q00, q01, q11, v2, P00z, P01z,
+                                                          P11z, floor, ceil_)
+            ww = wz + dt * az
+            y2 = w2 - ww
+            nwz = ww + k0 * y2
+            naz = az + k1 * y2
+        # accelerometer within full scale, head axes, transferred to the CG
+        if not (-asat < fx_ < asat and -asat < fy_ < asat and -asat < fz_ < asat):
+            break
+        if identity:
+            f0 = fx_
+            f1 = fy_
+            f2 = fz_
+        else:
+            f0 = R00 * fx_ + R01 * fy_ + R02 * fz_
+            f1 = R10 * fx_ + R11 * fy_ + R12 * fz_
+            f2 = R20 * fx_ + R21 * fy_ + R22 * fz_
+        if r_zero:
+            sfx = f0
+            sfy = f1
+            sfz = f2
+        else:
+            cx = nwy * rz - nwz * ry
+            cy = nwz * rx - nwx * rz
+            cz = nwx * ry - nwy * rx
+            sfx = f0 - (nay * rz - naz * ry) - (nwy * cz - nwz * cy)
+            sfy = f1 - (naz * rx - nax * rz) - (nwz * cx - nwx * cz)
+            sfz = f2 - (nax * ry - nay * rx) - (nwx * cy - nwy * cx)
+        lx = sfx - b0
+        ly = sfy - b1
+        lz = sfz - b2
+        lin = sqrt(lx * lx + ly * ly + lz * lz)
+        an = sqrt(nax * nax + nay * nay + naz * naz)
+        # ImpactSegmenter.update: no gap, nothing triggers
+        if t - seg_t >= seg_gap:
+            break
+        if lin >= lin_thr or an >= ang_thr:
+            break
+        # PlaneModels.step (nonlinear): inputs (oy, ay, fx, fz, ox, ax, fz, fy, oz, az, fy, fx)
+        if dt <= hmax:
+            nsub = 1
+            h = dt
+            u0_ = nwy - pu0
+            u1_ = nay - pu1
+            u2_ = sfx - pu2
+            u3_ = sfz - pu3
+            u4_ = nwx - pu4
+            u5_ = nax - pu5
+            u6_ = sfz - pu6
+            u7_ = sfy - pu7
+            u8_ = nwz - pu8
+            u9_ = naz - pu9
+            u10_ = sfy - pu10
+            u11_ = sfx - pu11
+        else:
+            nsub = int(ceil(dt / hmax))
+            h = dt / nsub
+            u0_ = (nwy - pu0) / nsub
+            u1_ = (nay - pu1) / nsub
+            u2_ = (sfx - pu2) / nsub
+            u3_ = (sfz - pu3) / nsub
+            u4_ = (nwx - pu4) / nsub
+            u5_ = (nax - pu5) / nsub
+            u6_ = (sfz - pu6) / nsub
+            u7_ = (sfy - pu7) / nsub
+            u8_ = (nwz - pu8) / nsub
+            u9_ = (naz - pu9) / nsub
+            u10_ = (sfy - pu10) / nsub
+            u11_ = (sfx - pu11) / nsub
+        nth0, nom0 = _rk4_plane(th0, om0, nsub, h, pu0, pu1, pu2, pu3, u0_, u1_, u2_, u3_, c0)
+        nth1, nom1 = _rk4_plane(th1, om1, nsub, h, pu4, pu5, pu6, pu7, u4_, u5_, u6_, u7_, c1)
+        nth2, nom2 = _rk4_plane(th2, om2, nsub, h, pu8, pu9, pu10, pu11, u8_, u9_, u10_, u11_, c2)
+        # OnlineDamage.step: the coefficients of this dt (its cache holds the same numbers:
+        # they depend on dt rounded to 1 ns, which is dt itself for a stamp difference)
+        if dt != dd_dt:
+            (a11, a12, a21, a22, a0a, a0b, a1a, a1b, e11, e12, e21, e22, e0a, e0b, e1a, e1b,
+             c11, c12, c21, c22, c0a, c0b, c1a, c1b) = d_c = damage_foh_coefficients(
+                mw1, mz1, mw2, mz2, mw3, mz3, dt)
+            dd_dt = dt
+        m1 = v00 * nax + v10 * nay + v20 * naz
+        m2 = v01 * nax + v11 * nay + v21 * naz
+        m3 = v02 * nax + v12 * nay + v22 * naz
+        n1 = a11 * q1 + a12 * r1 + a0a * mu1 + a1a * m1
+        nr1 = a21 * q1 + a22 * r1 + a0b * mu1 + a1b * m1
+        n2 = e11 * q2 + e12 * r2 + e0a * mu2 + e1a * m2
+        nr2 = e21 * q2 + e22 * r2 + e0b * mu2 + e1b * m2
+        n3 = c11 * q3 + c12 * r3 + c0a * mu3 + c1a * m3
+        nr3 = c21 * q3 + c22 * r3 + c0b * mu3 + c1b * m3
+        nd2 = n1 * n1 + n2 * n2 + n3 * n3
+        # Pipeline._propagate_variance (its memo of the last (dt, r))
+        if not (vm_ok and vm_dt == dt and vm_r0 == vr0 and vm_r1 == vr1 and vm_r2 == vr2):
+            rr = theta_ratios(dt, vr0, vr1, vr2)
+            ra, ra_c, ra_a = rr
+            vm_ok = True
+            vm_dt = dt
+            vm_r0 = vr0
+            vm_r1 = vr1
+            vm_r2 = vr2
+            memo = (dt, vr0, vr1, vr2, rr)
+            # the ratios may have asked the filter for another dt's process noise
+            q_dt, q_c = q_memo()
+            if q_dt is None:
+                qq_dt = -1.0
+            else:
+                qq_dt = q_dt
+                q00, q01, q11 = q_c
+        npv = ra * N11y
+        npv_c = ra_c * N11x
+        npv_a = ra_a * N11z
+        if not (_fin(nth0) and _fin(nom0) and _fin(npv) and _fin(nth1) and _fin(nom1)
+                and _fin(nth2) and _fin(nom2) and _fin(npv_c) and _fin(npv_a)):
+            break  # the pipeline resets the models: not the common case
+        # commit the sample
+        last = stamp
+        hold = d * 4
+        seg_t = t
+        wx = nwx
+        wy = nwy
+        wz = nwz
+        ax = nax
+        ay = nay
+        az = naz
+        P00x = N00x
+        P00y = N00y
+        P00z = N00z
+        P01x = N01x
+        P01y = N01y
+        P01z = N01z
+        P11x = N11x
+        P11y = N11y
+        P11z = N11z
+        i0x = y0
+        i0y = y1
+        i0z = y2
+        th0 = nth0
+        om0 = nom0
+        th1 = nth1
+        om1 = nom1
+        th2 = nth2
+        om2 = nom2
+        pu0 = nwy
+        pu1 = nay
+        pu2 = sfx
+        pu3 = sfz
+        pu4 = nwx
+        pu5 = nax
+        pu6 = sfz
+        pu7 = sfy
+        pu8 = nwz
+        pu9 = naz
+        pu10 = sfy
+        pu11 = sfx
+        q1 = n1
+        r1 = nr1
+        q2 = n2
+        r2 = nr2
+        q3 = n3
+        r3 = nr3
+        mu1 = m1
+        mu2 = m2
+        mu3 = m3
+        d2 = nd2
+        if nd2 > pk2:
+            pk2 = nd2
+        pv = npv
+        pv_c = npv_c
+        pv_a = npv_a
+        hw0 = w0
+        hw1 = w1
+        hw2 = w2
+        la0 = fx_
+        la1 = fy_
+        la2 = fz_
+        th_abs = th0 if th0 >= 0.0 else -th0
+        abs_c = th1 if th1 >= 0.0 else -th1
+        abs_a = th2 if th2 >= 0.0 else -th2
+        pay[k, 0] = t
+        pay[k, 1] = th_abs
+        pay[k, 2] = wx
+        pay[k, 3] = wy
+        pay[k, 4] = wz
+        pay[k, 5] = an
+        pay[k, 6] = lin
+        pay[k, 7] = d2
+        pay[k, 8] = abs_c
+        pay[k, 9] = abs_a
+        pay[k, 10] = w0
+        pay[k, 11] = w1
+        pay[k, 12] = w2
+        pay[k, 13] = lx
+        pay[k, 14] = ly
+        pay[k, 15] = lz
+        if has_clips:
+            et = et + dt
+            pay[k, 16] = et
+            pay[k, 17] = gx
+            pay[k, 18] = gy
+            pay[k, 19] = gz
+        out.append((new_tuple(record, (so, th0, om0, pv, wy, ay, sfx, sfz, 0, th1, th2, om1,
+                                       om2, pv_c, pv_a)),))
+        k += 1
+    if k == 0:
+        return 0, None
+    return k, (last, hold, seg_t, (wx, wy, wz, ax, ay, az),
+               (P00x, P00y, P00z, P01x, P01y, P01z, P11x, P11y, P11z), (i0x, i0y, i0z),
+               (th0, om0, th1, om1, th2, om2),
+               (pu0, pu1, pu2, pu3, pu4, pu5, pu6, pu7, pu8, pu9, pu10, pu11),
+               (q1, r1, q2, r2, q3, r3), (mu1, mu2, mu3), d2, pk2,
+               dd_dt if dd_dt >= 0.0 else None, d_c, memo, (pv, pv_c, pv_a),
+               (hw0, hw1, hw2), (la0, la1, la2), et)
+
+
+@cython.boundscheck(False)
+@cython.wraparound(False)
+def gaps_steady_run(stamps: list, i0: cython.Py_ssize_t, i1: cython.Py_ssize_t,
+                    last: cython.longlong, period: cython.double) -> tuple:
+    """``diagnostics.TransportGaps.add`` over the stamps (int ns) ``i0 .. i1 - 1`` while each
+    step is steady (not beyond 1.5 periods) or not forward; stops before the first other
+    one. Returns ``(index reached, last stamp, period [ns])``."""
+    i: cython.Py_ssize_t
+    s: cython.longlong
+    d: cython.longlong
+    for i in range(i0, i1):
+        s = stamps[i]
+        if s <= last:
+            last = s
+            continue
+        d = s - last
+        if not d < 1.5 * period:
+            return i, last, period
+        period = period + 0.01 * (d - period)
+        last = s
+    return i1, last, period
 
 
 # -- which build the package uses ---------------------------------------------------------

@@ -66,7 +66,8 @@ import numpy as np
 
 from . import plausibility
 from .estimation import EstimatorConfig, SkullKinematicsEstimator
-from .impacts import ImpactEnded, ImpactSegmenter, ImpactStarted
+from . import kernels
+from .impacts import _EPS_S as _SEG_EPS_S, ImpactEnded, ImpactSegmenter, ImpactStarted
 from ..model import LinearBrainModel, load_params
 from ..model.planes import PlaneModels, plane_params, plane_weights
 from .uncertainty import PlanesThetaVariance
@@ -305,6 +306,19 @@ class _Impact:
             s.peak_theta_rad = theta_abs
 
 
+def _extend_tail(dq: deque, rows: np.ndarray, t_min: float, make) -> None:
+    """``dq`` (entries ``(t, ...)``) after appending ``make(row)`` for each row of ``rows``
+    (column 0: t, non-decreasing) and dropping its first entries while ``t < t_min``
+    after each append, as the per-sample code does: only the rows that can be left are
+    made. (``t_min`` only grows, so dropping with the last one is the same.)"""
+    while dq and dq[0][0] < t_min:
+        dq.popleft()
+    j = int(np.searchsorted(rows[:, 0], t_min, side="left")) if not dq else 0
+    dq.extend(make(r) for r in rows[j:].tolist())
+    while dq[0][0] < t_min:
+        dq.popleft()
+
+
 class Pipeline:
     """Per-sample processing of one IMU stream. See the module docstring.
 
@@ -317,9 +331,16 @@ class Pipeline:
         p.counters(), p.impacts       # accounting, per-impact summaries
     """
 
-    def __init__(self, config: PipelineConfig | None = None, record_series: bool = False):
+    #: samples per call of the compiled kernel (bounds its scratch rows)
+    _FAST_CHUNK = 4096
+
+    def __init__(self, config: PipelineConfig | None = None, record_series: bool = False,
+                 fast: bool | None = None):
         """record_series: keep each impact's samples and compute the offline metrics on the
-        filter classes of their definitions at its end (``evaluate``; the node does not)."""
+        filter classes of their definitions at its end (``evaluate``; the node does not).
+        fast: offer :meth:`process_run` (the common case in ``kernels.quiet_run``); default:
+        where the kernels are compiled (the Python build of that kernel is for the tests,
+        slower than :meth:`process`). Either way the numbers are the same."""
         self.config = config or PipelineConfig()
         self.config.validate()
         c = self.config
@@ -382,6 +403,33 @@ class Pipeline:
         self._series_keep_s = c.segmenter.pre_trigger_s + 0.01
         self._last_ns = None
         self._reset_dynamics()
+        self.fast = kernels.COMPILED if fast is None else bool(fast)
+        self._fast_const = self._fast_constants() if self.fast else None
+        self._fast_pay = None
+        self._fast_kernel = kernels.quiet_run
+        flt = self.estimator.filter
+        self._fast_calls = (flt.process_noise, self._theta_var.ratios, _new_tuple, StateRecord,
+                            lambda: (flt._q_last_dt, flt._q_last))
+
+    def _fast_constants(self):
+        """The constants of ``kernels.quiet_run`` (None: no fast path for this config)."""
+        if self.config.model != "nonlinear":
+            return None
+        est = self.estimator
+        flt = est.filter
+        seg = self.segmenter
+        dmg = self.damage
+        rot = tuple(float(v) for row in est._rot for v in row)
+        rot2 = tuple(float(v) for row in est._rot2 for v in row)
+        if rot2 != tuple(float(v) for row in self._rot2 for v in row):
+            return None
+        return (float(self._gyro_limit), float(self._accel_limit), self._gap_ns,
+                float(est._gyro_sat), float(est._accel_sat), bool(est._rot_identity), rot, rot2,
+                bool(est._r_zero), tuple(float(v) for v in est._r), flt.r_default,
+                flt.max_gap_s, flt.var_floor, flt._VAR_CEILING, self._gyro_var_default,
+                self.planes._hmax, *self.planes._c, dmg._Vflat,
+                tuple(v for mode in dmg._modes for v in mode), seg.gap_s - _SEG_EPS_S,
+                seg.lin_threshold_m_s2, seg.ang_threshold_rad_s2)
 
     # -- state -----------------------------------------------------------------
     def _reset_dynamics(self) -> None:
@@ -687,6 +735,87 @@ class Pipeline:
                                          seg.impact_id, theta_c, theta_a, rate_c, rate_a,
                                          self._p00_c, self._p00_a))
         return state, risks
+
+    # -- the common case over a run of samples (compiled) -------------------------------
+    def fast_ready(self) -> bool:
+        """True when :meth:`process_run` can take the next sample: the filters and models
+        run, the gravity baseline is ready, no impact is open, nothing is held or waiting
+        (cheap: callers ask before every run)."""
+        if self._fast_const is None or self._pending is not None or self._impact is not None \
+                or not self._have_prev or self._last_ns is None:
+            return False
+        est = self.estimator
+        clips = self._clips
+        return (est._baseline_ready and est.filter.initialized and self.damage._started
+                and not self.segmenter.in_impact and self.planes._prev is not None
+                and (clips is None or not (clips.active or clips.done)))
+
+    def process_run(self, stamps, frames, gyros, accels, gcovs, start, stop, out,
+                    log_times=None, next_log_ns=None) -> int:
+        """:meth:`process` of the samples ``start``, ``start + 1``, ... of columns (lists,
+        one entry per sample, as ``process`` takes them) while they are the common case,
+        in the compiled kernel ``kernels.quiet_run``; ``(state,)`` per sample is appended to
+        ``out``. Returns the index of the first sample not processed (``stop`` if all
+        were): the caller hands that one to :meth:`process` (an impact starting, a reject,
+        a stamp gap, a saturated channel, ...), then asks again (:meth:`fast_ready`).
+
+        The common case: a valid sample after the last one by at most 4 of its intervals,
+        on the locked frame and timeline, gyro and accelerometer within full scale, its
+        covariance absent or usable, no impact open and none starting, and every state
+        finite. Such a sample gets exactly (bit for bit) the numbers, counters and state
+        that :meth:`process` gives it (``tests/test_fast_path.py``). With ``log_times``
+        (ns) the run stops before the first sample whose log time reaches
+        ``next_log_ns`` (a ``/diagnostics`` status is due before it).
+        """
+        if start >= stop or not self.fast_ready():
+            return start
+        est = self.estimator
+        flt = est.filter
+        planes = self.planes
+        dmg = self.damage
+        seg = self.segmenter
+        clips = self._clips
+        n = stop - start
+        if n > self._FAST_CHUNK:
+            n = self._FAST_CHUNK
+        pay = self._fast_pay
+        if pay is None or pay.shape[0] < n:
+            pay = self._fast_pay = np.empty((max(n, 256), 20))
+        st = (self._frame or self._locked_frame, self._alien_last, self._last_ns, self._hold_ns,
+              seg._last_t, est._gyro_bias, est._baseline, flt._x, flt._p, planes._s,
+              planes._prev, dmg._q, dmg._u0, dmg._peak2, dmg._last_dt, dmg._last_c,
+              flt._q_last_dt, flt._q_last, self._var_memo,
+              None if clips is None else est._t)
+        k, new = self._fast_kernel(stamps, frames, gyros, accels, gcovs, start, start + n, out,
+                                   self._fast_const, st, pay, self._fast_calls, log_times,
+                                   0 if next_log_ns is None else next_log_ns)
+        if k == 0:
+            return start
+        (self._last_ns, self._hold_ns, t_last, flt._x, flt._p, flt._innov, planes._s,
+         planes._prev, dmg._q, dmg._u0, dmg.displacement_norm2, dmg._peak2, dmg._last_dt,
+         dmg._last_c, self._var_memo, p00s, est.gyro_head, est._last_accel, est_t) = new
+        self._p00, self._p00_c, self._p00_a = p00s
+        self.samples_in += k
+        self.processed += k
+        est._missing = None
+        est._accel_flag = False
+        seg._last_t = t_last
+        seg.impact_id = 0
+        # the pre-trigger buffer, the offline series and the clip tracker's history: only
+        # their last entries can outlive the run, so only those are made
+        rows = pay[:k]
+        t_min = t_last - seg.pre_trigger_s - _SEG_EPS_S
+        _extend_tail(seg._buf, rows, t_min, lambda r: (r[0], tuple(r[:10])))
+        series = self._series
+        if series is not None:
+            _extend_tail(series, rows, t_last - self._series_keep_s,
+                         lambda r: (r[0], r[10], r[11], r[12], r[13], r[14], r[15]))
+        if clips is not None:
+            est._t = est_t
+            hist = clips._hist
+            m = hist.maxlen if hist.maxlen is not None else k
+            hist.extend(tuple(r) for r in rows[max(k - m, 0):, 16:20].tolist())
+        return start + k
 
     def _propagate_variance(self, dt, alpha_var_y, gyro_cov_diag):
         """theta variance per plane from the filter's alpha variance of the plane's axis

@@ -146,38 +146,52 @@ def run_piece(p: Pipeline, cols, finish: bool, last_log_ns: int | None = None,
     gc_was = gc.isenabled()
     gc.disable()
     try:
-        if due is None:
-            for st, fr, g, a, gcov, acov in zip(cols.stamp_ns, cols.frame_id,
-                                                cols.angular_velocity, cols.linear_acceleration,
-                                                cols.angular_velocity_covariance,
-                                                cols.linear_acceleration_covariance):
-                if st is None:
-                    reject("malformed")
-                    app(())
-                    continue
-                ss, rr = process(st, fr, g, a, gcov, acov)
-                app(ss)
-                if rr:
-                    risk_at.append((len(out) - 1, rr))
-                    n_risk += len(rr)
-        else:
-            for lt_i, st, fr, g, a, gcov, acov in zip(lt.tolist(), cols.stamp_ns,
-                                                      cols.frame_id, cols.angular_velocity,
-                                                      cols.linear_acceleration,
-                                                      cols.angular_velocity_covariance,
-                                                      cols.linear_acceleration_covariance):
+        stamps, frames, gyros, accels = (cols.stamp_ns, cols.frame_id, cols.angular_velocity,
+                                         cols.linear_acceleration)
+        gcovs, acovs = cols.angular_velocity_covariance, cols.linear_acceleration_covariance
+        n = len(stamps)
+        # the common case in the compiled kernel (Pipeline.process_run: the same numbers);
+        # after a run that took nothing, the next few samples go straight to process()
+        fast = p.process_run if p.fast else None
+        lt_list = lt.tolist() if due is not None else None
+        skip = 0
+        backoff = 1
+        i = 0
+        while i < n:
+            if fast is not None:
+                if skip:
+                    skip -= 1
+                elif p.fast_ready() and (due is None or diag.next_ns is not None):
+                    j = fast(stamps, frames, gyros, accels, gcovs, i, n, out, lt_list,
+                             None if due is None else diag.next_ns)
+                    if j > i:
+                        if gap is not None:
+                            diag.gaps.add_run(stamps, i, j)
+                        i = j
+                        backoff = 1
+                        if i >= n:
+                            break
+                    else:
+                        skip = backoff
+                        backoff = min(2 * backoff, 64)
+            st = stamps[i]
+            if due is not None:
+                lt_i = lt_list[i]
                 if due(lt_i):
                     diag_at.append((len(out), lt_i, diag.emit(lt_i, p), n_risk))
-                if st is None:
-                    reject("malformed")
-                    app(())
-                    continue
+            if st is None:
+                reject("malformed")
+                app(())
+                i += 1
+                continue
+            if gap is not None:
                 gap(st)
-                ss, rr = process(st, fr, g, a, gcov, acov)
-                app(ss)
-                if rr:
-                    risk_at.append((len(out) - 1, rr))
-                    n_risk += len(rr)
+            ss, rr = process(st, frames[i], gyros[i], accels[i], gcovs[i], acovs[i])
+            app(ss)
+            if rr:
+                risk_at.append((len(out) - 1, rr))
+                n_risk += len(rr)
+            i += 1
         if finish:
             ss, rr = p.finish()
             app(ss)
