@@ -150,7 +150,8 @@ class ThetaVariance:
 
     def _filter_error_model(self, dt: float, r: float):
         """(M, N) of the steady-state filter's error recursion e_k = M e_{k-1} + n_k."""
-        q00, q01, q11 = self._filter.process_noise(dt)
+        # not process_noise(dt): its cache must hold the filter's own dts only
+        q00, q01, q11 = self._filter.process_noise_at(dt)
         F = np.array([[1.0, dt], [0.0, 1.0]])
         Q = np.array([[q00, q01], [q01, q11]])
         H = np.array([[1.0, 0.0]])

@@ -112,14 +112,21 @@ class SkullKinematicsFilter:
         key = round(dt_s * 1.0e9)
         entry = self._q_cache.get(key)
         if entry is None:
-            c00, c01, c11 = self._q_unit
-            entry = (c00 * dt_s * dt_s * dt_s, c01 * dt_s * dt_s, c11 * dt_s)
+            entry = self.process_noise_at(dt_s)
             if len(self._q_cache) >= self.cache_size:
                 self._q_cache.pop(next(iter(self._q_cache)))  # oldest first
             self._q_cache[key] = entry
         self._q_last_dt = dt_s
         self._q_last = entry
         return entry
+
+    def process_noise_at(self, dt_s: float) -> tuple:
+        """(q00, q01, q11) of Q(dt_s) for exactly this dt, without the cache (for other
+        users of the filter's model, e.g. the theta variance at a bin centre: an entry they
+        left in the cache would be returned for the filter's own dt of the same
+        nanosecond, and the numbers would depend on what ran before)."""
+        c00, c01, c11 = self._q_unit
+        return (c00 * dt_s * dt_s * dt_s, c01 * dt_s * dt_s, c11 * dt_s)
 
     def step(
         self,
