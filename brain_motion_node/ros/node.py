@@ -123,6 +123,9 @@ class SensorChannel:
         self._cb_start = 0.0
         self._shedding = False
         self.gaps = TransportGaps(int(config.segmenter.gap_s * 1e9))
+        # after a kernel run that took nothing, the next few samples go to process()
+        self._fast_skip = 0
+        self._fast_backoff = 1
         self.seq = SequenceLossCounter()
         self.bursts = 0
         self.last_rx = None
@@ -212,20 +215,108 @@ class SensorChannel:
         self.bursts += 1
         states = []
         risks = []
-        sample = self._sample
-        sample(data, seq, states, risks)
-        n = 1
         take = self._take
-        if take is not None:
-            while n < self.MAX_DRAIN:
-                got = take(Imu, True)  # the rest of the burst, if it is already queued
-                if got is None:
-                    break
-                sample(got[0], got[1].get("publication_sequence_number"), states, risks)
-                n += 1
+        if self.pipeline.fast:
+            n = self._burst_columns(data, seq, states, risks)
+        else:
+            sample = self._sample
+            sample(data, seq, states, risks)
+            n = 1
+            if take is not None:
+                while n < self.MAX_DRAIN:
+                    got = take(Imu, True)  # the rest of the burst, if it is already queued
+                    if got is None:
+                        break
+                    sample(got[0], got[1].get("publication_sequence_number"), states, risks)
+                    n += 1
         self._publish(states, risks)
         self._load(now)
         return n
+
+    def _burst_columns(self, data, seq, states: list, risks: list) -> int:
+        """:meth:`_sample` of the burst's samples (``data`` and what is queued behind it)
+        with the pipeline's common case in its compiled kernel
+        (``Pipeline.process_run``: the same numbers): the burst is taken and decoded first,
+        each run of decoded samples is then processed in order, a malformed or shed sample
+        counted where it is. Returns the number of samples."""
+        p = self.pipeline
+        stamps, frames, gyros, accels, gcovs, acovs = [], [], [], [], [], []
+        decode = cdr.decode_imu_fields
+        seen = self.seq.seen
+        take = self._take
+        n = 0
+        while True:
+            seen(seq)
+            n += 1
+            try:
+                stamp_ns, frame_id, gyro, accel, gyro_cov, accel_cov = decode(data)
+            except cdr.CdrError:
+                stamp_ns = None
+            if stamp_ns is None or self._overloaded(stamp_ns):
+                # the samples before it are processed first (the per-sample order)
+                if stamps:
+                    self._run_decoded(stamps, frames, gyros, accels, gcovs, acovs, states,
+                                      risks)
+                    stamps, frames, gyros, accels, gcovs, acovs = [], [], [], [], [], []
+                if stamp_ns is None:
+                    p.reject("malformed")
+                else:
+                    p.reject("overload")
+                    locked = p._locked_frame
+                    if locked is None or frame_id == locked:
+                        self.gaps.add(stamp_ns)
+            else:
+                stamps.append(stamp_ns)
+                frames.append(frame_id)
+                gyros.append(gyro)
+                accels.append(accel)
+                gcovs.append(gyro_cov)
+                acovs.append(accel_cov)
+            if take is None or n >= self.MAX_DRAIN:
+                break
+            got = take(Imu, True)  # the rest of the burst, if it is already queued
+            if got is None:
+                break
+            data, seq = got[0], got[1].get("publication_sequence_number")
+        if stamps:
+            self._run_decoded(stamps, frames, gyros, accels, gcovs, acovs, states, risks)
+        return n
+
+    def _run_decoded(self, stamps, frames, gyros, accels, gcovs, acovs, states: list,
+                     risks: list) -> None:
+        """Decoded samples in order through the pipeline: runs of the common case in the
+        kernel, every other sample through ``process``; stamp gaps counted as in
+        :meth:`_sample`."""
+        p = self.pipeline
+        gaps = self.gaps
+        n = len(stamps)
+        i = 0
+        run = []
+        while i < n:
+            if self._fast_skip:
+                self._fast_skip -= 1
+            elif p.fast_ready():
+                j = p.process_run(stamps, frames, gyros, accels, gcovs, i, n, run)
+                if j > i:
+                    gaps.add_run(stamps, i, j)
+                    states.extend([r[0] for r in run])
+                    run.clear()
+                    self._fast_backoff = 1
+                    i = j
+                    if i >= n:
+                        break
+                else:
+                    self._fast_skip = self._fast_backoff
+                    self._fast_backoff = min(2 * self._fast_backoff, 64)
+            n0 = p.timeline_rejects
+            st, rk = p.process(stamps[i], frames[i], gyros[i], accels[i], gcovs[i], acovs[i])
+            if p.timeline_rejects == n0:
+                gaps.add(stamps[i])
+            if st:
+                states += st
+            if rk:
+                risks.append((len(states), rk))
+            i += 1
 
     def _sample(self, data, seq, states: list, risks: list) -> None:
         self.seq.seen(seq)
