@@ -126,8 +126,14 @@ def _breakdown(bag: Path, out: Path) -> dict:
     t2 = time.process_time()
     fastwrite.write_evaluation(out / "parts.mcap", "head", p.model_name, states, state_log, risks)
     t3 = time.process_time()
+    del p, states, state_log, risks
+    # the baseline of the pipeline's line: every sample through Pipeline.process (what
+    # the pipeline cost before its common case had the compiled kernel), same numbers
+    t4 = time.process_time()
+    p, states, _log, _risks = ev.run_columns(cols, PipelineConfig(), fast=False)
+    t5 = time.process_time()
     return {"n": len(cols), "read+decode": t1 - t0, "pipeline": t2 - t1, "write": t3 - t2,
-            "fast_reader": cols.fast}
+            "pipeline per-sample (process only)": t5 - t4, "fast_reader": cols.fast}
 
 
 def main() -> int:

@@ -7,6 +7,7 @@ counters, impact summaries and internal state of every per-sample class, bit for
 pieces of any size, with the compiled kernel and with its Python build."""
 
 import dataclasses
+import os
 from pathlib import Path
 
 import numpy as np
@@ -242,7 +243,7 @@ def test_the_linear_model_has_no_fast_path_and_the_same_numbers(stress_bag):
 
 def test_the_fast_path_is_on_where_the_kernels_are_compiled():
     p = Pipeline(PipelineConfig())
-    assert p.fast == kernels.COMPILED
+    assert p.fast == (kernels.COMPILED and os.environ.get("BRAIN_MOTION_FAST_PATH", "") != "0")
     assert Pipeline(PipelineConfig(), fast=True).fast
 
 
@@ -260,3 +261,8 @@ def test_pieces_of_one_sample_at_a_time(stress_bag):
     got = run(short, PipelineConfig(), "fast", 3)
     _check_equal(want, got)
     assert got["taken"] > 0.5 * n
+
+
+def test_the_kernel_uses_the_segmenters_stamp_rounding():
+    from brain_motion_node.core import impacts
+    assert kernels._SEG_EPS == impacts._EPS_S

@@ -555,6 +555,9 @@ def iir2_run(x: cython.double[:], y: cython.double[:], b0: cython.double, b1: cy
 
 # -- the quiet-sample fast path of the pipeline (core/pipeline.py, Pipeline.process_run) ------
 
+_SEG_EPS = 1e-9  # core/impacts.py _EPS_S: stamp rounding of the segmenter's time tests
+
+
 @cython.cfunc
 @cython.inline
 def _fin(x: cython.double) -> cython.bint:
@@ -567,7 +570,7 @@ def _fin(x: cython.double) -> cython.bint:
 def quiet_run(stamps: list, frames: list, gyros: list, accels: list, gcovs: list,
               i0: cython.Py_ssize_t, i1: cython.Py_ssize_t, out: list, cfg: tuple, st: tuple,
               pay: cython.double[:, :], calls: tuple, lts: object,
-              next_log: cython.longlong) -> tuple:
+              next_log: cython.longlong, direct: object) -> tuple:
     """The pipeline's common case over the samples ``i0 .. i1 - 1`` of a piece of columns:
     valid, on the locked timeline with steady stamps, gyro and accelerometer within full
     scale, covariance absent or usable, filters running, gravity baseline ready, no impact
@@ -587,6 +590,10 @@ def quiet_run(stamps: list, frames: list, gyros: list, accels: list, gcovs: list
     history: its clock and the raw gyro). ``lts``: the log times
     [ns] of the samples or None; with a list, the run stops before the first sample whose
     log time reaches ``next_log`` (a ``/diagnostics`` status is due there).
+    ``direct``: None, or for a short run ``(buf, series, hist, pre_s, keep_s)``: then
+    the segmenter's pre-trigger buffer ``buf``, the offline series (or None) and the clip
+    tracker's history (or None) get each sample's entry here, as the per-sample code
+    appends and trims them, instead of the rows of ``pay``.
     Returns ``(k, state)``: the number of samples run and the state after the last.
     """
     # constants
@@ -889,6 +896,13 @@ def quiet_run(stamps: list, frames: list, gyros: list, accels: list, gcovs: list
     abs_c: cython.double
     abs_a: cython.double
     lt_i: cython.longlong
+    pre_s: cython.double = 0.0
+    keep_s: cython.double = 0.0
+    t_min: cython.double
+    has_direct: cython.bint = direct is not None
+    buf = series = hist = None
+    if has_direct:
+        buf, series, hist, pre_s, keep_s = direct
     k: cython.Py_ssize_t = 0
     i: cython.Py_ssize_t
     for i in range(i0, i1):
@@ -1201,6 +1215,24 @@ def quiet_run(stamps: list, frames: list, gyros: list, accels: list, gcovs: list
         th_abs = th0 if th0 >= 0.0 else -th0
         abs_c = th1 if th1 >= 0.0 else -th1
         abs_a = th2 if th2 >= 0.0 else -th2
+        if has_direct:
+            # ImpactSegmenter.update's buffer, the pipeline's series, ClipTracker's history
+            buf.append((t, (t, th_abs, wx, wy, wz, an, lin, d2, abs_c, abs_a)))
+            t_min = t - pre_s - _SEG_EPS
+            while buf[0][0] < t_min:
+                buf.popleft()
+            if series is not None:
+                series.append((t, w0, w1, w2, lx, ly, lz))
+                t_min = t - keep_s
+                while series[0][0] < t_min:
+                    series.popleft()
+            if has_clips:
+                et = et + dt
+                hist.append((et, gx, gy, gz))
+            out.append((new_tuple(record, (so, th0, om0, pv, wy, ay, sfx, sfz, 0, th1, th2,
+                                           om1, om2, pv_c, pv_a)),))
+            k += 1
+            continue
         pay[k, 0] = t
         pay[k, 1] = th_abs
         pay[k, 2] = wx

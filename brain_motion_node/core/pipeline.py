@@ -58,6 +58,7 @@ jumps, filter resets.
 from __future__ import annotations
 
 import math
+import os
 from collections import deque
 from dataclasses import asdict, dataclass, field, fields
 from typing import NamedTuple
@@ -333,14 +334,17 @@ class Pipeline:
 
     #: samples per call of the compiled kernel (bounds its scratch rows)
     _FAST_CHUNK = 4096
+    #: runs of at most this many samples append to the segmenter's buffer as they go
+    _FAST_DIRECT = 32
 
     def __init__(self, config: PipelineConfig | None = None, record_series: bool = False,
                  fast: bool | None = None):
         """record_series: keep each impact's samples and compute the offline metrics on the
         filter classes of their definitions at its end (``evaluate``; the node does not).
         fast: offer :meth:`process_run` (the common case in ``kernels.quiet_run``); default:
-        where the kernels are compiled (the Python build of that kernel is for the tests,
-        slower than :meth:`process`). Either way the numbers are the same."""
+        where the kernels are compiled, unless ``BRAIN_MOTION_FAST_PATH=0`` (the Python
+        build of that kernel is for the tests, slower than :meth:`process`). Either way
+        the numbers are the same."""
         self.config = config or PipelineConfig()
         self.config.validate()
         c = self.config
@@ -403,7 +407,9 @@ class Pipeline:
         self._series_keep_s = c.segmenter.pre_trigger_s + 0.01
         self._last_ns = None
         self._reset_dynamics()
-        self.fast = kernels.COMPILED if fast is None else bool(fast)
+        if fast is None:
+            fast = kernels.COMPILED and os.environ.get("BRAIN_MOTION_FAST_PATH", "") != "0"
+        self.fast = bool(fast)
         self._fast_const = self._fast_constants() if self.fast else None
         self._fast_pay = None
         self._fast_kernel = kernels.quiet_run
@@ -786,9 +792,15 @@ class Pipeline:
               planes._prev, dmg._q, dmg._u0, dmg._peak2, dmg._last_dt, dmg._last_c,
               flt._q_last_dt, flt._q_last, self._var_memo,
               None if clips is None else est._t)
+        # a short run (the node's bursts) appends to the buffers as it goes; a long one
+        # leaves its rows in `pay` and only the last entries are made below
+        direct = None
+        if n <= self._FAST_DIRECT:
+            direct = (seg._buf, self._series, None if clips is None else clips._hist,
+                      seg.pre_trigger_s, self._series_keep_s)
         k, new = self._fast_kernel(stamps, frames, gyros, accels, gcovs, start, start + n, out,
                                    self._fast_const, st, pay, self._fast_calls, log_times,
-                                   0 if next_log_ns is None else next_log_ns)
+                                   0 if next_log_ns is None else next_log_ns, direct)
         if k == 0:
             return start
         (self._last_ns, self._hold_ns, t_last, flt._x, flt._p, flt._innov, planes._s,
@@ -801,6 +813,10 @@ class Pipeline:
         est._accel_flag = False
         seg._last_t = t_last
         seg.impact_id = 0
+        if direct is not None:
+            if clips is not None:
+                est._t = est_t
+            return start + k
         # the pre-trigger buffer, the offline series and the clip tracker's history: only
         # their last entries can outlive the run, so only those are made
         rows = pay[:k]

@@ -103,7 +103,8 @@ def _offline_diagnostics(p: Pipeline, config: PipelineConfig, period_s: float):
 
 
 def run_columns(cols, config: PipelineConfig, diagnostics: list | None = None,
-                diagnostics_period_s: float = DIAGNOSTICS_PERIOD_S, record_series: bool = True):
+                diagnostics_period_s: float = DIAGNOSTICS_PERIOD_S, record_series: bool = True,
+                fast: bool | None = None):
     """The same as :func:`run_pipeline`, over decoded columns (``fastread.ImuColumns``).
 
     Returns ``(pipeline, states, state_log_ns, risks)``: every StateRecord in output
@@ -114,8 +115,10 @@ def run_columns(cols, config: PipelineConfig, diagnostics: list | None = None,
     ``/diagnostics`` record (``risks_before``: risk records written before it).
     ``record_series``: the impacts also get the offline metrics on the filter classes of
     their definitions (offline_metrics.py; the states and risks do not change).
+    ``fast``: :class:`Pipeline`'s (None: the common case in the compiled kernel where it
+    is compiled; False: every sample through ``process``; the same numbers).
     """
-    p = Pipeline(config, record_series=record_series)
+    p = Pipeline(config, record_series=record_series, fast=fast)
     diag = _offline_diagnostics(p, config, diagnostics_period_s)
     return (p, *run_piece(p, cols, finish=True, diag=diag, diagnostics=diagnostics))
 
