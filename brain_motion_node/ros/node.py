@@ -92,6 +92,9 @@ class SensorChannel:
     """
 
     MAX_DRAIN = 256  # samples per callback at most: the timers and other sensors get a turn
+    #: decoded samples left in a burst for the compiled kernel to take them (below that,
+    #: its call costs more than it saves: bench/bench_realtime.py, docs/performance.md)
+    FAST_MIN_RUN = 2
 
     def __init__(self, node, topics, config: PipelineConfig, *, depth: int, out_qos, batch_qos,
                  publish_state: bool, state_every: int, state_batch: bool, max_lag_s: float,
@@ -239,11 +242,15 @@ class SensorChannel:
         (``Pipeline.process_run``: the same numbers): the burst is taken and decoded first,
         each run of decoded samples is then processed in order, a malformed or shed sample
         counted where it is. Returns the number of samples."""
+        take = self._take
+        got = take(Imu, True) if take is not None else None
+        if got is None:  # a burst of one: the per-sample path costs less
+            self._sample(data, seq, states, risks)
+            return 1
         p = self.pipeline
         stamps, frames, gyros, accels, gcovs, acovs = [], [], [], [], [], []
         decode = cdr.decode_imu_fields
         seen = self.seq.seen
-        take = self._take
         n = 0
         while True:
             seen(seq)
@@ -272,12 +279,11 @@ class SensorChannel:
                 accels.append(accel)
                 gcovs.append(gyro_cov)
                 acovs.append(accel_cov)
-            if take is None or n >= self.MAX_DRAIN:
-                break
-            got = take(Imu, True)  # the rest of the burst, if it is already queued
             if got is None:
                 break
             data, seq = got[0], got[1].get("publication_sequence_number")
+            # the rest of the burst, if it is already queued
+            got = take(Imu, True) if n + 1 < self.MAX_DRAIN else None
         if stamps:
             self._run_decoded(stamps, frames, gyros, accels, gcovs, acovs, states, risks)
         return n
@@ -295,7 +301,7 @@ class SensorChannel:
         while i < n:
             if self._fast_skip:
                 self._fast_skip -= 1
-            elif p.fast_ready():
+            elif n - i >= self.FAST_MIN_RUN and p.fast_ready():
                 j = p.process_run(stamps, frames, gyros, accels, gcovs, i, n, run)
                 if j > i:
                     gaps.add_run(stamps, i, j)
