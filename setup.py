@@ -2,12 +2,30 @@
 
 import hashlib
 import os
+import sys
 from glob import glob
 from pathlib import Path
 
 from setuptools import find_packages, setup
+from setuptools.command.build_ext import build_ext as _build_ext
 
 package_name = "brain_motion_node"
+
+
+_KERNELS_HASH = [""]
+
+
+class build_ext(_build_ext):
+    """build_ext that writes ``core/_ckernels.sha256`` only after ``_ckernels`` was built."""
+
+    def build_extension(self, ext):
+        stamp = Path(__file__).resolve().parent / package_name / "core" / "_ckernels.sha256"
+        is_kernels = ext.name.endswith("._ckernels")
+        if is_kernels:
+            stamp.unlink(missing_ok=True)
+        super().build_extension(ext)  # raises on failure (setuptools skips an optional one)
+        if is_kernels and _KERNELS_HASH[0]:
+            stamp.write_text(_KERNELS_HASH[0])
 
 
 def compiled_kernels():
@@ -37,8 +55,9 @@ def compiled_kernels():
                  "from cython.cimports.libc.math import ceil, cos, exp, sin, sqrt\n" + text[end:])
     if not build_src.exists() or build_src.read_text() != generated:
         build_src.write_text(generated)
-    (here / package_name / "core" / "_ckernels.sha256").write_text(
-        hashlib.sha256(source).hexdigest() + "  kernels.py\n")
+    # the hash is written once the extension is built (build_ext below): a failed build
+    # leaves no hash, so an older _ckernels beside it is never taken for this source
+    _KERNELS_HASH[0] = hashlib.sha256(source).hexdigest() + "  kernels.py\n"
     ext = Extension(
         package_name + ".core._ckernels",
         [os.path.relpath(build_src, here)],
@@ -46,7 +65,15 @@ def compiled_kernels():
         extra_compile_args=["-O2", "-ffp-contract=off"],
         optional=True,  # a failed compile leaves the Python build in use
     )
-    return cythonize([ext], language_level=3, quiet=True)
+    try:
+        built = cythonize([ext], language_level=3, quiet=True)
+    except Exception as exc:  # a Cython error must not fail the install: Python build
+        print(f"brain_motion_node: kernels not compiled ({exc}); the Python build runs",
+              file=sys.stderr)
+        return []
+    for e in built:
+        e.optional = True  # cythonize's copies drop it: a failed C compile must not fail setup
+    return built
 
 setup(
     name=package_name,
@@ -55,6 +82,7 @@ setup(
     package_data={package_name: ["msgdefs/*.msg", "params/*.yaml", "config/*.xml",
                                  "core/_ckernels.sha256"]},
     ext_modules=compiled_kernels(),
+    cmdclass={"build_ext": build_ext},
     data_files=[
         ("share/ament_index/resource_index/packages", ["resource/" + package_name]),
         ("share/" + package_name, ["package.xml"]),
