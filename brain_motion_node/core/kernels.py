@@ -44,7 +44,8 @@ Functions (units of the callers: rad, rad/s, rad/s^2, m/s^2, s):
 
 from __future__ import annotations
 
-# BEGIN python-imports (setup.py puts `import cython` and libc.math's ceil, cos, exp, sin, sqrt here
+# BEGIN python-imports (setup.py puts `import cython` and libc.math's ceil, cos, exp, log, sin,
+# sqrt and round (as c_round) here
 # for the compiled build: the same libm functions, called from C)
 try:
     import cython
@@ -63,7 +64,8 @@ except ImportError:  # no Cython here: the Python build needs nothing from it
             return f
 
         inline = cfunc
-from math import ceil, cos, exp, sin, sqrt
+from math import ceil, cos, exp, log, sin, sqrt
+c_round = round  # the compiled build has libm's round (halves away from 0): see _round_even
 # END python-imports
 
 __all__ = ["brain_rk4_foh", "brain_rk4_foh3", "kalman_shared_update", "kalman_axis_step", "sdof_foh_coefficients",
@@ -352,6 +354,15 @@ def kalman_axis_step(dt: cython.double, q00: cython.double, q01: cython.double,
 
 def sdof_foh_coefficients(omega_n_rad_s: cython.double, zeta: cython.double,
                           h_s: cython.double) -> tuple:
+    """:func:`_sdof_foh` (the docstring is there), as a tuple of 8 floats."""
+    return _sdof_foh(omega_n_rad_s, zeta, h_s)
+
+
+@cython.cfunc
+@cython.inline
+def _sdof_foh(omega_n_rad_s: cython.double, zeta: cython.double, h_s: cython.double
+              ) -> tuple[cython.double, cython.double, cython.double, cython.double,
+                         cython.double, cython.double, cython.double, cython.double]:
     """Exact first-order-hold step of q'' + 2 zeta w q' + w^2 q = u, in closed form.
 
     Returns ``(p11, p12, p21, p22, g0a, g0b, g1a, g1b)`` such that::
@@ -560,6 +571,16 @@ _SEG_EPS = 1e-9  # core/impacts.py _EPS_S: stamp rounding of the segmenter's tim
 
 @cython.cfunc
 @cython.inline
+def _round_even(x: cython.double) -> cython.double:
+    """Python's ``round(x)`` of a finite float (halves to even), as CPython computes it."""
+    r: cython.double = c_round(x)
+    if abs(x - r) == 0.5:
+        r = 2.0 * c_round(x / 2.0)
+    return r
+
+
+@cython.cfunc
+@cython.inline
 def _fin(x: cython.double) -> cython.bint:
     """x is finite (x - x is 0.0 for a finite x, NaN for inf and NaN), in both builds."""
     return x - x == 0.0
@@ -580,9 +601,9 @@ def quiet_run(stamps: list, frames: list, gyros: list, accels: list, gcovs: list
     ``Pipeline.process`` / ``_process_valid`` and the classes they call (estimator,
     Kalman filter, plane models, DAMAGE, theta variance, segmenter), on local copies of
     their state; a sample that would leave the common case anywhere is not committed:
-    the run stops before it (the caller hands it to ``Pipeline.process``). Callbacks
-    ``calls = (process_noise, theta_ratios, new_tuple, StateRecord)`` are the Python
-    methods the classes call for a new dt (their caches stay the classes' own).
+    the run stops before it (the caller hands it to ``Pipeline.process``). ``calls =
+    (theta_ratios, new_tuple, StateRecord)``: the theta variance's ratios for a new
+    (dt, R) bin (its caches stay its own) and how the state records are made.
 
     ``cfg``, ``st``: constants and state as ``Pipeline._fast_args`` packs them. Appends
     ``(StateRecord,)`` per sample to ``out``; writes each sample's segmenter payload and
@@ -615,9 +636,14 @@ def quiet_run(stamps: list, frames: list, gyros: list, accels: list, gcovs: list
     ang_thr: cython.double
     has_alien: cython.bint
     alien: cython.longlong = 0
+    qc00: cython.double
+    qc01: cython.double
+    qc11: cython.double
+    inv_bin: cython.double
     (lg, la, gap_ns, gsat, asat, identity, rot, rot2, r_zero, lever, r_default, max_gap,
      floor, ceil_, var_default, hmax, c0, c1, c2, Vflat, modes, seg_gap, lin_thr,
-     ang_thr) = cfg
+     ang_thr, q_unit, inv_bin) = cfg
+    qc00, qc01, qc11 = q_unit
     R00: cython.double
     R01: cython.double
     R02: cython.double
@@ -649,7 +675,7 @@ def quiet_run(stamps: list, frames: list, gyros: list, accels: list, gcovs: list
     mw3: cython.double
     mz3: cython.double
     mw1, mz1, mw2, mz2, mw3, mz3 = modes
-    process_noise, theta_ratios, new_tuple, record, q_memo = calls
+    theta_ratios, new_tuple, record = calls
     # state
     last: cython.longlong
     hold: cython.longlong
@@ -766,6 +792,7 @@ def quiet_run(stamps: list, frames: list, gyros: list, accels: list, gcovs: list
          c11, c12, c21, c22, c0a, c0b, c1a, c1b) = d_c
     d2: cython.double = 0.0
     pk2: cython.double = peak2
+    d_new: cython.bint = False  # coefficients of a new dt (the tuple is made at the end)
     # process noise of the last dt (the filter's own memo)
     qq_dt: cython.double = -1.0
     q00: cython.double = 0.0
@@ -786,6 +813,13 @@ def quiet_run(stamps: list, frames: list, gyros: list, accels: list, gcovs: list
     if vm_ok:
         vm_dt, vm_r0, vm_r1, vm_r2, rr = memo
         ra, ra_c, ra_a = rr
+    vb_ok: cython.bint = False  # the (dt, R) bin of the last ratios call
+    vb_kd: cython.double = 0.0
+    vb_kr: cython.double = 0.0
+    kd: cython.double
+    kr: cython.double
+    rb: cython.double
+    vb_rr = None
     pv: cython.double = 0.0
     pv_c: cython.double = 0.0
     pv_a: cython.double = 0.0
@@ -1003,7 +1037,11 @@ def quiet_run(stamps: list, frames: list, gyros: list, accels: list, gcovs: list
         if not dt <= max_gap:
             break
         if dt != qq_dt:
-            q00, q01, q11 = process_noise(dt)
+            # SkullKinematicsFilter.process_noise: its cache holds Q of the filter's own
+            # dts (a stamp difference in ns, so one dt per key), the same numbers
+            q00 = qc00 * dt * dt * dt
+            q01 = qc01 * dt * dt
+            q11 = qc11 * dt
             qq_dt = dt
         if (v0 == v1 == v2 and P00x == P00y == P00z and P01x == P01y == P01z
                 and P11x == P11y == P11z and _fin(w0 + w1 + w2)):
@@ -1114,10 +1152,11 @@ def quiet_run(stamps: list, frames: list, gyros: list, accels: list, gcovs: list
         # OnlineDamage.step: the coefficients of this dt (its cache holds the same numbers:
         # they depend on dt rounded to 1 ns, which is dt itself for a stamp difference)
         if dt != dd_dt:
-            (a11, a12, a21, a22, a0a, a0b, a1a, a1b, e11, e12, e21, e22, e0a, e0b, e1a, e1b,
-             c11, c12, c21, c22, c0a, c0b, c1a, c1b) = d_c = damage_foh_coefficients(
-                mw1, mz1, mw2, mz2, mw3, mz3, dt)
+            a11, a12, a21, a22, a0a, a0b, a1a, a1b = _sdof_foh(mw1, mz1, dt)
+            e11, e12, e21, e22, e0a, e0b, e1a, e1b = _sdof_foh(mw2, mz2, dt)
+            c11, c12, c21, c22, c0a, c0b, c1a, c1b = _sdof_foh(mw3, mz3, dt)
             dd_dt = dt
+            d_new = True
         m1 = v00 * nax + v10 * nay + v20 * naz
         m2 = v01 * nax + v11 * nay + v21 * naz
         m3 = v02 * nax + v12 * nay + v22 * naz
@@ -1130,7 +1169,27 @@ def quiet_run(stamps: list, frames: list, gyros: list, accels: list, gcovs: list
         nd2 = n1 * n1 + n2 * n2 + n3 * n3
         # Pipeline._propagate_variance (its memo of the last (dt, r))
         if not (vm_ok and vm_dt == dt and vm_r0 == vr0 and vm_r1 == vr1 and vm_r2 == vr2):
-            rr = theta_ratios(dt, vr0, vr1, vr2)
+            # PlanesThetaVariance.ratios with one variance: a function of its (dt, R) bin
+            # only; the bin of the last call is asked again without the call (a hit in its
+            # cache, which a hit leaves as it is)
+            rr = None
+            if vr0 == vr1 and vr1 == vr2:
+                rb = vr1
+                if rb < 1e-12:
+                    rb = 1e-12
+                if rb > 1e6:
+                    rb = 1e6
+                kd = _round_even(log(dt) * inv_bin)
+                kr = _round_even(log(rb) * inv_bin)
+                if vb_ok and kd == vb_kd and kr == vb_kr:
+                    rr = vb_rr
+                else:
+                    rr = vb_rr = theta_ratios(dt, vr0, vr1, vr2)
+                    vb_ok = True
+                    vb_kd = kd
+                    vb_kr = kr
+            else:
+                rr = theta_ratios(dt, vr0, vr1, vr2)
             ra, ra_c, ra_a = rr
             vm_ok = True
             vm_dt = dt
@@ -1138,13 +1197,6 @@ def quiet_run(stamps: list, frames: list, gyros: list, accels: list, gcovs: list
             vm_r1 = vr1
             vm_r2 = vr2
             memo = (dt, vr0, vr1, vr2, rr)
-            # the ratios may have asked the filter for another dt's process noise
-            q_dt, q_c = q_memo()
-            if q_dt is None:
-                qq_dt = -1.0
-            else:
-                qq_dt = q_dt
-                q00, q01, q11 = q_c
         npv = ra * N11y
         npv_c = ra_c * N11x
         npv_a = ra_a * N11z
@@ -1265,8 +1317,11 @@ def quiet_run(stamps: list, frames: list, gyros: list, accels: list, gcovs: list
                (th0, om0, th1, om1, th2, om2),
                (pu0, pu1, pu2, pu3, pu4, pu5, pu6, pu7, pu8, pu9, pu10, pu11),
                (q1, r1, q2, r2, q3, r3), (mu1, mu2, mu3), d2, pk2,
-               dd_dt if dd_dt >= 0.0 else None, d_c, memo, (pv, pv_c, pv_a),
-               (hw0, hw1, hw2), (la0, la1, la2), et)
+               dd_dt if dd_dt >= 0.0 else None,
+               (a11, a12, a21, a22, a0a, a0b, a1a, a1b, e11, e12, e21, e22, e0a, e0b, e1a,
+                e1b, c11, c12, c21, c22, c0a, c0b, c1a, c1b) if d_new else d_c,
+               memo, (pv, pv_c, pv_a), (hw0, hw1, hw2), (la0, la1, la2), et,
+               qq_dt if qq_dt >= 0.0 else None, (q00, q01, q11) if qq_dt >= 0.0 else q_c)
 
 
 @cython.boundscheck(False)

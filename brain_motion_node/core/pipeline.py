@@ -71,7 +71,7 @@ from . import kernels
 from .impacts import _EPS_S as _SEG_EPS_S, ImpactEnded, ImpactSegmenter, ImpactStarted
 from ..model import LinearBrainModel, load_params
 from ..model.planes import PlaneModels, plane_params, plane_weights
-from .uncertainty import PlanesThetaVariance
+from .uncertainty import _INV_LOG_BIN, PlanesThetaVariance
 from .risk import OnlineDamage, OnlineHic15, RiskFlag, THETA_THRESHOLD_RAD, bric, damage_risk, DAMAGE_BETA_1_M
 
 REJECT_REASONS = ("non_finite", "implausible", "duplicate_stamp", "out_of_order", "stamp_jump",
@@ -414,8 +414,7 @@ class Pipeline:
         self._fast_pay = None
         self._fast_kernel = kernels.quiet_run
         flt = self.estimator.filter
-        self._fast_calls = (flt.process_noise, self._theta_var.ratios, _new_tuple, StateRecord,
-                            lambda: (flt._q_last_dt, flt._q_last))
+        self._fast_calls = (self._theta_var.ratios, _new_tuple, StateRecord)
 
     def _fast_constants(self):
         """The constants of ``kernels.quiet_run`` (None: no fast path for this config)."""
@@ -435,7 +434,8 @@ class Pipeline:
                 flt.max_gap_s, flt.var_floor, flt._VAR_CEILING, self._gyro_var_default,
                 self.planes._hmax, *self.planes._c, dmg._Vflat,
                 tuple(v for mode in dmg._modes for v in mode), seg.gap_s - _SEG_EPS_S,
-                seg.lin_threshold_m_s2, seg.ang_threshold_rad_s2)
+                seg.lin_threshold_m_s2, seg.ang_threshold_rad_s2, flt._q_unit,
+                _INV_LOG_BIN)
 
     # -- state -----------------------------------------------------------------
     def _reset_dynamics(self) -> None:
@@ -805,7 +805,8 @@ class Pipeline:
             return start
         (self._last_ns, self._hold_ns, t_last, flt._x, flt._p, flt._innov, planes._s,
          planes._prev, dmg._q, dmg._u0, dmg.displacement_norm2, dmg._peak2, dmg._last_dt,
-         dmg._last_c, self._var_memo, p00s, est.gyro_head, est._last_accel, est_t) = new
+         dmg._last_c, self._var_memo, p00s, est.gyro_head, est._last_accel, est_t,
+         flt._q_last_dt, flt._q_last) = new
         self._p00, self._p00_c, self._p00_a = p00s
         self.samples_in += k
         self.processed += k
