@@ -19,13 +19,30 @@ class build_ext(_build_ext):
     """build_ext that writes ``core/_ckernels.sha256`` only after ``_ckernels`` was built."""
 
     def build_extension(self, ext):
-        stamp = Path(__file__).resolve().parent / package_name / "core" / "_ckernels.sha256"
         is_kernels = ext.name.endswith("._ckernels")
+        # beside the extension being built (the source tree in place, else the build
+        # directory that is installed); the source tree's own is removed either way, so a
+        # _ckernels left there by an earlier build is never taken for this source
+        stamp = Path(self.get_ext_fullpath(ext.name)).resolve().parent / "_ckernels.sha256"
+        source_stamp = Path(__file__).resolve().parent / package_name / "core" / "_ckernels.sha256"
         if is_kernels:
             stamp.unlink(missing_ok=True)
+            source_stamp.unlink(missing_ok=True)
         super().build_extension(ext)  # raises on failure (setuptools skips an optional one)
         if is_kernels and _KERNELS_HASH[0]:
+            stamp.parent.mkdir(parents=True, exist_ok=True)
             stamp.write_text(_KERNELS_HASH[0])
+            if self.inplace or getattr(self, "editable_mode", False):
+                # an editable install copies the built extension into the source tree
+                source_stamp.write_text(_KERNELS_HASH[0])
+
+    def copy_extensions_to_source(self):
+        # build_ext --inplace builds in build_lib, then copies the extension: the hash too
+        super().copy_extensions_to_source()
+        built = Path(self.build_lib) / package_name / "core" / "_ckernels.sha256"
+        if built.exists():
+            (Path(__file__).resolve().parent / package_name / "core" / "_ckernels.sha256"
+             ).write_text(built.read_text())
 
 
 def compiled_kernels():
