@@ -266,3 +266,78 @@ def test_pieces_of_one_sample_at_a_time(stress_bag):
 def test_the_kernel_uses_the_segmenters_stamp_rounding():
     from brain_motion_node.core import impacts
     assert kernels._SEG_EPS == impacts._EPS_S
+
+
+def _random_columns(seed: int, n: int = 6000):
+    """A random stream (rate, jitter, pulses, and every kind of bad sample at random
+    places) as columns, without a bag (values as decode gives them: lists of floats)."""
+    rng = np.random.default_rng(seed)
+    rate = float(rng.choice([1000.0, 2000.0, 4000.0, 8000.0]))
+    step = int(1e9 / rate)
+    stamps, g, a, gc = [], [], [], []
+    t = 1_700_000_000_000_000_000 + int(rng.integers(0, 1 << 30))
+    pulse = 0
+    for i in range(n):
+        t += step + int(rng.integers(-step // 50, step // 50 + 1))
+        if rng.random() < 0.0005:
+            pulse = int(rng.integers(5, 60))  # an impact-sized pulse for a while
+        amp = rng.uniform(20.0, 60.0) if pulse else 0.0
+        pulse = max(pulse - 1, 0)
+        gyro = (rng.normal(0, 0.05, 3) + amp * np.array([0.3, 1.0, 0.1])).tolist()
+        acc = (rng.normal(0, 0.3, 3) + np.array([0.0, 0.0, 9.81]) + amp * 30.0).tolist()
+        cov = (0.0025, 0.0, 0.0, 0.0, 0.0025, 0.0, 0.0, 0.0, 0.0025)
+        r = rng.random()
+        if r < 0.002:
+            gyro[int(rng.integers(3))] = float("nan")
+        elif r < 0.0025:
+            acc[int(rng.integers(3))] = 5000.0
+        elif r < 0.0045:
+            gyro[int(rng.integers(3))] = 3.0e6
+        elif r < 0.01:
+            cov = (0.0,) * 9
+        elif r < 0.015:
+            cov = (1e-3, 0.0, 0.0, 0.0, 2e-3, 0.0, 0.0, 0.0, 3e-3)
+        elif r < 0.017:
+            cov = (-1e-3,) + (0.0,) * 8
+        s = t
+        r = rng.random()
+        if r < 0.002:
+            s = stamps[-1] if stamps else t             # duplicate
+        elif r < 0.004:
+            s = t - 3 * step                            # out of order
+        elif r < 0.005:
+            t += int(rng.integers(5, 20)) * step        # a step held, then confirmed
+            s = t
+        elif r < 0.0055:
+            t += 600_000_000                            # a gap
+            s = t
+        elif r < 0.0058:
+            t -= 2_000_000_000                          # a clock reset
+            s = t
+        elif r < 0.0065:
+            s = t + 3_000_000_000                       # a glitch
+        stamps.append(s)
+        g.append(gyro)
+        a.append(acc)
+        gc.append(cov)
+    frames = ["imu"] * n
+    for i in rng.integers(0, n, 5):
+        frames[int(i)] = "other"
+    acov = [(0.09, 0.0, 0.0, 0.0, 0.09, 0.0, 0.0, 0.0, 0.09)] * n
+    logs = np.arange(n, dtype=np.int64) * step + 1_700_000_000_000_000_000
+    return fastread.ImuColumns(log_time_ns=logs, stamp_ns=stamps, frame_id=frames,
+                               angular_velocity=g, linear_acceleration=a,
+                               angular_velocity_covariance=gc,
+                               linear_acceleration_covariance=acov, fast=True)
+
+
+@pytest.mark.parametrize("seed", range(24))
+def test_random_streams_fast_path_equals_the_per_sample_code(seed):
+    cols = _random_columns(seed)
+    config = CONFIGS["mounted" if seed % 3 == 0 else "default"]
+    piece = [7, 64, 333, 5000][seed % 4]
+    want = run(cols, config, "process", piece, period_s=0.05)
+    got = run(cols, config, "fast", piece, period_s=0.05)
+    _check_equal(want, got)
+    # dense with events (every ~50 samples): the kernel gets the runs between them
+    assert got["taken"] > 100, got["taken"]
