@@ -324,6 +324,9 @@ def _random_columns(seed: int, n: int = 6000):
     for i in rng.integers(0, n, 5):
         frames[int(i)] = "other"
     acov = [(0.09, 0.0, 0.0, 0.0, 0.09, 0.0, 0.0, 0.0, 0.09)] * n
+    for i in rng.integers(0, n, 4):  # malformed messages (fastread gives None everywhere)
+        i = int(i)
+        stamps[i] = frames[i] = g[i] = a[i] = gc[i] = acov[i] = None
     logs = np.arange(n, dtype=np.int64) * step + 1_700_000_000_000_000_000
     return fastread.ImuColumns(log_time_ns=logs, stamp_ns=stamps, frame_id=frames,
                                angular_velocity=g, linear_acceleration=a,
@@ -339,5 +342,6 @@ def test_random_streams_fast_path_equals_the_per_sample_code(seed):
     want = run(cols, config, "process", piece, period_s=0.05)
     got = run(cols, config, "fast", piece, period_s=0.05)
     _check_equal(want, got)
+    assert dict(dict(want["counters"])["rejected"])["malformed"] > 0
     # dense with events (every ~50 samples): the kernel gets the runs between them
     assert got["taken"] > 100, got["taken"]
