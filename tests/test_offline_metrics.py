@@ -84,3 +84,17 @@ def test_evaluate_summary_says_which_class(tmp_path):
     for k in ("bric", "damage", "hic15"):
         assert math.isfinite(imp[f"offline_{k}"])
         assert imp[f"offline_{k}"] == pytest.approx(imp[k], rel=0.05)
+
+
+def test_median_1d_is_numpys_median():
+    import warnings
+    from brain_motion_node.core.offline_metrics import median_1d
+    rng = np.random.default_rng(3)
+    for n in (1, 2, 3, 4, 5, 16, 17, 1000, 1001):
+        x = rng.normal(size=n) * 10.0 ** rng.integers(-9, 3)
+        assert median_1d(x) == float(np.median(x))
+        d = np.diff(1.7e9 + np.cumsum(np.full(n + 1, 2.5e-4) + rng.normal(0, 1e-7, n + 1)))
+        assert median_1d(d) == float(np.median(d))
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        assert np.isnan(median_1d(np.array([1.0, np.nan, 2.0]))) and np.isnan(median_1d(np.array([])))

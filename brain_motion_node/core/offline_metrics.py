@@ -46,6 +46,18 @@ def _filter(x, fs, classes):
     return np.asarray(x, float), None
 
 
+def median_1d(x) -> float:
+    """``float(np.median(x))`` of a 1-D array, the same value (the middle element, or the
+    mean of the two middle ones), without np.median's import of numpy.ma (~8 ms of
+    every ``evaluate``'s first impact)."""
+    s = np.sort(np.asarray(x, float))
+    n = s.size
+    if n == 0 or np.isnan(s[-1]):  # NaN sorts last; np.median gives NaN then too
+        return float("nan")
+    h = n // 2
+    return float(s[h]) if n % 2 else float((s[h - 1] + s[h]) / 2.0)
+
+
 def offline_impact_metrics(t_s, omega_xyz_rad_s, lin_acc_xyz_m_s2) -> dict:
     """Offline BrIC, DAMAGE and HIC15 of one impact's samples (head frame, SI).
 
@@ -62,7 +74,7 @@ def offline_impact_metrics(t_s, omega_xyz_rad_s, lin_acc_xyz_m_s2) -> dict:
     if len(t) < 16 or not np.all(np.isfinite(w)) or not np.all(np.isfinite(a)):
         return {"offline_bric": nan, "offline_damage": nan, "offline_hic15": nan,
                 "offline_filter_classes": {k: "" for k in FILTER_CLASSES}}
-    dt = float(np.median(np.diff(t)))
+    dt = median_1d(np.diff(t))
     fs = 1.0 / dt
     if np.max(np.abs(np.diff(t) - dt)) > 1e-3 * dt:
         tu = t[0] + dt * np.arange(int(math.floor((t[-1] - t[0]) / dt)) + 1)

@@ -23,7 +23,6 @@ import gc
 import hashlib
 import json
 import sys
-from concurrent.futures import ProcessPoolExecutor
 from dataclasses import asdict
 from itertools import chain
 from pathlib import Path
@@ -683,6 +682,9 @@ def _evaluate(path, outdir, config, jobs, resume, progress, report, diagnostics_
         if jobs > 1 and len(todo) > 1:
             # workers leave SIGINT to this process, which stops them at once (a with-block
             # would first wait for every queued bag)
+            # imported here: concurrent.futures and multiprocessing are ~25 ms of every
+            # evaluate's start-up, and a single bag (or --jobs 1) never uses them
+            from concurrent.futures import ProcessPoolExecutor
             ex = ProcessPoolExecutor(max_workers=jobs, initializer=_worker_signals)
             try:
                 for b, res in zip(todo, ex.map(_worker, [(str(b), str(out), flat, diagnostics_period_s,

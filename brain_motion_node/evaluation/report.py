@@ -28,6 +28,10 @@ MAX_IMPACT_FIGURES = 40
 def _plt():
     import matplotlib
     matplotlib.use("Agg")
+    # titles at the top of their axes: the automatic placement ("auto", None) measures the
+    # tight bounding box of every axes on every draw (a fifth of an overview figure's time);
+    # none of these figures has tick labels above an axes for it to avoid
+    matplotlib.rcParams["axes.titley"] = 1.0
     import matplotlib.pyplot as plt
     return plt
 

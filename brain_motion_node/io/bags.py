@@ -34,7 +34,6 @@ from typing import Iterator
 
 from mcap.data_stream import ReadDataStream
 from mcap.records import Channel, Schema
-from mcap.writer import CompressionType, Writer
 
 from . import msgdefs
 
@@ -783,6 +782,9 @@ class BagWriter:
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self._tmp = self.path.with_name(self.path.name + ".partial")
         self._fh = open(self._tmp, "wb")
+        # imported here: mcap.writer imports importlib.metadata (~15 ms), which the readers
+        # and evaluate's own writer (fastwrite) never need
+        from mcap.writer import CompressionType, Writer
         comp = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4,
                 "none": CompressionType.NONE}[compression]
         self._w = Writer(self._fh, compression=comp)
