@@ -37,7 +37,7 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
 from brain_motion_node.identification.candidates import Param, candidates_for  # noqa: E402
-from brain_motion_node.identification.dataset import disjoint_parts, load_impacts, split_impacts, usable  # noqa: E402
+from brain_motion_node.identification.dataset import disjoint_parts, pair_impacts, split_impacts  # noqa: E402
 from brain_motion_node.identification.downstream import downstream  # noqa: E402
 from brain_motion_node.identification.fitting import Problem, fit_model, start_grid  # noqa: E402
 from brain_motion_node.identification.noise_floor import flexible_bound  # noqa: E402
@@ -252,17 +252,12 @@ def main(argv=None) -> int:
                     help="also the K folds of all pairs (diagnose's stability folds: fold k test, the rest train)")
     a = ap.parse_args(argv)
     measured = Path(a.measured or os.environ.get("BRAIN_MOTION_MEASURED") or REPO / ".." / "shared" / "data" / "measured")
-    npz = measured / "mouthguard_pairs.npz"
-    if not npz.is_file():
-        print(f"per_channel_probe: error: {npz} not found (set BRAIN_MOTION_MEASURED)", file=sys.stderr)
-        return 2
     out = Path(a.out)
-    bags = out / "mouthguard_bags"
-    if not bags.is_dir():
-        from brain_motion_node.importers.mouthguard import import_mouthguard_pairs
-        import_mouthguard_pairs(npz, bags)
-    imps = usable(load_impacts(bags), "sensing")
-    imps.sort(key=lambda i: i.name)
+    try:
+        imps = pair_impacts(measured / "mouthguard_pairs.npz", out)
+    except FileNotFoundError as e:
+        print(f"per_channel_probe: error: {e}", file=sys.stderr)
+        return 2
     parts = []
     if a.parts in ("all", "both"):
         parts.append(("all pairs", imps))

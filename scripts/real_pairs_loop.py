@@ -37,7 +37,7 @@ from pathlib import Path
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-from brain_motion_node.identification.dataset import disjoint_parts, load_impacts, split_impacts, usable  # noqa: E402
+from brain_motion_node.identification.dataset import disjoint_parts, pair_impacts, split_impacts  # noqa: E402
 from brain_motion_node.identification.diagnose import run_layer  # noqa: E402
 
 NEW = ("sensor_bandwidth", "sensor_bandwidth_zero_phase")
@@ -169,17 +169,12 @@ def main(argv=None) -> int:
     ap.add_argument("--h1-only", action="store_true", help="only the transfer-function table")
     a = ap.parse_args(argv)
     measured = Path(a.measured or os.environ.get("BRAIN_MOTION_MEASURED") or REPO / ".." / "shared" / "data" / "measured")
-    npz = measured / "mouthguard_pairs.npz"
-    if not npz.is_file():
-        print(f"real_pairs_loop: error: {npz} not found (set BRAIN_MOTION_MEASURED)", file=sys.stderr)
-        return 2
     out = Path(a.out)
-    bags = out / "mouthguard_bags"
-    if not bags.is_dir():
-        from brain_motion_node.importers.mouthguard import import_mouthguard_pairs
-        import_mouthguard_pairs(npz, bags)
-    imps = usable(load_impacts(bags), "sensing")
-    imps.sort(key=lambda i: i.name)  # impact_NNNN: by impact id
+    try:
+        imps = pair_impacts(measured / "mouthguard_pairs.npz", out)
+    except FileNotFoundError as e:
+        print(f"real_pairs_loop: error: {e}", file=sys.stderr)
+        return 2
     h1 = transfer_table(imps)
     print("H1 reference / baseline estimate (gain / phase / coherence):\n" + h1, flush=True)
     if a.h1_only:

@@ -243,3 +243,21 @@ def test_per_channel_forms_match_shared_forms_and_the_butterworth_magnitude():
     mid = slice(n // 4, 3 * n // 4)
     for c in range(6):
         assert abs(np.max(np.abs(out[mid, c])) - 0.5) < 0.01, (c, np.max(np.abs(out[mid, c])))
+
+
+def test_pair_impacts_imports_once_and_reads_the_pairs_by_name(measured_dir, tmp_path):
+    """The real-pair scripts' reader: a missing set is FileNotFoundError (their one-line
+    error); the set is imported once into OUT/mouthguard_bags and read back sorted."""
+    from pathlib import Path
+    from brain_motion_node.identification.dataset import pair_impacts
+    with pytest.raises(FileNotFoundError):
+        pair_impacts(tmp_path / "none.npz", tmp_path)
+    npz = Path(measured_dir) / "mouthguard_pairs.npz"
+    if not npz.is_file():
+        pytest.skip("mouthguard_pairs.npz not in the measured-data folder")
+    imps = pair_impacts(npz, tmp_path)
+    names = [i.name for i in imps]
+    assert len(imps) == 100 and names == sorted(names)
+    stamp = (tmp_path / "mouthguard_bags").stat().st_mtime_ns
+    assert [i.name for i in pair_impacts(npz, tmp_path)] == names
+    assert (tmp_path / "mouthguard_bags").stat().st_mtime_ns == stamp  # not imported again

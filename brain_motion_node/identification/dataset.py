@@ -22,7 +22,7 @@ from ..io import cdr
 from ..io.bags import (BRAIN_MEASURED_TOPIC, IMU_TOPIC, REFERENCE_TOPIC, BagError, INPUT_TOPICS,
                        bag_name, discover_bags, read_messages, ReadReport)
 
-__all__ = ["Impact", "load_impacts", "iter_impacts", "detect_layer", "split_impacts", "disjoint_parts", "GAP_S",
+__all__ = ["Impact", "pair_impacts", "load_impacts", "iter_impacts", "detect_layer", "split_impacts", "disjoint_parts", "GAP_S",
            "DatasetError"]
 
 #: Stamp gap that separates two impacts in one bag, s (bag contract).
@@ -283,6 +283,22 @@ def load_impacts(path, gap_s: float = GAP_S) -> list[Impact]:
     if not impacts:
         raise DatasetError(f"{path}: no impact with at least {MIN_SAMPLES} samples on {IMU_TOPIC}")
     return impacts
+
+
+def pair_impacts(npz, out_dir) -> list[Impact]:
+    """The sensing-layer impacts of a paired mouthguard/reference set
+    (``mouthguard_pairs.npz``), by name: imported once into ``out_dir/mouthguard_bags``
+    (one bag per impact; reused when it is there), read back as ``diagnose`` reads them.
+    Raises FileNotFoundError when ``npz`` is not there."""
+    npz, bags = Path(npz), Path(out_dir) / "mouthguard_bags"
+    if not npz.is_file():
+        raise FileNotFoundError(f"{npz} not found (set BRAIN_MOTION_MEASURED)")
+    if not bags.is_dir():
+        from ..importers.mouthguard import import_mouthguard_pairs
+        import_mouthguard_pairs(npz, bags)
+    imps = usable(load_impacts(bags), "sensing")
+    imps.sort(key=lambda i: i.name)  # impact_NNNN: by impact id
+    return imps
 
 
 def detect_layer(impacts: list[Impact], layer: str | None = None) -> str:
