@@ -261,3 +261,22 @@ def test_pair_impacts_imports_once_and_reads_the_pairs_by_name(measured_dir, tmp
     stamp = (tmp_path / "mouthguard_bags").stat().st_mtime_ns
     assert [i.name for i in pair_impacts(npz, tmp_path)] == names
     assert (tmp_path / "mouthguard_bags").stat().st_mtime_ns == stamp  # not imported again
+
+
+def test_tauf_shifts_only_the_accelerometer_channels():
+    """``tauf_s`` of the sensing forward model: an accelerometer late by k samples is the
+    prediction of an estimate whose f and df channels are k samples later (0 before), the
+    rate channels untouched."""
+    from brain_motion_node.identification.sensing_layer import SensingData, predict_one
+    rng = np.random.default_rng(5)
+    M, N, dt, k = 2, 60, 1e-3, 3
+    est = rng.normal(size=(M, N, 12))
+    ref = np.zeros((M, N, 6))
+    data = SensingData(dt, ["a", "b"], np.array([N, N]), est, ref)
+    late = est.copy()
+    late[:, k:, 6:12] = est[:, :-k, 6:12]
+    late[:, :k, 6:12] = 0.0
+    want = predict_one(SensingData(dt, ["a", "b"], np.array([N, N]), late, ref), {})
+    got = predict_one(data, {"tauf_s": k * dt})
+    np.testing.assert_allclose(got, want, atol=1e-12)
+    np.testing.assert_array_equal(got[..., :3], predict_one(data, {})[..., :3])

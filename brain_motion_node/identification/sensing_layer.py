@@ -36,6 +36,10 @@ them on the mouthguard pairs: the held-out data do not support them, docs/result
 remains"): ``gain_<channel>`` [-], one gain error per channel, applied after the shared
 gain; ``fc0_<channel>_hz`` [Hz], one zero-phase corner per channel (the band limit of
 ``sensor_bandwidth_zero_phase`` with six corners), applied after the shared band limits.
+And one more, measured by ``scripts/force_delay_probe.py`` (docs/results.md, "What
+remains"): ``tauf_s`` [s], the accelerometer's channels (f and its rate) shifted against
+the gyro's (a timing offset between the IMU's two sensors, e.g. different internal
+low-pass group delays), applied with ``tau_s``'s shift before every other effect.
 """
 
 from __future__ import annotations
@@ -134,6 +138,10 @@ def predict_one(data: SensingData, p: dict) -> np.ndarray:
         sh = shift(np.moveaxis(e, 2, 1), tau, dt)
         sh = np.moveaxis(sh, 1, 2)
         w, al, f, df = sh[..., 0:3], sh[..., 3:6], sh[..., 6:9], sh[..., 9:12]
+    tau_f = float(p.get("tauf_s", 0.0))
+    if tau_f != 0.0:  # the accelerometer against the gyro (not a candidate; see the docstring)
+        sh = np.moveaxis(shift(np.moveaxis(np.concatenate([f, df], axis=-1), 2, 1), tau_f, dt), 1, 2)
+        f, df = sh[..., 0:3], sh[..., 3:6]
     if "fm_hz" in p:
         wm = 2.0 * math.pi * float(p["fm_hz"])
         z = float(p["zeta_m"])
