@@ -15,6 +15,7 @@ import shutil
 import signal
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -226,13 +227,25 @@ def _node_error(params_file: Path) -> tuple[int, str]:
     p = subprocess.Popen([str(BIN / "brain_motion_node"), "--ros-args", "--params-file",
                           str(params_file)], env=env, stdout=subprocess.PIPE,
                          stderr=subprocess.STDOUT, text=True)
+    # the node either exits (a refused file) or says it is listening (accepted): stop it
+    # then instead of waiting out the timeout; a node that does neither is stopped at 20 s
+    watchdog = threading.Timer(20.0, p.send_signal, (signal.SIGINT,))
+    watchdog.start()
+    lines = []
     try:
-        out, _ = p.communicate(timeout=20)
-        return p.returncode, out
-    except subprocess.TimeoutExpired:  # it runs: the file was accepted
-        p.send_signal(signal.SIGINT)
-        out, _ = p.communicate(timeout=20)
-        return 0, out
+        for line in p.stdout:
+            lines.append(line)
+            if "listening on" in line:
+                p.send_signal(signal.SIGINT)
+                lines.append(p.communicate(timeout=20)[0])
+                return 0, "".join(lines)
+        p.wait(timeout=20)
+        return p.returncode, "".join(lines)
+    finally:
+        watchdog.cancel()
+        if p.poll() is None:
+            p.kill()
+            p.wait()
 
 
 BAD_FILES = {
