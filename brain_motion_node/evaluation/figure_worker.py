@@ -282,8 +282,12 @@ def main() -> int:
         except Exception:  # noqa: BLE001 - EOF (the parent closed) or anything unreadable:
             inbox.put(("exit",))  # stop; the parent draws what is left itself
 
-    threading.Thread(target=read, daemon=True).start()
+    # numpy and the report module before the reader starts: its pickle.load imports what
+    # the messages reference (numpy, report's classes), and two threads importing one
+    # package at once can fail ("partially initialized module"; seen once in CI, when the
+    # first message came while this thread was still importing numpy)
     from . import report
+    threading.Thread(target=read, daemon=True).start()
     _warm_up(report._plt())  # matplotlib now, while the parent evaluates
     done: dict = {}
     spec = None  # (pid, distributions_key) of a distributions figure drawn by a child
