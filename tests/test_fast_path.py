@@ -8,7 +8,6 @@ pieces of any size, with the compiled kernel and with its Python build."""
 
 import dataclasses
 import os
-from pathlib import Path
 
 import numpy as np
 import pytest

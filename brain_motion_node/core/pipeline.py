@@ -413,8 +413,10 @@ class Pipeline:
         self._fast_const = self._fast_constants() if self.fast else None
         self._fast_pay = None
         self._fast_kernel = kernels.quiet_run
-        flt = self.estimator.filter
         self._fast_calls = (self._theta_var.ratios, _new_tuple, StateRecord)
+        # process_common: offers to decline after a kernel call that took nothing
+        self._fast_skip = 0
+        self._fast_backoff = 1
 
     def _fast_constants(self):
         """The constants of ``kernels.quiet_run`` (None: no fast path for this config)."""
@@ -755,6 +757,28 @@ class Pipeline:
         return (est._baseline_ready and est.filter.initialized and self.damage._started
                 and not self.segmenter.in_impact and self.planes._prev is not None
                 and (clips is None or not (clips.active or clips.done)))
+
+    def process_common(self, stamps, frames, gyros, accels, gcovs, start, stop, out,
+                       log_times=None, next_log_ns=None, eligible: bool = True) -> int:
+        """:meth:`process_run` for a caller that offers it every sample it is about to hand
+        to :meth:`process` (``evaluate``'s loop, the node's bursts; ``eligible``: the caller's
+        own condition): after a call that took nothing although the pipeline was ready, the
+        next 1, 2, 4, ... 64 offers are declined at once (the kernel's set-up would cost
+        more than those samples save). Returns as :meth:`process_run` does (``start``: the
+        caller processes the sample itself)."""
+        if self._fast_skip:
+            self._fast_skip -= 1
+            return start
+        if not (eligible and self.fast_ready()):
+            return start
+        j = self.process_run(stamps, frames, gyros, accels, gcovs, start, stop, out, log_times,
+                             next_log_ns)
+        if j > start:
+            self._fast_backoff = 1
+        else:
+            self._fast_skip = self._fast_backoff
+            self._fast_backoff = min(2 * self._fast_backoff, 64)
+        return j
 
     def process_run(self, stamps, frames, gyros, accels, gcovs, start, stop, out,
                     log_times=None, next_log_ns=None) -> int:

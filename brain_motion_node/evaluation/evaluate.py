@@ -152,30 +152,21 @@ def run_piece(p: Pipeline, cols, finish: bool, last_log_ns: int | None = None,
                                          cols.linear_acceleration)
         gcovs, acovs = cols.angular_velocity_covariance, cols.linear_acceleration_covariance
         n = len(stamps)
-        # the common case in the compiled kernel (Pipeline.process_run: the same numbers);
-        # after a run that took nothing, the next few samples go straight to process()
-        fast = p.process_run if p.fast else None
+        # the common case in the compiled kernel (Pipeline.process_common: the same numbers)
+        fast = p.process_common if p.fast else None
         lt_list = lt.tolist() if due is not None else None
-        skip = 0
-        backoff = 1
         i = 0
         while i < n:
             if fast is not None:
-                if skip:
-                    skip -= 1
-                elif p.fast_ready() and (due is None or diag.next_ns is not None):
-                    j = fast(stamps, frames, gyros, accels, gcovs, i, n, out, lt_list,
-                             None if due is None else diag.next_ns)
-                    if j > i:
-                        if gap is not None:
-                            diag.gaps.add_run(stamps, i, j)
-                        i = j
-                        backoff = 1
-                        if i >= n:
-                            break
-                    else:
-                        skip = backoff
-                        backoff = min(2 * backoff, 64)
+                nxt = None if due is None else diag.next_ns
+                j = fast(stamps, frames, gyros, accels, gcovs, i, n, out, lt_list, nxt,
+                         due is None or nxt is not None)
+                if j > i:
+                    if gap is not None:
+                        diag.gaps.add_run(stamps, i, j)
+                    i = j
+                    if i >= n:
+                        break
             st = stamps[i]
             if due is not None:
                 lt_i = lt_list[i]

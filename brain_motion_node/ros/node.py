@@ -126,9 +126,6 @@ class SensorChannel:
         self._cb_start = 0.0
         self._shedding = False
         self.gaps = TransportGaps(int(config.segmenter.gap_s * 1e9))
-        # after a kernel run that took nothing, the next few samples go to process()
-        self._fast_skip = 0
-        self._fast_backoff = 1
         self.seq = SequenceLossCounter()
         self.bursts = 0
         self.last_rx = None
@@ -247,7 +244,6 @@ class SensorChannel:
         if got is None:  # a burst of one: the per-sample path costs less
             self._sample(data, seq, states, risks)
             return 1
-        p = self.pipeline
         stamps, frames, gyros, accels, gcovs, acovs = [], [], [], [], [], []
         decode = cdr.decode_imu_fields
         seen = self.seq.seen
@@ -265,13 +261,7 @@ class SensorChannel:
                     self._run_decoded(stamps, frames, gyros, accels, gcovs, acovs, states,
                                       risks)
                     stamps, frames, gyros, accels, gcovs, acovs = [], [], [], [], [], []
-                if stamp_ns is None:
-                    p.reject("malformed")
-                else:
-                    p.reject("overload")
-                    locked = p._locked_frame
-                    if locked is None or frame_id == locked:
-                        self.gaps.add(stamp_ns)
+                self._reject(stamp_ns, None if stamp_ns is None else frame_id)
             else:
                 stamps.append(stamp_ns)
                 frames.append(frame_id)
@@ -294,50 +284,52 @@ class SensorChannel:
         kernel, every other sample through ``process``; stamp gaps counted as in
         :meth:`_sample`."""
         p = self.pipeline
-        gaps = self.gaps
         n = len(stamps)
         i = 0
         run = []
         while i < n:
-            if self._fast_skip:
-                self._fast_skip -= 1
-            elif n - i >= self.FAST_MIN_RUN and p.fast_ready():
-                j = p.process_run(stamps, frames, gyros, accels, gcovs, i, n, run)
-                if j > i:
-                    gaps.add_run(stamps, i, j)
-                    states.extend([r[0] for r in run])
-                    run.clear()
-                    self._fast_backoff = 1
-                    i = j
-                    if i >= n:
-                        break
-                else:
-                    self._fast_skip = self._fast_backoff
-                    self._fast_backoff = min(2 * self._fast_backoff, 64)
-            n0 = p.timeline_rejects
-            st, rk = p.process(stamps[i], frames[i], gyros[i], accels[i], gcovs[i], acovs[i])
-            if p.timeline_rejects == n0:
-                gaps.add(stamps[i])
-            if st:
-                states += st
-            if rk:
-                risks.append((len(states), rk))
+            j = p.process_common(stamps, frames, gyros, accels, gcovs, i, n, run,
+                                 eligible=n - i >= self.FAST_MIN_RUN)
+            if j > i:
+                self.gaps.add_run(stamps, i, j)
+                states.extend([r[0] for r in run])
+                run.clear()
+                i = j
+                if i >= n:
+                    break
+            self._process(stamps[i], frames[i], gyros[i], accels[i], gcovs[i], acovs[i], states,
+                          risks)
             i += 1
 
     def _sample(self, data, seq, states: list, risks: list) -> None:
         self.seq.seen(seq)
-        p = self.pipeline
         try:
-            stamp_ns, frame_id, gyro, accel, gyro_cov, accel_cov = cdr.decode_imu_fields(data)
+            fields = cdr.decode_imu_fields(data)
         except cdr.CdrError:
+            self._reject(None, None)
+            return
+        if self._overloaded(fields[0]):
+            self._reject(fields[0], fields[1])
+            return
+        self._process(*fields, states, risks)
+
+    def _reject(self, stamp_ns, frame_id) -> None:
+        """A sample not given to the pipeline, counted: malformed (``stamp_ns`` None) or
+        shed under overload (its stamp still counts for the transport gaps of the locked
+        source)."""
+        p = self.pipeline
+        if stamp_ns is None:
             p.reject("malformed")
             return
-        if self._overloaded(stamp_ns):
-            p.reject("overload")
-            locked = p._locked_frame
-            if locked is None or frame_id == locked:
-                self.gaps.add(stamp_ns)
-            return
+        p.reject("overload")
+        locked = p._locked_frame
+        if locked is None or frame_id == locked:
+            self.gaps.add(stamp_ns)
+
+    def _process(self, stamp_ns, frame_id, gyro, accel, gyro_cov, accel_cov, states: list,
+                 risks: list) -> None:
+        """One decoded sample through ``Pipeline.process``; its states and risks appended."""
+        p = self.pipeline
         n0 = p.timeline_rejects
         st, rk = p.process(stamp_ns, frame_id, gyro, accel, gyro_cov, accel_cov)
         # gaps of the locked source's timeline only: a second source's interleaved stamps
