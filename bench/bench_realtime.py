@@ -282,7 +282,7 @@ def run_one(kind: str, schedule: str, work: Path, monitor_period: float = 0.25,
                 res["received_out"] = acc["processed"] if acc else 0
         else:
             res["received_dut"] = None  # the relay does not count; its output is checked
-    for k in ("lat_p50_ms", "lat_p99_ms", "lat_max_ms"):
+    for k in ("lat_p50_ms", "lat_p99_ms", "lat_max_ms", "max_receive_gap_ms"):
         res[k] = r.get(k)
     res["loss_pct"] = 100.0 * (1 - res["received_out"] / max(res["sent"], 1))
     n_dut = res["received_dut"] if res["received_dut"] is not None else res["received_out"]
@@ -301,8 +301,8 @@ def _fmt(x, f="{:.1f}"):
 
 def table(results: list[dict]) -> str:
     rows = ["| rate Hz | process | sent | in (node acct.) | out received | received Hz | loss % | p50 ms | "
-            "p99 ms | CPU us/msg | ratio to null | ratio to null_ws | main thread us/msg | RSS start/end MB | load |",
-            "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+            "p99 ms | longest gap ms | CPU us/msg | ratio to null | ratio to null_ws | main thread us/msg | RSS start/end MB | load |",
+            "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     base, base_ws = {}, {}
     for r in results:
         if r["kind"] == "null":
@@ -326,7 +326,7 @@ def table(results: list[dict]) -> str:
         rows.append(f"| {rate:.0f} | {r['kind']} | {r['sent']} | {din} | {r['received_out']} | "
                     f"{r['received_out'] / dur:.0f} | "
                     f"{r['loss_pct']:.2f} | {_fmt(r['lat_p50_ms'], '{:.2f}')} | {_fmt(r['lat_p99_ms'], '{:.2f}')} | "
-                    f"{r['cpu_us_per_msg']:.1f} | {_fmt(ratio, '{:.2f}')} | {_fmt(ratio_ws, '{:.2f}')} | "
+                    f"{_fmt(r.get('max_receive_gap_ms'))} | {r['cpu_us_per_msg']:.1f} | {_fmt(ratio, '{:.2f}')} | {_fmt(ratio_ws, '{:.2f}')} | "
                     f"{_fmt(main)} | {r['rss_start_mb']:.0f} / {r['rss_end_mb']:.0f} | "
                     f"{r['load_start']:.1f}-{r['load_end']:.1f} |")
     return "\n".join(rows)

@@ -25,6 +25,14 @@
   excess unless the sensor driver's own profile raises segment_size (16 MiB: no loss for
   stops of 0.3 and 1.0 s). The node's own segment (4 MiB) does the same for its outputs
   towards a subscriber that stalls.
+  Its writers (state_batch, state, injury_risk, diagnostics: all reliable) announce a
+  heartbeat every 20 ms instead of Fast DDS' 3 s. A reliable reader asks for a lost
+  sample only when a heartbeat tells it what exists, and delivers in order, so one lost
+  batch held back every later state until the next heartbeat: at 4 kHz such a stall
+  lasted 250-340 ms in 3 of 5 runs of 10 s (once 140 states were lost for good, the
+  KEEP_LAST history having moved on), against 21 ms at most in 4 runs with this period
+  (bench/bench_realtime.py, docs/realtime.md "round 6"). Why the batch is lost on the
+  shared-memory path was not found.
   The node uses this file unless FASTRTPS_DEFAULT_PROFILES_FILE is already set
   (parameter-free: it must be known before the DDS participant exists).
 -->
@@ -63,4 +71,12 @@
       </builtin>
     </rtps>
   </participant>
+  <data_writer profile_name="brain_motion_writer" is_default_profile="true">
+    <times>
+      <heartbeatPeriod>
+        <sec>0</sec>
+        <nanosec>20000000</nanosec>
+      </heartbeatPeriod>
+    </times>
+  </data_writer>
 </profiles>
