@@ -178,7 +178,9 @@ def run_one(kind: str, schedule: str, work: Path, monitor_period: float = 0.25,
             node_args=(), rss_out: list | None = None, profile: bool = False,
             jitter_ns: int = 0) -> dict:
     """One measurement: kind in null / relay / node / node_nostate (the node with
-    ``publish_state:=false``, no receiver); schedule as for rt_roles publish."""
+    ``publish_state:=false``, no receiver) / node_batch (the batch topic only) /
+    node_batch@MS (the same with ``state_batch_period_s`` MS milliseconds); schedule as
+    for rt_roles publish."""
     d = fresh_domain()
     env = ros_env(d)
     tag = f"{kind}_{schedule.replace(':', '-').replace(',', '_')}"
@@ -202,8 +204,11 @@ def run_one(kind: str, schedule: str, work: Path, monitor_period: float = 0.25,
                              *node_args], env, work / f"{tag}_dut.log")
             files.append(f)
         else:
+            base_kind, _, hold_ms = kind.partition("@")  # node_batch@4: state_batch_period_s 4 ms
             extra = {"node_batch": ["-p", "publish_state:=false", "-p", "state_batch:=true"],
-                     "node_both": ["-p", "state_batch:=true"]}.get(kind, [])
+                     "node_both": ["-p", "state_batch:=true"]}.get(base_kind, [])
+            if hold_ms:
+                extra += ["-p", f"state_batch_period_s:={float(hold_ms) * 1e-3}"]
             batch = bool(extra)
             dut, f = _start([str(BIN / "brain_motion_node"), "--ros-args", *extra, *node_args], env,
                             work / f"{tag}_dut.log")
@@ -405,13 +410,17 @@ def plot_rates(results: list[dict], path: Path) -> None:
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    kinds = [k for k in ("null", "null_ws", "relay", "node", "node_nostate", "node_batch", "node_both")
-             if any(r["kind"] == k for r in results)]
+    order = ("null", "null_ws", "relay", "node", "node_nostate", "node_batch", "node_both")
+    kinds = sorted({r["kind"] for r in results},
+                   key=lambda k: (order.index(k.partition("@")[0]), float(k.partition("@")[2] or 0)))
     rates = sorted({r["phases"][0]["rate_hz"] for r in results})
     label = {"null": "do-nothing subscriber", "null_ws": "do-nothing subscriber, wait set",
              "relay": "relay (raw in -> raw out)",
              "node": "brain_motion_node", "node_nostate": "node, publish_state:=false",
              "node_batch": "node, batch only", "node_both": "node, per-sample + batch"}
+    for k in kinds:
+        if "@" in k:
+            label[k] = f"{label[k.partition('@')[0]]}, held {k.partition('@')[2]} ms"
     fig, axes = plt.subplots(1, 2, figsize=(10, 4.6))
     w = 0.8 / len(kinds)
     for j, k in enumerate(kinds):

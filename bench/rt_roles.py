@@ -272,8 +272,9 @@ def sink(a) -> int:
                    lat_max_ms=float(lat.max()), lat_min_ms=float(lat.min()))
         # the longest wait between two deliveries: a reliable reader that lost a sample
         # delivers nothing after it until the repair (a stall, not a slow node)
-        recv_ns = np.sort(np.frombuffer(stamps, dtype=np.int64) + np.frombuffer(lats, dtype=np.int64))
-        res["max_receive_gap_ms"] = float(np.diff(recv_ns).max() * 1e-6) if recv_ns.size > 1 else 0.0
+        if len(stamps) == len(lats) > 1:  # (the do-nothing sink keeps latencies only)
+            recv_ns = np.sort(np.frombuffer(stamps, dtype=np.int64) + np.frombuffer(lats, dtype=np.int64))
+            res["max_receive_gap_ms"] = float(np.diff(recv_ns).max() * 1e-6)
         if a.npz:
             np.savez(a.npz, stamp_ns=np.frombuffer(stamps, dtype=np.int64),
                      latency_ns=np.frombuffer(lats, dtype=np.int64))

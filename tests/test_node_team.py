@@ -95,6 +95,38 @@ def test_sequence_loss_counter():
     assert (c.lost, c.restarts) == (4, 1)
 
 
+def test_batch_hold_keeps_every_state_once_in_order():
+    """BatchHold (state_batch_period_s): states wait at most hold_s after the first of
+    them, batches never exceed max_states (a batch that would is sent first), and every
+    state comes out exactly once, in order, with flush() giving what is left."""
+    from brain_motion_node.ros.sensors import BatchHold
+    h = BatchHold(0.004, 8)
+    assert h.due_in(0.0) == float("inf") and h.flush() is None
+    assert h.add([1, 2, 3], 0.000) == []  # held
+    assert h.due_in(0.001) == pytest.approx(0.003)
+    assert h.add([4], 0.002) == []
+    assert h.add([5, 6], 0.004) == [[1, 2, 3, 4, 5, 6]]  # due: out with this burst
+    assert h.add([7, 8, 9], 0.005) == [] and h.due_in(0.009) == pytest.approx(0.0)
+    assert h.add([10, 11, 12, 13, 14, 15], 0.006) == [[7, 8, 9]]  # 9 > 8: the held batch first
+    assert h.add(list(range(16, 36)), 0.007) == [list(range(10, 16)), list(range(16, 24)),
+                                                 list(range(24, 32))]
+    assert h.held == [32, 33, 34, 35] and h.since == 0.007
+    assert h.flush() == [32, 33, 34, 35] and h.held == [] and h.due_in(1.0) == float("inf")
+    # any sequence of bursts: every state once, in order, each batch within the bound
+    rng = np.random.default_rng(1)
+    h, out, k, t = BatchHold(0.01, 16), [], 0, 0.0
+    for _ in range(500):
+        n = int(rng.integers(0, 40))
+        t += float(rng.uniform(0, 0.004))
+        for b in h.add(list(range(k, k + n)), t):
+            assert 0 < len(b) <= 16
+            out.extend(b)
+        assert not h.held or t - h.since < 0.01  # nothing held past its period
+        k += n
+    out.extend(h.flush() or [])
+    assert out == list(range(k))
+
+
 def _impact_stream(t0_ns, amp, n_impacts, rate=1000.0):
     dur = 0.7 * n_impacts
     spec = StreamSpec(rate_hz=rate, duration_s=dur,
@@ -258,3 +290,70 @@ def test_losses_before_the_node_are_counted_exactly():
     lost = len(data) - acc["samples_in"]
     assert lost > 0, "the stop lost nothing: the test did not test"
     assert acc["lost_in_transport"] == lost, acc
+
+
+def test_held_batches_carry_every_state_once_in_order(tmp_path):
+    """state_batch_period_s: the node holds a sensor's batch states for up to the period
+    and publishes them together. Every state is published once, in order, in batches of at
+    most MAX_DRAIN states, fewer batches than bursts, equal to the pipeline offline; a
+    stream that stops is flushed by the receive loop when the period is due, not at
+    shutdown (the states arrive while the node is still running)."""
+    from brain_motion_node.ros.node import SensorChannel
+    d = fresh_domain()
+    env = ros_env(d)
+    node = start(["brain_motion_node", "--ros-args", "-p", "state_batch:=true", "-p", "publish_state:=false",
+                  "-p", "state_batch_period_s:=0.02", "-p", "overload_max_lag_s:=60.0"], env,
+                 stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    data = _impact_stream(3_000_000_000_000, 4000.0, 1)
+    batches, risks = [], []
+    rclpy.init(domain_id=d)
+    try:
+        n = rclpy.create_node("test_hold_peer")
+        n.create_subscription(BrainStateBatch, "/brain/state_batch", batches.append, RELIABLE)
+        n.create_subscription(InjuryRisk, "/brain/injury_risk", risks.append, RELIABLE)
+        pub = n.create_publisher(Imu, "/head/imu", BEST_EFFORT)
+        from rclpy.experimental import EventsExecutor
+        ex = EventsExecutor()
+        ex.add_node(n)
+        assert wait_until(lambda: (ex.spin_once(timeout_sec=0.05), pub.get_subscription_count() > 0
+                                   and n.count_publishers("/brain/state_batch") > 0)[1], 20)
+        for _ in range(10):
+            ex.spin_once(timeout_sec=0.05)
+        # 300 samples at once (more than a batch holds), then bursts of 5 every 5 ms
+        for m in data[:300]:
+            pub.publish(m)
+        due = time.perf_counter()
+        for k in range(300, len(data), 5):
+            for m in data[k:k + 5]:
+                pub.publish(m)
+            due += 0.005
+            while time.perf_counter() < due:
+                ex.spin_once(timeout_sec=0.001)
+        # flushed by the loop once due: all of it arrives with the node still running
+        assert wait_until(lambda: (ex.spin_once(timeout_sec=0.05),
+                                   sum(len(b.states) for b in batches) >= len(data))[1], 10), \
+            f"{sum(len(b.states) for b in batches)} of {len(data)} states before shutdown"
+        assert node.poll() is None
+        node.send_signal(signal.SIGINT)
+        wait_until(lambda: (ex.spin_once(timeout_sec=0.05), node.poll() is not None)[1], 15)
+        for _ in range(10):
+            ex.spin_once(timeout_sec=0.05)
+        n.destroy_node()
+    finally:
+        rclpy.shutdown()
+        if node.poll() is None:
+            node.kill()
+        out = node.communicate()[0]
+    assert node.returncode == 0, out[-2000:]
+    raw = [RawMessage("/head/imu", "sensor_msgs/msg/Imu", i, i, i, m) for i, m in enumerate(data)]
+    offline = []
+    run_pipeline(raw, PipelineConfig(), on_state=lambda _t, s: offline.append(s))
+    flat = [s for b in batches for s in b.states]
+    assert [_stamp(s) for s in flat] == [s.stamp_ns for s in offline]
+    assert np.array_equal([s.theta for s in flat], [s.theta for s in offline])
+    assert max(len(b.states) for b in batches) <= SensorChannel.MAX_DRAIN
+    assert all(_stamp(b) == _stamp(b.states[-1]) for b in batches)
+    acc = json.loads(re.search(r"accounting: (\{.*\})", out).group(1))
+    # held across bursts: fewer batches than bursts (20 ms of 5-ms bursts: ~4 per batch)
+    assert len(batches) < acc["bursts"] / 2, (len(batches), acc["bursts"])
+    assert [r.impact_id for r in risks if r.impact_complete] == [1]

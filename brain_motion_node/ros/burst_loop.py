@@ -11,7 +11,9 @@ through its pipeline and publishes once. Everything else of the node (parameter 
 lifecycle services, the diagnostics timer, the managed node's transitions) stays with
 the EventsExecutor, spun with timeout 0 at most every ``executor_period_s`` while samples
 flow and whenever the wait set times out (``idle_wait_s``), so a service waits at most
-about that long for its answer.
+about that long for its answer. With ``state_batch_period_s`` > 0 a sensor's batch states
+are held for up to that long and published together: the wait then ends when the oldest
+held batch is due, and a due batch is published after the wait.
 
 The node hides its IMU subscriptions from the executor while this loop runs
 (``BrainMotionShell.subscriptions``); any other executor spinning the node gets them as
@@ -37,12 +39,14 @@ class BurstLoop:
         self._key = None
         self._ws = None
         self._ready_chans = ()  # (subscription handle, pointer, channel) of the wait set
+        self._holding = False  # some sensor holds its batch's states (state_batch_period_s)
         self._last_spin = 0.0
         self.wakeups = 0  # wait-set returns with at least one burst taken
 
     def _rebuild(self, chans) -> None:
         self._ws = _rclpy.WaitSet(len(chans), 0, 0, 0, 0, 0, self.node.context.handle)
         self._ready_chans = tuple((c.sub.handle, c.sub.handle.pointer, c) for c in chans)
+        self._holding = any(c.batch_hold_s > 0.0 and c.pub_batch is not None for c in chans)
 
     def run_once(self) -> None:
         """One wait (or one executor spin when no input is subscribed)."""
@@ -59,7 +63,12 @@ class BurstLoop:
         ws.clear_entities()
         for handle, _ptr, _c in self._ready_chans:
             ws.add_subscription(handle)
-        ws.wait(self.idle_wait_ns)
+        timeout = self.idle_wait_ns
+        if self._holding:  # a held batch (state_batch_period_s) wakes the loop when it is due
+            due = min(c.batch_due_in(time.monotonic()) for c in chans)
+            if due < self.idle_wait_ns * 1e-9:
+                timeout = max(int(due * 1e9), 0)
+        ws.wait(timeout)
         ready = ws.get_ready_entities("subscription")
         if ready:
             took = False
@@ -68,6 +77,10 @@ class BurstLoop:
                     took = True
             self.wakeups += took
         now = time.monotonic()
+        if self._holding:
+            for c in chans:
+                if c.batch_due_in(now) <= 0.0:
+                    c.flush_batch()
         if not ready or now - self._last_spin >= self.executor_period_s:
             self._last_spin = now
             self.executor.spin_once(timeout_sec=0.0)

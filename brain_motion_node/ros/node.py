@@ -52,7 +52,7 @@ from ..io.bags import DIAGNOSTICS_TOPIC
 from ..core.diagnostics import TransportGaps, build_statuses
 from .node_params import NODE_PARAMS
 from ..core.pipeline import Pipeline, PipelineConfig
-from .sensors import SequenceLossCounter, plan_sensors, state_file_suffix
+from .sensors import BatchHold, SequenceLossCounter, plan_sensors, state_file_suffix
 
 
 def parameter_overrides(node: Node) -> dict:
@@ -98,7 +98,7 @@ class SensorChannel:
 
     def __init__(self, node, topics, config: PipelineConfig, *, depth: int, out_qos, batch_qos,
                  publish_state: bool, state_every: int, state_batch: bool, max_lag_s: float,
-                 state_path: Path):
+                 state_path: Path, batch_hold_s: float = 0.0):
         self.node = node
         self.log = node.get_logger()
         self.topics = topics
@@ -115,6 +115,11 @@ class SensorChannel:
         self.pub_batch = make(BrainStateBatch, topics.state_batch, batch_qos) \
             if state_batch else None
         self.pub_risk = make(InjuryRisk, topics.risk, out_qos)
+        # state_batch_period_s: in the node's own loop the batch's states wait up to this
+        # long to go out together (one publish costs ~70-90 us of CPU here, whatever its
+        # size: docs/realtime.md); the loop flushes them when it is due (BurstLoop)
+        self.batch_hold_s = batch_hold_s
+        self._hold = BatchHold(batch_hold_s, self.MAX_DRAIN)
         self._depth = depth
         self.sub = None
         self._take = None
@@ -148,6 +153,7 @@ class SensorChannel:
         self._take = self.sub.handle.take_message
 
     def stop_input(self) -> None:
+        self.flush_batch()
         if self.sub is not None:
             self.node.destroy_subscription(self.sub)
             self.sub = None
@@ -394,6 +400,7 @@ class SensorChannel:
             if upto > done:
                 self._publish_states(states[done:upto])
                 done = upto
+            self.flush_batch()  # a risk goes out after the states before it
             for r in rk:
                 self._publish_risk(r)
         if done < len(states):
@@ -404,8 +411,11 @@ class SensorChannel:
         if not states:
             return
         if self.pub_batch is not None:
-            self.pub_batch.publish(cdr.encode_brain_state_batch(
-                states[-1][0], self.out_frame, states, self.model_name))
+            if self.batch_hold_s > 0.0 and self.node.receive_in_loop:
+                for batch in self._hold.add(states, time.monotonic()):
+                    self._publish_batch(batch)
+            else:
+                self._publish_batch(states)
         pub = self.pub_state
         if pub is None:
             return
@@ -419,6 +429,20 @@ class SensorChannel:
                 buf = bytearray(head)
                 put(buf, st)
                 pub.publish(bytes(buf))
+
+    def _publish_batch(self, states) -> None:
+        self.pub_batch.publish(cdr.encode_brain_state_batch(
+            states[-1][0], self.out_frame, states, self.model_name))
+
+    def flush_batch(self) -> None:
+        """Publish the states held for the batch topic (``state_batch_period_s``), if any."""
+        held = self._hold.flush()
+        if held:
+            self._publish_batch(held)
+
+    def batch_due_in(self, now: float) -> float:
+        """Seconds until the held batch is due (negative: overdue); inf: nothing held."""
+        return self._hold.due_in(now)
 
     def _publish_risk(self, r) -> None:
         self.pub_risk.publish(cdr.encode_injury_risk(r.stamp_ns, self.out_frame, *r[1:]))
@@ -498,6 +522,7 @@ class SensorChannel:
         """End of stream: close an open impact (incomplete), publish it, keep the state."""
         states, risks = self.pipeline.finish()
         self._publish(list(states), [(len(states), risks)] if risks else [])
+        self.flush_batch()
         self.save_state()
 
 
@@ -578,6 +603,7 @@ class BrainMotionShell:
                 publish_state=bool(self.get_parameter("publish_state").value),
                 state_every=int(self.get_parameter("state_decimation").value),
                 state_batch=bool(self.get_parameter("state_batch").value),
+                batch_hold_s=float(self.get_parameter("state_batch_period_s").value),
                 max_lag_s=float(self.get_parameter("overload_max_lag_s").value),
                 state_path=self._state_path(state_file, state_file_suffix(t.ns))))
         self.model_name = self.channels[0].model_name

@@ -17,6 +17,9 @@ NODE_PARAMS = {
                            "states of each burst of samples in one message."),
     "state_batch_depth": (100, "Depth of the reliable /brain/state_batch queue, in batches "
                                "(each up to 256 states): bounds the node's memory."),
+    "state_batch_period_s": (0.0, "Hold the states of /brain/state_batch up to this long and "
+                                  "publish them in one message (fewer publishes, less CPU, up "
+                                  "to this much latency); 0: one batch per burst, s."),
     "state_decimation": (1, "Publish every Nth /brain/state (1: every sample)."),
     "overload_max_lag_s": (0.25, "Shed load when the node is busy and this far behind the stream (s)."),
     "state_file": ("", "Where the node keeps its impact state across restarts (JSON); empty: "

@@ -148,7 +148,7 @@ def _imu_topics(v):
 #: range rules by parameter name (types come from the defaults)
 RANGES = {
     "qos_depth": _ge1, "output_depth": _ge1, "state_decimation": _ge1,
-    "state_batch_depth": _ge1,
+    "state_batch_depth": _ge1, "state_batch_period_s": _ge0,
     "diagnostics_period_s": _gt0, "no_data_warning_s": _gt0, "overload_max_lag_s": _gt0,
     "imu_topics": _imu_topics,
     "model_params": _nonempty,

@@ -45,6 +45,16 @@ DOCS = {
                          "and was still growing; with 20 it levelled off at 157 MB "
                          "(docs/realtime.md). 100 batches are 0.1 s of a 1 kHz burst stream "
                          "that a subscriber may fall behind before it loses batches.",
+    "state_batch_period_s": "Hold the states of /<ns>/brain/state_batch for up to this long (s) "
+                            "and publish them in one message. A publish costs the node about "
+                            "the same CPU whatever the number of states in it (70-90 us here, "
+                            "most of it Fast DDS waking its event thread and the reader), so "
+                            "fewer, larger batches cut the node's CPU per sample; every state "
+                            "is still published, at most this much later (a risk message "
+                            "first sends the states before it). 0: one batch per burst of "
+                            "samples, the lowest latency. Applies in the node's own receive "
+                            "loop (brain_motion_node); under another executor each burst is "
+                            "published at once (docs/realtime.md).",
     "state_decimation": "Publish every Nth /brain/state (1: every sample). The model, the metrics "
                         "and the flag still run on every sample; at 8 kHz input, 2 halves the "
                         "output cost that dominates the node's time (docs/realtime.md).",

@@ -136,3 +136,41 @@ class SequenceLossCounter:
                 self.restarts += 1
         self.last = seq
         self.between = 0
+
+
+class BatchHold:
+    """The states a sensor's batch topic holds back (``state_batch_period_s``): states
+    wait up to ``hold_s`` [s] after the first of them arrived, then go out together in one
+    message of at most ``max_states``; a batch that would grow beyond that goes out first.
+
+    ``add(states, now)`` returns the batches to publish now (lists of states, in order),
+    ``due_in(now)`` the seconds until the held states are due (``inf``: none held),
+    ``flush()`` the held states as a batch (or None). No rclpy: the node publishes."""
+
+    def __init__(self, hold_s: float, max_states: int):
+        self.hold_s = hold_s
+        self.max_states = max_states
+        self.held: list = []
+        self.since = 0.0
+
+    def add(self, states, now: float) -> list:
+        out = []
+        if len(self.held) + len(states) > self.max_states:
+            out.append(self.flush())
+        for k in range(0, len(states), self.max_states):
+            part = states[k:k + self.max_states]
+            if not self.held:
+                self.since = now
+            self.held.extend(part)
+            if len(self.held) >= self.max_states:
+                out.append(self.flush())
+        if self.held and now - self.since >= self.hold_s:
+            out.append(self.flush())
+        return [b for b in out if b]
+
+    def due_in(self, now: float) -> float:
+        return self.since + self.hold_s - now if self.held else float("inf")
+
+    def flush(self):
+        held, self.held = self.held, []
+        return held or None
