@@ -1,6 +1,7 @@
 """Helpers for the tests that run real ROS 2 processes over real DDS (Fast DDS, localhost)."""
 
 import os
+import signal
 import subprocess
 import tempfile
 import sys
@@ -49,3 +50,20 @@ def wait_until(pred, timeout: float, step: float = 0.05) -> bool:
             return True
         time.sleep(step)
     return pred()
+
+
+def interrupt_and_drain(node, ex, timeout: float = 15.0, drain: int = 20) -> None:
+    """SIGINT the node process, spin the executor ``ex`` until the process has exited, then
+    ``drain`` more turns: what it published last (an open impact's end, the accounting)."""
+    node.send_signal(signal.SIGINT)
+    wait_until(lambda: (ex.spin_once(timeout_sec=0.05), node.poll() is not None)[1], timeout)
+    for _ in range(drain):
+        ex.spin_once(timeout_sec=0.05)
+
+
+def reap(node) -> str:
+    """The node process's output, killing it first if it still runs (a test that failed)."""
+    if node.poll() is None:
+        node.send_signal(signal.SIGCONT)  # a stopped process dies only once it runs again
+        node.kill()
+    return node.communicate()[0]

@@ -2,7 +2,6 @@
 another; and the main job (player -> node -> recorder) against the offline evaluation."""
 
 import os
-import signal
 import subprocess
 import time
 
@@ -22,7 +21,7 @@ from brain_motion_node.evaluation.report import load_outputs  # noqa: E402
 from brain_motion_node.evaluation.evaluate import evaluate  # noqa: E402
 from brain_motion_node.evaluation.synth import ImpactSpec, StreamSpec, kinematics  # noqa: E402
 
-from rosenv import BIN, REPO, fresh_domain, ros_env, start, wait_until  # noqa: E402
+from rosenv import BIN, REPO, fresh_domain, interrupt_and_drain, reap, ros_env, start, wait_until  # noqa: E402
 
 THRESHOLD_PARAMS = None
 
@@ -87,16 +86,11 @@ def test_node_over_dds_custom_messages(domain):
                 ex.spin_once(timeout_sec=0.0005)
         wait_until(lambda: (ex.spin_once(timeout_sec=0.05), len(states) >= len(msgs))[1], 10)
         # the node closes the impact at shutdown at the latest
-        node.send_signal(signal.SIGINT)
-        wait_until(lambda: (ex.spin_once(timeout_sec=0.05), node.poll() is not None)[1], 10)
-        for _ in range(20):
-            ex.spin_once(timeout_sec=0.05)
+        interrupt_and_drain(node, ex, 10, 20)
         n.destroy_node()
     finally:
         rclpy.shutdown()
-        if node.poll() is None:
-            node.kill()
-        out = node.communicate()[0]
+        out = reap(node)
     assert node.returncode == 0, out
     assert "Traceback" not in out
     assert len(states) == len(msgs), f"{len(states)} of {len(msgs)} states came back; first {states[0].header.stamp if states else None}; node said: {out[-600:]}"
@@ -231,14 +225,11 @@ def test_state_decimation(domain):
             pub.publish(_imu_msg(t0 + i * 1_000_000, (0.0, 0.1, 0.0), (0.0, 0.0, 9.81)))
             ex.spin_once(timeout_sec=0.001)
         wait_until(lambda: (ex.spin_once(timeout_sec=0.05), len(states) >= 100)[1], 10)
-        node.send_signal(signal.SIGINT)
-        wait_until(lambda: (ex.spin_once(timeout_sec=0.05), node.poll() is not None)[1], 10)
+        interrupt_and_drain(node, ex, 10, 0)
         n.destroy_node()
     finally:
         rclpy.shutdown()
-        if node.poll() is None:
-            node.kill()
-        out = node.communicate()[0]
+        out = reap(node)
     assert '"processed": 300' in out, out[-800:]
     assert len(states) == 100
     got = [s.header.stamp.sec * 10**9 + s.header.stamp.nanosec for s in states]

@@ -25,7 +25,7 @@ from brain_motion_node.ros.sensors import (SequenceLossCounter, load_team, plan_
                                            sensor_topics)
 from brain_motion_node.evaluation.synth import ImpactSpec, StreamSpec, kinematics  # noqa: E402
 
-from rosenv import fresh_domain, ros_env, start, wait_until  # noqa: E402
+from rosenv import fresh_domain, interrupt_and_drain, reap, ros_env, start, wait_until  # noqa: E402
 
 RELIABLE = QoSProfile(reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST,
                       depth=5000)
@@ -194,16 +194,11 @@ def test_two_sensors_outputs_kept_apart(tmp_path):
         wait_until(lambda: (ex.spin_once(timeout_sec=0.05),
                             diags.get("brain_motion /b: input", {}).get("processed")
                             == str(len(b)))[1], 5)
-        node.send_signal(signal.SIGINT)
-        wait_until(lambda: (ex.spin_once(timeout_sec=0.05), node.poll() is not None)[1], 15)
-        for _ in range(20):
-            ex.spin_once(timeout_sec=0.05)
+        interrupt_and_drain(node, ex, 15, 20)
         n.destroy_node()
     finally:
         rclpy.shutdown()
-        if node.poll() is None:
-            node.kill()
-        out = node.communicate()[0]
+        out = reap(node)
     assert node.returncode == 0, out[-2000:]
     assert "Traceback" not in out
     for ns, data in streams.items():
@@ -282,10 +277,7 @@ def test_losses_before_the_node_are_counted_exactly():
         n.destroy_node()
     finally:
         rclpy.shutdown()
-        if node.poll() is None:
-            node.send_signal(signal.SIGCONT)
-            node.kill()
-        out = node.communicate()[0]
+        out = reap(node)
     acc = json.loads(re.search(r"accounting: (\{.*\})", out).group(1))
     lost = len(data) - acc["samples_in"]
     assert lost > 0, "the stop lost nothing: the test did not test"
@@ -334,16 +326,11 @@ def test_held_batches_carry_every_state_once_in_order(tmp_path):
                                    sum(len(b.states) for b in batches) >= len(data))[1], 10), \
             f"{sum(len(b.states) for b in batches)} of {len(data)} states before shutdown"
         assert node.poll() is None
-        node.send_signal(signal.SIGINT)
-        wait_until(lambda: (ex.spin_once(timeout_sec=0.05), node.poll() is not None)[1], 15)
-        for _ in range(10):
-            ex.spin_once(timeout_sec=0.05)
+        interrupt_and_drain(node, ex, 15, 10)
         n.destroy_node()
     finally:
         rclpy.shutdown()
-        if node.poll() is None:
-            node.kill()
-        out = node.communicate()[0]
+        out = reap(node)
     assert node.returncode == 0, out[-2000:]
     raw = [RawMessage("/head/imu", "sensor_msgs/msg/Imu", i, i, i, m) for i, m in enumerate(data)]
     offline = []
