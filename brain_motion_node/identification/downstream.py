@@ -30,16 +30,29 @@ from ..core.estimation import EstimatorConfig
 __all__ = ["downstream"]
 
 
-def _brain_data(g, chans: np.ndarray, config) -> BrainData:
-    """BrainData from six channels (M, N, 6) = omega, f of one sensing group."""
+def _smoothed(g, chans: np.ndarray, config):
+    """Per impact of one sensing group, the RTS-smoothed rate and acceleration of the three
+    gyro axes: omega, alpha (M, N, 3), rad/s and rad/s^2 (once: the sagittal model and the
+    three planes both use them)."""
     M, N, _ = chans.shape
-    w = np.zeros((M, N)); a = np.zeros((M, N))
+    om = np.zeros((M, N, 3)); al = np.zeros((M, N, 3))
+    for j in range(M):
+        n = int(g.n[j])
+        for ax in range(3):
+            om[j, :n, ax], al[j, :n, ax] = rts_smooth_uniform(
+                np.nan_to_num(chans[j, :n, ax]), g.dt_s, config.smoother_jerk_psd_rad2_s5,
+                config.gyro_noise_rad_s ** 2, config.initial_alpha_std_rad_s2 ** 2)
+    return om, al
+
+
+def _brain_data(g, chans: np.ndarray, smoothed) -> BrainData:
+    """BrainData from six channels (M, N, 6) = omega, f of one sensing group and their
+    smoothed rates (:func:`_smoothed`)."""
+    M, N, _ = chans.shape
+    w = smoothed[0][:, :, 1].copy(); a = smoothed[1][:, :, 1].copy()
     fx = np.zeros((M, N)); fz = np.zeros((M, N))
     for j in range(M):
         n = int(g.n[j])
-        wy = np.nan_to_num(chans[j, :n, 1])
-        w[j, :n], a[j, :n] = rts_smooth_uniform(wy, g.dt_s, config.smoother_jerk_psd_rad2_s5,
-                                                config.gyro_noise_rad_s ** 2, config.initial_alpha_std_rad_s2 ** 2)
         fx[j, :n] = np.nan_to_num(chans[j, :n, 3])
         fz[j, :n] = np.nan_to_num(chans[j, :n, 5])
     dfx = np.zeros_like(fx); dfz = np.zeros_like(fz)
@@ -51,19 +64,17 @@ def _brain_data(g, chans: np.ndarray, config) -> BrainData:
     return BrainData(g.dt_s, g.names, g.n, w, a, dfx, dfz, fx, fz, np.zeros((M, N)))
 
 
-def _combined_peaks(g, chans: np.ndarray, config, params) -> np.ndarray:
-    """Peak combined rotation (rad, sagittal equivalent) per impact of one group."""
+def _combined_peaks(g, chans: np.ndarray, config, params, smoothed=None) -> np.ndarray:
+    """Peak combined rotation (rad, sagittal equivalent) per impact of one group
+    (``smoothed``: :func:`_smoothed` of ``chans``, computed here if not given)."""
     models = PlaneModels(params, "nonlinear")
     w = plane_weights(params, "nonlinear")
+    oms, als = smoothed if smoothed is not None else _smoothed(g, chans, config)
     out = np.zeros(len(g.names))
     for j in range(len(g.names)):
         n = int(g.n[j])
         npre = max(1, min(int(round(PRE_IMPACT_S / g.dt_s)), n // 5))
-        om = np.zeros((n, 3)); al = np.zeros((n, 3))
-        for ax in range(3):
-            om[:, ax], al[:, ax] = rts_smooth_uniform(
-                np.nan_to_num(chans[j, :n, ax]), g.dt_s, config.smoother_jerk_psd_rad2_s5,
-                config.gyro_noise_rad_s ** 2, config.initial_alpha_std_rad_s2 ** 2)
+        om, al = oms[j, :n], als[j, :n]
         f = np.nan_to_num(chans[j, :n, 3:6])
         df = f - f[:npre].mean(axis=0)
         models.reset()
@@ -90,8 +101,9 @@ def downstream(test_problem, base_params: dict, sel_params: dict, brain_params="
         est_s = test_problem.predict([sel_params])[test_problem.groups.index(g)][0]
         th, comb = {}, {}
         for key, ch in (("reference", g.ref), ("baseline", est_b), ("selected", est_s)):
-            th[key] = predict_brain(_brain_data(g, ch, cfg), p, [{}])[0]
-            comb[key] = _combined_peaks(g, ch, cfg, p)
+            sm = _smoothed(g, ch, cfg)
+            th[key] = predict_brain(_brain_data(g, ch, sm), p, [{}])[0]
+            comb[key] = _combined_peaks(g, ch, cfg, p, sm)
         for j, name in enumerate(g.names):
             n = int(g.n[j])
             ref = th["reference"][j, :n]
