@@ -11,7 +11,9 @@ process's child, which publishes ``--count`` prebuilt batch messages (``cdr.enco
 at ``--rate`` per second with brain_motion_node's Fast DDS profile and output QoS
 (KEEP_LAST ``--depth``), and reports the CPU of its own process per publish (utime+stime
 of every thread, from ``/proc/self/task``), split into the publishing (Python) thread and
-the DDS threads, and the wall time of the ``publish`` call itself (median, p99). A
+the DDS threads, and the wall time of the ``publish`` call itself (median, p99);
+``--rate 0`` publishes back to back (a warm loop: what a publish costs when the process
+does not sleep between them, against its cost after a sleep at 1 kHz). A
 baseline row ``none`` runs the same loop without publishing (the loop's own cost). This is
 the node's publish in isolation: how much of the node's CPU per burst the output costs.
 """
@@ -57,7 +59,7 @@ def child(a) -> int:
     print(f"ready {len(msgs[0])} bytes", flush=True)
     own = rt.proc_threads_cpu_s(os.getpid())
     main_name = Path("/proc/self/comm").read_text().strip()
-    period = 1.0 / a.rate
+    period = 1.0 / a.rate if a.rate > 0 else 0.0  # --rate 0: back to back (a warm loop)
     walls = []
     do = a.reliability != "none"
     publish = pub.publish
@@ -69,10 +71,11 @@ def child(a) -> int:
             w0 = time.perf_counter_ns()
             publish(m)
             walls.append(time.perf_counter_ns() - w0)
-        nxt = t0 + (i + 1) * period
-        dt = nxt - time.perf_counter()
-        if dt > 0:
-            time.sleep(dt)
+        if period:
+            nxt = t0 + (i + 1) * period
+            dt = nxt - time.perf_counter()
+            if dt > 0:
+                time.sleep(dt)
     time.sleep(1.0)  # acknowledgements and the like, inside the measurement
     c1 = rt.proc_threads_cpu_s(os.getpid())
     th = {k: (v - c0.get(k, 0.0)) * 1e6 / a.count for k, v in c1.items() if v - c0.get(k, 0.0) > 0}
@@ -102,7 +105,7 @@ def run(reliability: str, states: int, a, work: Path) -> dict:
                         "--rate", str(a.rate), "--count", str(a.count), "--depth", str(a.depth),
                         "--profile", a.profile, "--out", str(work / f"{tag}.json")], env, work / f"{tag}.log")
     try:
-        me.wait(a.count / a.rate + 90)
+        me.wait(a.count / max(a.rate, 1000.0) + 90)
         if reliability == "none":
             rt._stop(recv)
         else:
