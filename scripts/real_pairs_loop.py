@@ -29,6 +29,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import sys
 import time
@@ -167,6 +168,10 @@ def main(argv=None) -> int:
     ap.add_argument("--measured", default=None)
     ap.add_argument("--folds", type=int, default=5)
     ap.add_argument("--h1-only", action="store_true", help="only the transfer-function table")
+    ap.add_argument("--stages", default=",".join(STAGES),
+                    help="comma-separated stages to run (default: all; 'before' and 'greedy' do not use the tie rule)")
+    ap.add_argument("--no-combos", action="store_true", help="skip the fixed-combinations table")
+    ap.add_argument("--parts", default="all pairs,half A,half B", help="comma-separated parts to run")
     a = ap.parse_args(argv)
     measured = Path(a.measured or os.environ.get("BRAIN_MOTION_MEASURED") or REPO / ".." / "shared" / "data" / "measured")
     out = Path(a.out)
@@ -182,13 +187,15 @@ def main(argv=None) -> int:
     # the halves of tests/test_identification_loop.py: interleaved in crc32(name) order
     half_a, half_b = disjoint_parts(imps, 2)
     parts = {"all pairs": imps, "half A": half_a, "half B": half_b}
-    res = {"parts": {}, "folds": {}}
+    parts = {k: v for k, v in parts.items() if k in a.parts.split(",")}
+    stages = [s for s in STAGES if s in a.stages.split(",")]
+    res = {"parts": {}, "folds": {}, "stages": stages}
     tr_all, te_all = split_impacts(imps, 1.0 / 3.0)
-    combos_md, res["combos"] = combo_table(tr_all, te_all)
+    combos_md, res["combos"] = ("(not run)\n", []) if a.no_combos else combo_table(tr_all, te_all)
     for label, part in parts.items():
         tr, te = split_impacts(part, 1.0 / 3.0)
         res["parts"][label] = {}
-        for stage in STAGES:
+        for stage in stages:
             res["parts"][label][stage] = _one(tr, te, stage, a.folds)
             x = res["parts"][label][stage]
             print(f"{label:24s} {stage:6s} {x['selected']} + {len(x['discovered'])} terms, test nrmse "
@@ -213,7 +220,7 @@ def _markdown(res) -> str:
             "gain_w", "gain_f")
     plines, flines = [], []
     for label, st in res["parts"].items():
-        for stage in STAGES:
+        for stage in [s for s in STAGES if s in st]:
             x = st[stage]
             why = [k for k, v in x["unexplained_reasons"].items() if v]
             terms = ", ".join(f"`{t['term']}`" for t in x["discovered"]) or "no term"
@@ -244,14 +251,47 @@ def _markdown(res) -> str:
     L.append("")
     L += plines
     if flines:
-        K = len(res["parts"]["all pairs"]["after"]["stability"]["per_fold"])
+        K = max(len(x["stability"].get("per_fold") or []) for st in res["parts"].values() for x in st.values())
         L.append("")
         L.append(f"Stability ({K} folds of each part, by impact; final model of each fold, "
                  "and the frequencies):\n")
         L.append("| part | stage | " + " | ".join(f"fold {k}" for k in range(K)) + " | frequency |")
         L.append("|---|---|" + "---|" * (K + 1))
         L += flines
+    L += _steps_md(res)
     return "\n".join(L) + "\n"
+
+
+def _steps_md(res) -> list[str]:
+    """The greedy steps of the main split and of every fold of the *after* runs: the
+    qualifying options by test nrmse, each with its train AIC and the share of the tie
+    rule's bootstrap draws in which it is no worse than the lowest (tied: >= Phi(-TIE_Z))."""
+    from brain_motion_node.identification.diagnose import TIE_Z
+    alpha = 0.5 * math.erfc(TIE_Z / math.sqrt(2.0))
+    L = ["", f"Greedy steps of the *after* runs (options by test nrmse; AIC relative to the chosen; share of "
+         f"bootstrap draws no worse than the lowest, tied when >= {alpha:.3f}; **chosen**):", "",
+         "| part | split | step | options: test nrmse, train AIC - chosen, share |", "|---|---|---|---|"]
+    for label, st in res["parts"].items():
+        x = st.get("after")
+        if x is None:
+            continue
+        splits = [("main", x["steps"])] + [(f"fold {p['fold']}", p.get("steps") or [])
+                                          for p in x["stability"].get("per_fold") or []]
+        for split, steps in splits:
+            for k, step in enumerate(steps):
+                opts = step.get("options") or []
+                aic = {o["effect"]: o["train_aic"] for o in opts}
+                chosen_aic = aic.get(step["added"], math.nan)
+                cells = []
+                for o in opts:
+                    sh = o["bootstrap_share_not_worse"]
+                    mz = o.get("per_impact_mean_z")
+                    txt = (f"{o['effect'].replace('sensor_', '')} {o['test_nrmse']:.4f}, "
+                           f"{o['train_aic'] - chosen_aic:+.0f}, {'-' if sh is None else f'{sh:.3f}'}"
+                           f"{'' if mz is None else f' (mean z {mz:+.1f})'}")
+                    cells.append(f"**{txt}**" if o["effect"] == step["added"] else txt)
+                L.append(f"| {label} | {split} | {k + 1} | " + "; ".join(cells) + " |")
+    return L
 
 
 if __name__ == "__main__":

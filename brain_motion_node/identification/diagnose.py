@@ -61,16 +61,21 @@ from .sensing_layer import CHANNELS, prepare_sensing
 
 __all__ = ["diagnose", "run_layer", "select_effects", "select_with_discovery", "confirm_terms", "Selection",
            "fit_effects", "fold_stability", "fold_assignment", "above_floor", "FOLD_DISCOVERY", "SELECT_MIN_DROP", "SELECT_MIN_DAIC", "UNEXPLAINED_MIN_DROP",
-           "MAX_EFFECTS", "TIE_Z", "near_ties", "tie_pairs", "ambiguous_groups", "STABILITY_FOLDS", "STABILITY_MIN_FREQ", "fit_baseline"]
+           "MAX_EFFECTS", "TIE_Z", "TIE_DRAWS", "near_ties", "tie_share", "tie_shares", "selection_statistic",
+           "per_impact_values", "tie_pairs", "ambiguous_groups", "STABILITY_FOLDS", "STABILITY_MIN_FREQ", "fit_baseline"]
 
 SELECT_MIN_DROP = 0.10
 SELECT_MIN_DAIC = 10.0
 UNEXPLAINED_MIN_DROP = 0.10
 MAX_EFFECTS = 3
-#: Near-ties in a greedy round: options whose paired per-impact test nrmse differs from the
-#: best one's by less than TIE_Z standard errors are not separable by the test impacts;
+#: Near-ties in a greedy round: options whose test nrmse (the selection's own statistic)
+#: exceeds the best one's by less than TIE_Z standard errors - one-sided confidence
+#: Phi(TIE_Z), by a paired bootstrap over the test impacts - are not separable by them;
 #: among them the lowest train AIC is taken (:func:`near_ties`).
 TIE_Z = 2.0
+#: Draws of that bootstrap and its seed (fixed: the same options give the same decision).
+TIE_DRAWS = 1000
+TIE_SEED = 15
 #: K of the stability check (folds of the impacts) and the share of folds an effect must
 #: be chosen in to be reported as selected.
 STABILITY_FOLDS = 5
@@ -252,21 +257,85 @@ def _spec_free(layer: str, specs: list[dict]):
             {"xi:" + t["key"]: t["start"] for t in specs})
 
 
-def near_ties(tests: list[dict], z: float = TIE_Z) -> list[int]:
+def per_impact_values(metrics: dict) -> np.ndarray:
+    """(impacts, channels) per-impact test nrmse of :meth:`.fitting.Problem.metrics`
+    (brain: one column; sensing: one column per channel of ``CHANNELS``)."""
+    per = metrics["per_impact"]
+    if per and "channels" in per[0]:
+        return np.array([[p["channels"][ch]["nrmse"] for ch in CHANNELS] for p in per], dtype=float)
+    return np.array([[p["nrmse"]] for p in per], dtype=float)
+
+
+def selection_statistic(values: np.ndarray) -> np.ndarray:
+    """The statistic the selection ranks by (``Problem.metrics()["nrmse"]``) of per-impact
+    values ``(..., impacts, channels)``: the mean over the channels of each channel's median
+    over the impacts (brain: one channel, the median over the impacts)."""
+    return np.median(values, axis=-2).mean(axis=-1)
+
+
+def tie_share(best: np.ndarray, option: np.ndarray, statistic=selection_statistic, draws: int = None,
+              seed: int = None) -> float | None:
+    """Paired bootstrap by impact of ``d = statistic(option) - statistic(best)``: the test
+    impacts are resampled with replacement (the same draw for both options, so what the
+    two share cancels), and the share of draws with ``d* <= 0`` is returned: the one-sided
+    bootstrap p-value of "the best is better". ``best``/``option``: (impacts, channels)
+    per-impact values (:func:`per_impact_values`); impacts not finite in either are left
+    out; None with fewer than 3 left."""
+    draws = TIE_DRAWS if draws is None else draws
+    seed = TIE_SEED if seed is None else seed
+    m = np.all(np.isfinite(best), axis=1) & np.all(np.isfinite(option), axis=1)
+    b, o = best[m], option[m]
+    n = b.shape[0]
+    if n < 3:
+        return None
+    idx = np.random.default_rng(seed).integers(0, n, size=(draws, n))
+    d = statistic(o[idx]) - statistic(b[idx])
+    return float(np.mean(d <= 0.0))
+
+
+def near_ties(tests: list[dict], z: float = TIE_Z, draws: int = None, seed: int = None,
+              statistic=selection_statistic) -> list[int]:
     """Indices of the options (test metrics, sorted best first) that the test impacts cannot
-    separate from the best: paired over the test impacts, ``d_i = nrmse_i(option) -
-    nrmse_i(best)`` (per-impact nrmse; sensing: mean over the channels), tied when
-    ``mean(d) <= z sd(d) / sqrt(n)``. Always holds 0 (the best itself)."""
-    best = np.array([p["nrmse"] for p in tests[0]["per_impact"]])
-    out = [0]
-    for i, t in enumerate(tests[1:], start=1):
-        d = np.array([p["nrmse"] for p in t["per_impact"]]) - best
-        d = d[np.isfinite(d)]
-        if d.size < 3:
-            continue
-        if float(d.mean()) <= z * float(d.std(ddof=1)) / math.sqrt(d.size):
-            out.append(i)
-    return out
+    separate from the best, by the statistic the selection ranks them by: paired bootstrap
+    by impact (:func:`tie_share`) of ``d = nrmse(option) - nrmse(best)``; tied when the best
+    is not better with one-sided confidence ``Phi(z)``, i.e. when at least ``Phi(-z)`` of
+    the draws have ``d* <= 0`` (z = 2: 2.3 %; for a mean of normal d_i this is the paired
+    z-test ``mean(d) <= z sd(d) / sqrt(n)``). Always holds 0 (the best itself)."""
+    return _tied(tie_shares(tests, draws, seed, statistic), z)
+
+
+def _mean_z(best: dict, option: dict) -> float | None:
+    """The rule before issue 15's third round, for the record: mean over the test impacts of
+    the per-impact (channel-mean) nrmse difference, in standard errors."""
+    d = per_impact_values(option).mean(axis=1) - per_impact_values(best).mean(axis=1)
+    d = d[np.isfinite(d)]
+    if d.size < 3 or not np.any(d):
+        return None
+    sd = float(d.std(ddof=1))
+    return float(d.mean()) / (sd / math.sqrt(d.size)) if sd > 0 else None
+
+
+def _tied(shares: list, z: float | None) -> list[int]:
+    """Indices tied with the first, from :func:`tie_shares`; ``z=None``: none (plain greedy)."""
+    if z is None:
+        return [0]
+    alpha = 0.5 * math.erfc(z / math.sqrt(2.0))  # Phi(-z)
+    return [0] + [i for i, sh in enumerate(shares[1:], start=1) if sh is not None and sh >= alpha]
+
+
+def tie_shares(tests: list[dict], draws: int = None, seed: int = None, statistic=selection_statistic) -> list:
+    """:func:`tie_share` of every option (test metrics, best first) against the first."""
+    best = per_impact_values(tests[0])
+    opts = [per_impact_values(t) for t in tests[1:]]
+    n = best.shape[0]
+    if n < 3 or not all(np.isfinite(o).all() for o in opts + [best]):
+        return [None] + [tie_share(best, o, statistic, draws, seed) for o in opts]
+    # the common case, every impact finite: one draw and the best's statistic once (what
+    # tie_share would do per option with the same seed)
+    idx = np.random.default_rng(TIE_SEED if seed is None else seed).integers(
+        0, n, size=(TIE_DRAWS if draws is None else draws, n))
+    sb = statistic(best[idx])
+    return [None] + [float(np.mean(statistic(o[idx]) - sb <= 0.0)) for o in opts]
 
 
 def select_effects(train: Problem, test: Problem, prior, log=None, warm: dict | None = None,
@@ -332,7 +401,8 @@ def select_effects(train: Problem, test: Problem, prior, log=None, warm: dict | 
         if not options:
             break
         options.sort(key=lambda o: o[0])
-        tied = near_ties([o[3] for o in options], tie_z) if tie_z is not None else [0]
+        shares = tie_shares([o[3] for o in options]) if tie_z is not None else [None] * len(options)
+        tied = _tied(shares, tie_z)
         # among options the test impacts cannot separate, the train evidence decides
         pick = min(tied, key=lambda i: options[i][2].aic)
         _n, c, fr, te, drop, daic = options[pick]
@@ -342,6 +412,11 @@ def select_effects(train: Problem, test: Problem, prior, log=None, warm: dict | 
                       "tied_with": [{"effect": public_name(options[i][1]), "test_nrmse": options[i][0],
                                      "train_aic_minus_chosen": options[i][2].aic - fr.aic}
                                     for i in tied if i != pick],
+                      # every qualifying option: the share of bootstrap draws in which it is
+                      # no worse than the lowest test nrmse (near_ties), for the per-fold story
+                      "options": [{"effect": public_name(o[1]), "test_nrmse": o[0], "train_aic": o[2].aic,
+                                   "bootstrap_share_not_worse": shares[i],
+                                   "per_impact_mean_z": _mean_z(options[0][3], o[3])} for i, o in enumerate(options)],
                       "lowest_test_nrmse": public_name(options[0][1])})
         current, current_test = fr, te
         log(f"selected {public_name(c)} (test nrmse {te['nrmse']:.4f}, drop {drop:.1%}, dAIC {daic:.1f})")
@@ -871,7 +946,8 @@ def fold_stability(impacts, layer: str, prior, config=None, folds: int = STABILI
                    for n in (BASE_PARAMS if layer == "brain" else ())}
     per_fold = [{"fold": k, "test_impacts": sum(1 for f in fa if f == k), "effects": r["effects"],
                  "list_effects": r["list_effects"], "discovered": r["terms"],
-                 "test_nrmse": r["test_nrmse"], "baseline_test_nrmse": r["baseline_test_nrmse"]}
+                 "test_nrmse": r["test_nrmse"], "baseline_test_nrmse": r["baseline_test_nrmse"],
+                 "steps": r["steps"]}
                 for k, r in enumerate(runs)]
     for k, r in enumerate(runs):
         log(f"fold {k + 1}/{folds}: {'+'.join(r['effects']) or 'nothing'}"
