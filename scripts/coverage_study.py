@@ -135,18 +135,16 @@ def _measured_dir() -> Path:
 
 def sensing_halves(measured=None):
     """The 100 mouthguard pairs as ``brain-motion diagnose`` reads them (imported into bags
-    in a temporary folder, :func:`.dataset.load_impacts`), in the two disjoint halves of
+    in a temporary folder, :func:`.dataset.pair_impacts`), in the two disjoint halves of
     :func:`.dataset.disjoint_parts` (those of scripts/real_pairs_loop.py and the halves
     test), and the npz row of each impact name."""
     import tempfile
 
-    from brain_motion_node.identification.dataset import disjoint_parts, load_impacts, usable
-    from brain_motion_node.importers.mouthguard import import_mouthguard_pairs
+    from brain_motion_node.identification.dataset import disjoint_parts, pair_impacts
     npz = Path(measured or _measured_dir()) / "mouthguard_pairs.npz"
     ids = np.load(npz)["impact_id"].tolist()
     with tempfile.TemporaryDirectory() as tmp:
-        import_mouthguard_pairs(npz, Path(tmp) / "bags")
-        imps = usable(load_impacts(Path(tmp) / "bags"), "sensing")
+        imps = pair_impacts(npz, tmp)  # the reader of scripts/real_pairs_loop.py
     row = {i.name: ids.index(int(i.name.split("_")[1].split("#")[0])) for i in imps}
     return disjoint_parts(imps, 2), row
 

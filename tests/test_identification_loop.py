@@ -237,14 +237,11 @@ def mouthguard_halves(measured_dir, tmp_path_factory):
     of the 100 measured mouthguard pairs (alternate impacts in crc32(name) order)."""
     from pathlib import Path
 
-    from brain_motion_node.identification.dataset import disjoint_parts, load_impacts, split_impacts, usable
-    from brain_motion_node.importers.mouthguard import import_mouthguard_pairs
+    from brain_motion_node.identification.dataset import disjoint_parts, pair_impacts, split_impacts
     src = Path(measured_dir) / "mouthguard_pairs.npz"
     if not src.is_file():
         pytest.skip("mouthguard_pairs.npz not in the measured-data folder")
-    bags = tmp_path_factory.mktemp("mouthguard") / "bags"
-    import_mouthguard_pairs(src, bags)
-    imps = usable(load_impacts(bags), "sensing")
+    imps = pair_impacts(src, tmp_path_factory.mktemp("mouthguard"))  # the reader of scripts/real_pairs_loop.py
     halves = disjoint_parts(imps, 2)  # the halves of scripts/real_pairs_loop.py
     # the two halves are independent runs: one process each (the 2-core CI machine does
     # them side by side; the numbers are the same as one after the other)
