@@ -86,11 +86,11 @@ def test_ties_follow_the_median_statistic_where_the_old_mean_rule_disagrees():
 def test_bootstrap_rule_is_the_z_rule_for_a_mean_of_normal_differences():
     """Analytic limit: for statistic = mean and d_i normal, the bootstrap share of d* <= 0
     is Phi(-t), t = mean(d) / (sd(d) / sqrt(n)), so 'tied' is the paired z-test
-    mean(d) <= TIE_Z sd / sqrt(n). Checked at n = 2000 over t in 0.5 .. 3 (share within its
+    mean(d) <= TIE_Z sd / sqrt(n). Checked at n = 1000 over t in 0.5 .. 3 (share within its
     Monte-Carlo error), and the decision on both sides of TIE_Z."""
     def mean_stat(x):
         return x.mean(axis=(-2, -1))
-    n = 2000
+    n = 1000
     e = np.random.default_rng(7).normal(size=(n, 1))
     e = (e - e.mean()) / e.std()
     zero = np.zeros((n, 1))
