@@ -116,7 +116,6 @@ def plot_states(arr: dict, png: Path, theta_threshold: float, title: str, risks=
     ``skull_angular_acceleration``, and the planes' ``theta_coronal`` ... where present).
     ``risks``: InjuryRisk dicts (``stamp_ns``, ``risk``, ``at_risk``). Long traces are
     drawn decimated (:func:`envelope`)."""
-    plt = _plt()
     t = arr["t"]
     if len(t) == 0:
         return
@@ -144,14 +143,17 @@ def plot_states(arr: dict, png: Path, theta_threshold: float, title: str, risks=
         cols += [lo, hi, th]
     tt, dec = envelope((ts - tref) * scale, cols, max_points)
     w, al = dec[0], dec[1]
-    fig, ax = plt.subplots(3, 1, figsize=(9, 8), sharex=True)
+    # drawn with raster.py (Pillow), not matplotlib: a fifth of evaluate's CPU (raster.py)
+    from .raster import Figure
+    fig = Figure(9, 8)
+    ax = fig.grid(3, 1, left=0.09, right=0.9, bottom=0.07, top=0.95, hspace=0.12, sharex=True)
     ax[0].plot(tt, w, color="C0", lw=0.9, label="omega_y (rad/s)")
     ax0b = ax[0].twinx()
     ax0b.plot(tt, al / 1e3, color="C1", lw=0.7, label="alpha_y (krad/s^2)")
     ax[0].set_ylabel("skull omega_y [rad/s]", color="C0")
     ax0b.set_ylabel("skull alpha_y [krad/s^2]", color="C1")
     ax[0].set_title(title)
-    for i, (key, name, col) in enumerate(planes):
+    for i, (key, name, col) in enumerate(planes):  # raster.py draws bands below lines
         th_lo, th_hi, th_c = dec[2 + 3 * i: 5 + 3 * i]
         ax[1].plot(tt, th_c * 1e3, color=col, lw=0.9 if long else 1.2, label=f"theta_b {name}")
         ax[1].fill_between(tt, th_lo * 1e3, th_hi * 1e3, color=col, alpha=0.2,
@@ -166,18 +168,15 @@ def plot_states(arr: dict, png: Path, theta_threshold: float, title: str, risks=
     rs = [r for r in risks if t0 <= r["stamp_ns"] * 1e-9 <= t1]
     if rs:
         rt = (np.array([r["stamp_ns"] for r in rs]) * 1e-9 - tref) * scale
-        ax[2].step(rt, [r["risk"] for r in rs], where="post", color="C3", label="risk")
-        ax[2].step(rt, [1.0 if r["at_risk"] else 0.0 for r in rs], where="post", color="k",
+        ax[2].step(rt, [r["risk"] for r in rs], color="C3", label="risk")
+        ax[2].step(rt, [1.0 if r["at_risk"] else 0.0 for r in rs], color="k",
                    lw=0.8, ls=":", label="at_risk")
         ax[2].legend(loc="upper left", fontsize=8)
     ax[2].set_ylim(-0.05, 1.05)
     ax[2].set_ylabel("risk / flag")
     ax[2].set_xlabel(f"time [{unit}] from {tref:.3f} s"
                      + (" (traces drawn as min/max per bin)" if len(tt) < len(ts) else ""))
-    # fixed margins: tight_layout measured every tick label of every axis, ~1/3 of a figure
-    fig.subplots_adjust(left=0.09, right=0.9, top=0.95, bottom=0.07, hspace=0.12)
-    save_png(fig, png)
-    plt.close(fig)
+    fig.save(png)
 
 
 def impact_window(t, impact_id_col, impact_id: int):
@@ -207,13 +206,14 @@ def plot_impact(out: dict, impact_id: int, png: Path, theta_threshold: float, t_
 
 
 def plot_distributions(impacts: list[dict], png: Path, theta_threshold: float) -> None:
-    plt = _plt()
-    fig, ax = plt.subplots(1, 4, figsize=(13, 3.2))
+    from .raster import Figure  # Pillow, not matplotlib (raster.py)
+    fig = Figure(13, 3.2)
+    ax = fig.grid(1, 4, left=0.05, right=0.98, bottom=0.17, top=0.9, wspace=0.25)
     pt = np.array([i.get("peak_theta_combined_rad", i["peak_theta_rad"]) for i in impacts]) * 1e3
     ax[0].hist(pt, bins=20, color="C2")
     if math.isfinite(theta_threshold):
         ax[0].axvline(theta_threshold * 1e3, color="r", ls="--", label="threshold")
-        ax[0].legend(fontsize=8)
+        ax[0].legend(loc="upper left", fontsize=8)
     ax[0].set_xlabel("combined rotation of the 3 planes [mrad]")
     ax[0].set_ylabel("impacts")
     ax[1].hist([i["bric"] for i in impacts], bins=20, color="C0")
@@ -222,11 +222,9 @@ def plot_distributions(impacts: list[dict], png: Path, theta_threshold: float) -
     ax[2].set_xlabel("DAMAGE")
     n = len(impacts)
     k = sum(1 for i in impacts if i["at_risk"])
-    ax[3].bar(["not at risk", "at risk"], [n - k, k], color=["C7", "C3"])
+    ax[3].categories(["not at risk", "at risk"], [n - k, k], color=["C7", "C3"])
     ax[3].set_title(f"flag rate {k}/{n}")
-    fig.subplots_adjust(left=0.05, right=0.98, bottom=0.17, top=0.9, wspace=0.25)
-    save_png(fig, png)
-    plt.close(fig)
+    fig.save(png)
 
 
 def _impact_table(impacts: list[dict], with_bag: bool) -> list[str]:
