@@ -1,11 +1,12 @@
 """The report's figures drawn by a second process while ``evaluate`` goes on.
 
-matplotlib's import (~0.3-0.7 s) and the drawing of a bag's figures (~0.1-0.3 s each) are
-not per-sample work, but a user waits for them: on a machine with two cores they run here,
-beside the evaluation, instead of after it. :class:`FigureWorker` starts
-the module ``brain_motion_node.evaluation.figure_worker`` in a second interpreter
-(``sys.executable``) at the beginning of ``evaluate``
-(it imports matplotlib at once), sends it each bag's figure data (``report.FigureData``:
+The drawing of a bag's figures (raster.py: a few tens of ms each) is not per-sample work,
+but a user waits for it: on a machine with two cores it runs here, beside the evaluation,
+instead of after it. :class:`FigureWorker` forks the evaluating process at the beginning of
+``evaluate`` (the child has numpy and this package already: a new interpreter would spend
+~0.2 s of CPU on start-up and imports, docs/performance.md "Fifth pass"; where fork is not
+available, or other Python threads run, it starts this module in a second interpreter,
+``sys.executable -m``), sends it each bag's figure data (``report.FigureData``:
 impact windows and a min/max overview, bounded in size) as soon as the bag is evaluated,
 and at the end the summary for ``report.md`` and the distributions figure. The figures are
 ``report.plot_bag_figures``' and ``report.write_evaluation_report``'s, the same files as
@@ -44,6 +45,67 @@ def _raise(info: tuple):
     raise RuntimeError(f"{info[0]}: {info[1]}")
 
 
+class _Forked:
+    """The part of ``subprocess.Popen`` that :class:`FigureWorker` uses, for a forked child."""
+
+    def __init__(self, pid: int, stdin, stdout):
+        self.pid, self.stdin, self.stdout = pid, stdin, stdout
+        self.returncode = None
+
+    def poll(self):
+        if self.returncode is None:
+            pid, status = os.waitpid(self.pid, os.WNOHANG)
+            if pid:
+                self.returncode = os.waitstatus_to_exitcode(status)
+        return self.returncode
+
+    def kill(self) -> None:
+        if self.returncode is None:
+            try:
+                os.kill(self.pid, 9)
+            except ProcessLookupError:
+                pass
+
+    def wait(self):
+        if self.returncode is None:
+            self.returncode = os.waitstatus_to_exitcode(os.waitpid(self.pid, 0)[1])
+        return self.returncode
+
+
+def _fork_worker():
+    """Fork the drawing process (runs :func:`main` on two pipes); None where fork is not
+    available or other Python threads run (a fork copies only the calling thread: a lock
+    another thread holds would stay locked in the child)."""
+    threading = sys.modules.get("threading")
+    if not hasattr(os, "fork") or (threading is not None and threading.active_count() > 1):
+        return None
+    for f in (sys.stdout, sys.stderr):  # nothing buffered is written twice
+        try:
+            f.flush()
+        except (OSError, ValueError, AttributeError):
+            pass
+    parent = os.getpid()
+    r_in, w_in = os.pipe()
+    r_out, w_out = os.pipe()
+    try:
+        pid = os.fork()
+    except OSError:
+        for fd in (r_in, w_in, r_out, w_out):
+            os.close(fd)
+        return None
+    if pid == 0:  # the child: draw, and leave without running the parent's cleanup
+        code = 1
+        try:
+            os.close(w_in)
+            os.close(r_out)
+            code = main(os.fdopen(r_in, "rb"), os.fdopen(w_out, "wb"), parent)
+        finally:
+            os._exit(code)
+    os.close(r_in)
+    os.close(w_out)
+    return _Forked(pid, os.fdopen(w_in, "wb"), os.fdopen(r_out, "rb"))
+
+
 class FigureWorker:
     """Handle on the drawing process (see the module docstring)."""
 
@@ -58,6 +120,9 @@ class FigureWorker:
 
     @classmethod
     def start(cls) -> "FigureWorker":
+        proc = _fork_worker()
+        if proc is not None:
+            return cls(proc)
         # one BLAS thread: the worker forks (distributions figure) and needs no BLAS pool
         env = dict(os.environ, MPLBACKEND="Agg", OPENBLAS_NUM_THREADS="1", OMP_NUM_THREADS="1")
         try:
@@ -147,8 +212,8 @@ class FigureWorker:
         """Stop the worker at once. Nothing is in flight when evaluate closes it normally
         (collect and report wait for their replies); interrupted mid-figure, the worker
         leaves at most a ``*.partial.png``, which evaluate removes (and so would the next run). Killing rather than
-        asking it to exit: a worker still importing matplotlib (an evaluate that failed
-        early, e.g. no bags) would otherwise delay the error by its import."""
+        asking it to exit: a worker still starting (an evaluate that failed early, e.g. no
+        bags) would otherwise delay the error by its start-up."""
         proc = self._proc
         if proc is None:
             return
@@ -164,18 +229,13 @@ class FigureWorker:
                 pass  # a broken pipe: nothing left to flush
 
 
-def _warm_up(plt) -> None:
-    """Draw and render one throw-away figure: the first figure of a process pays for font
-    loading, the PNG writer and matplotlib's caches; now, not after the evaluation."""
-    import io
-    fig, ax = plt.subplots(2, 1, figsize=(4, 3))
-    ax[0].plot([0.0, 1.0], [0.0, 1.0], label="x")
-    ax[0].legend(fontsize=8)
-    ax[1].fill_between([0.0, 1.0], [0.0, 0.5], [1.0, 1.5], alpha=0.2)
-    ax[1].hist([0.1, 0.2, 0.2], bins=3)
-    ax[0].set_title("warm-up")
-    fig.savefig(io.BytesIO(), dpi=30, format="png")
-    plt.close(fig)
+def _warm_up() -> None:
+    """Import Pillow and load the fonts the figures use (raster.py), while the parent
+    evaluates."""
+    from . import raster
+    from PIL import Image, ImageDraw  # noqa: F401 - imported now, not at the first figure
+    for pt in (8, 10, 12):
+        raster._font(round(pt * 90 / 72 * raster.SUPERSAMPLE))
 
 
 def _die_with_parent() -> None:
@@ -258,18 +318,22 @@ def _draw_bag(report, args) -> dict:
     return out
 
 
-def main() -> int:
-    out = sys.stdout.buffer
-    sys.stdout = sys.stderr  # replies only on the pipe
-    inp = sys.stdin.buffer
+def main(inp=None, out=None, parent: int | None = None) -> int:
+    """The drawing loop: messages from ``inp``, replies on ``out`` (stdin and stdout of
+    ``python -m``, or the pipes of a forked child); ``parent``: the evaluating process."""
+    if inp is None:
+        out = sys.stdout.buffer
+        sys.stdout = sys.stderr  # replies only on the pipe
+        inp = sys.stdin.buffer
     import signal
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent stops us (close / kill)
-    parent = os.getppid()
+    if parent is None:
+        parent = os.getppid()
     _die_with_parent()
     if os.getppid() != parent:
         return 0  # the parent is gone already
     # messages are read as they come, by a thread: the parent's pickle.dump of a bag's
-    # data (more than a pipe buffer) must not wait until matplotlib is imported or the
+    # data (more than a pipe buffer) must not wait until the worker has started or the
     # figure before is drawn
     import queue
     import threading
@@ -288,7 +352,7 @@ def main() -> int:
     # first message came while this thread was still importing numpy)
     from . import report
     threading.Thread(target=read, daemon=True).start()
-    _warm_up(report._plt())  # matplotlib now, while the parent evaluates
+    _warm_up()
     done: dict = {}
     spec = None  # (pid, distributions_key) of a distributions figure drawn by a child
     while True:
