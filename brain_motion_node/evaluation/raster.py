@@ -30,6 +30,7 @@ COLORS = {"C0": "#1f77b4", "C1": "#ff7f0e", "C2": "#2ca02c", "C3": "#d62728", "C
           "C5": "#8c564b", "C6": "#e377c2", "C7": "#7f7f7f", "C8": "#bcbd22", "C9": "#17becf",
           "r": "#ff0000", "k": "#000000"}
 SUPERSAMPLE = 2
+PNG_COMPRESS_LEVEL = 1
 _MARGIN = 0.05  # data margins of an autoscaled axis (matplotlib's axes.xmargin/ymargin)
 _DASHES = {"--": (3.7, 1.6), ":": (1.0, 1.65)}  # in line widths (matplotlib's lines.*_pattern)
 
@@ -90,22 +91,29 @@ def tick_labels(ticks) -> list[str]:
 
 
 def _dash(points: np.ndarray, on: float, off: float) -> list[np.ndarray]:
-    """Split a polyline (N x 2, px) into its dashes: ``on`` px drawn, ``off`` px skipped."""
+    """Split a polyline (N x 2, px) into its dashes: ``on`` px drawn, ``off`` px skipped
+    (from the start, as matplotlib's dash offset 0). Vectorized: a dotted line across a
+    figure has hundreds of dashes."""
     seg = np.diff(points, axis=0)
-    length = np.hypot(seg[:, 0], seg[:, 1])
-    cum = np.concatenate([[0.0], np.cumsum(length)])
+    cum = np.concatenate([[0.0], np.cumsum(np.hypot(seg[:, 0], seg[:, 1]))])
     total = cum[-1]
-    out = []
-    s = 0.0
-    while s < total:
-        e = min(s + on, total)
-        inner = (cum > s) & (cum < e)
-        pts = [np.interp(s, cum, points[:, 0]), np.interp(s, cum, points[:, 1])]
-        mid = points[inner]
-        end = [np.interp(e, cum, points[:, 0]), np.interp(e, cum, points[:, 1])]
-        out.append(np.vstack([pts, mid, end]))
-        s = e + off
-    return out
+    if total <= 0:
+        return [points[:1]]
+    period = on + off
+    s = np.arange(math.ceil(total / period)) * period
+    e = np.minimum(s + on, total)
+    # the polyline's own vertices inside a dash (a corner of a step, inside its dash)
+    k = np.minimum((cum // period).astype(np.int64), len(s) - 1)
+    inner = (cum > s[k]) & (cum < e[k])
+    where = np.concatenate([s, cum[inner], e])
+    kind = np.concatenate([np.zeros(len(s)), np.ones(int(inner.sum())), np.full(len(e), 2.0)])
+    dash = np.concatenate([np.arange(len(s)), k[inner], np.arange(len(e))])
+    order = np.lexsort((kind, where, dash))
+    xy = np.column_stack([np.interp(where, cum, points[:, 0]), np.interp(where, cum, points[:, 1])])
+    xy[len(s):len(s) + int(inner.sum())] = points[inner]
+    xy, dash = xy[order], dash[order]
+    cuts = np.flatnonzero(np.diff(dash)) + 1
+    return np.split(xy, cuts)
 
 
 class Axes:
@@ -476,7 +484,8 @@ class Figure:
 
     def save(self, png: Path) -> None:
         """Atomically, as report.save_png does (a ``*.partial.png`` renamed when synced);
-        zlib level 6, matplotlib's (Pillow's default) level."""
+        zlib level 1: a third of level 6's encoding time for files ~10 % larger
+        (docs/performance.md, "Fifth pass")."""
         import os
         img = self.render()
         png = Path(png)
@@ -484,7 +493,7 @@ class Figure:
         tmp = png.with_name(png.stem + ".partial.png")
         try:
             with open(tmp, "wb") as fh:
-                img.save(fh, format="PNG", compress_level=6)
+                img.save(fh, format="PNG", compress_level=PNG_COMPRESS_LEVEL)
                 fh.flush()
                 os.fsync(fh.fileno())
             os.replace(tmp, png)

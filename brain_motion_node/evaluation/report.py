@@ -108,14 +108,20 @@ PLANES = (("theta", "theta_variance", "sagittal (about y)", "C2"),
           ("theta_axial", "theta_variance_axial", "axial (about z)", "C5"))
 
 
+_DPI = 90
+_STATES_SIZE = (9, 8)  # in, the figure of plot_states; its axes from _STATES_LEFT to _STATES_RIGHT
+_STATES_LEFT, _STATES_RIGHT = 0.09, 0.9
+
+
 def plot_states(arr: dict, png: Path, theta_threshold: float, title: str, risks=(),
-                t_window=None, max_points: int = 3000) -> None:
+                t_window=None, max_points: int | None = None) -> None:
     """Skull kinematics, theta_b of the three planes with their 2-sigma bands and the flag
     threshold, and the risk with the flag, over ``t_window`` (s) or everything in ``arr``
     (arrays ``t`` in s, ``theta``, ``theta_variance``, ``skull_angular_velocity``,
     ``skull_angular_acceleration``, and the planes' ``theta_coronal`` ... where present).
     ``risks``: InjuryRisk dicts (``stamp_ns``, ``risk``, ``at_risk``). Long traces are
-    drawn decimated (:func:`envelope`)."""
+    drawn decimated (:func:`envelope`), by default to a min and a max per pixel column of
+    the axes (what a wider trace would draw there: every peak stays)."""
     t = arr["t"]
     if len(t) == 0:
         return
@@ -141,12 +147,15 @@ def plot_states(arr: dict, png: Path, theta_threshold: float, title: str, risks=
             lo, hi = th - 2 * sd, th + 2 * sd
         planes.append((key, name, col))
         cols += [lo, hi, th]
+    if max_points is None:
+        max_points = 2 * round((_STATES_RIGHT - _STATES_LEFT) * _STATES_SIZE[0] * _DPI)
     tt, dec = envelope((ts - tref) * scale, cols, max_points)
     w, al = dec[0], dec[1]
     # drawn with raster.py (Pillow), not matplotlib: a fifth of evaluate's CPU (raster.py)
     from .raster import Figure
-    fig = Figure(9, 8)
-    ax = fig.grid(3, 1, left=0.09, right=0.9, bottom=0.07, top=0.95, hspace=0.12, sharex=True)
+    fig = Figure(*_STATES_SIZE, dpi=_DPI)
+    ax = fig.grid(3, 1, left=_STATES_LEFT, right=_STATES_RIGHT, bottom=0.07, top=0.95, hspace=0.12,
+                  sharex=True)
     ax[0].plot(tt, w, color="C0", lw=0.9, label="omega_y (rad/s)")
     ax0b = ax[0].twinx()
     ax0b.plot(tt, al / 1e3, color="C1", lw=0.7, label="alpha_y (krad/s^2)")
@@ -207,7 +216,7 @@ def plot_impact(out: dict, impact_id: int, png: Path, theta_threshold: float, t_
 
 def plot_distributions(impacts: list[dict], png: Path, theta_threshold: float) -> None:
     from .raster import Figure  # Pillow, not matplotlib (raster.py)
-    fig = Figure(13, 3.2)
+    fig = Figure(13, 3.2, dpi=_DPI)
     ax = fig.grid(1, 4, left=0.05, right=0.98, bottom=0.17, top=0.9, wspace=0.25)
     pt = np.array([i.get("peak_theta_combined_rad", i["peak_theta_rad"]) for i in impacts]) * 1e3
     ax[0].hist(pt, bins=20, color="C2")
