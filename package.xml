@@ -24,6 +24,7 @@
   <exec_depend>python3-scipy</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
   <exec_depend>python3-matplotlib</exec_depend>
+  <exec_depend>python3-pil</exec_depend>
   <!-- mcap, mcap-ros2-support, rosbags and filterpy have no rosdep key on every platform:
        pip install mcap mcap-ros2-support rosbags filterpy (README, "In a ROS 2 workspace") -->
 

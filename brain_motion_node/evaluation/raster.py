@@ -186,6 +186,9 @@ class Axes:
     def set_ylim(self, lo, hi):
         self.ylim = (float(lo), float(hi))
 
+    def set_xlim(self, lo, hi):
+        self.xlim = (float(lo), float(hi))
+
     def set_xlabel(self, s):
         self.xlabel = s
 
