@@ -64,9 +64,12 @@ def test_the_figure_worker_draws_what_the_evaluating_process_draws(tmp_path, mon
     started = []
     real_start = figure_worker.FigureWorker.start
 
+    kinds = []
+
     def start():
         w = real_start()
         started.append(w)
+        kinds.append(type(w._proc).__name__)
         return w
 
     monkeypatch.setattr(figure_worker.FigureWorker, "start", classmethod(lambda cls: start()))
@@ -84,13 +87,18 @@ def test_the_figure_worker_draws_what_the_evaluating_process_draws(tmp_path, mon
 
     monkeypatch.setattr(figure_worker.FigureWorker, "start", classmethod(killed))
     s_k = evaluate(demo, str(tmp_path / "k"), PipelineConfig(), resume=False, plot_impacts="all")
-    pw, pi, pk = _pngs(tmp_path / "w"), _pngs(tmp_path / "i"), _pngs(tmp_path / "k")
+    # the worker in a second interpreter (python -P -m), where it cannot be forked
+    monkeypatch.setattr(figure_worker, "_fork_worker", lambda: None)
+    monkeypatch.setattr(figure_worker.FigureWorker, "start", classmethod(lambda cls: start()))
+    s_x = evaluate(demo, str(tmp_path / "x"), PipelineConfig(), resume=False, plot_impacts="all")
+    assert kinds == ["_Forked", "Popen"]  # forked by default; the fallback ran
+    pw, pi, pk, px = (_pngs(tmp_path / d) for d in "wikx")
     assert len(pw) == len(s_w["bags"][0]["impacts"]) + 2  # impacts, overview, distributions
-    assert pw == pi == pk
+    assert pw == pi == pk == px
     rw = (tmp_path / "w" / "report.md").read_text()
-    assert rw == (tmp_path / "i" / "report.md").read_text() == (tmp_path / "k" / "report.md").read_text()
+    assert all(rw == (tmp_path / d / "report.md").read_text() for d in "ikx")
     rel = lambda s, d: {k: v.replace(str(tmp_path / d), "") for k, v in s["bags"][0]["figures"]["impacts"].items()}  # noqa: E731
-    assert rel(s_w, "w") == rel(s_i, "i") == rel(s_k, "k")
+    assert rel(s_w, "w") == rel(s_i, "i") == rel(s_k, "k") == rel(s_x, "x")
 
 
 def test_a_distributions_figure_drawn_ahead_is_used_only_for_its_own_impacts(tmp_path):

@@ -126,7 +126,9 @@ class FigureWorker:
         # one BLAS thread: the worker forks (distributions figure) and needs no BLAS pool
         env = dict(os.environ, MPLBACKEND="Agg", OPENBLAS_NUM_THREADS="1", OMP_NUM_THREADS="1")
         try:
-            proc = subprocess.Popen([sys.executable, "-m", __name__], stdin=subprocess.PIPE,
+            # -P: not the current directory first on sys.path (python -m puts it there), so
+            # the worker runs this package, not one in the directory evaluate was started in
+            proc = subprocess.Popen([sys.executable, "-P", "-m", __name__], stdin=subprocess.PIPE,
                                     stdout=subprocess.PIPE, env=env)
         except OSError:
             proc = None  # no second process: everything is drawn in-process
