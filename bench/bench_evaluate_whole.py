@@ -17,6 +17,10 @@ folder):
   and the flagged impacts), wall clock from spawn to exit, and its CPU time
   (``os.wait4``); also with ``--no-report`` and with ``--plot-impacts all``.
 
+``--busy-core``: the same with one competing CPU-bound process (``python -c "while 1: pass"``,
+un-niced) running for the whole table and killed after it: whether the ratio holds when
+the second core is not free.
+
 Memory: peak resident memory (the process's ``VmHWM``, polled) of
 ``brain-motion evaluate`` (default report) and of ``brain-motion play --rate 1000 --wait 0``
 (no subscriber: it reads and publishes) for simulated 1 kHz bags of 1 and 10 minutes; the
@@ -203,6 +207,8 @@ def main(argv=None) -> int:
     ap.add_argument("--reps", type=int, default=3)
     ap.add_argument("--skip-memory", action="store_true")
     ap.add_argument("--skip-speed", action="store_true")
+    ap.add_argument("--busy-core", action="store_true",
+                    help="one competing CPU-bound process during the speed table")
     ap.add_argument("--work", default="", help="folder for the bags (kept: reruns reuse them)")
     ap.add_argument("--json", default=str(REPO / "out" / "bench_evaluate_whole.json"))
     ap.add_argument("--make-bag", nargs=4, help=argparse.SUPPRESS)
@@ -217,7 +223,19 @@ def main(argv=None) -> int:
           f"{os.cpu_count()} CPUs", flush=True)
     res = {"date_utc": time.strftime("%Y-%m-%d %H:%M:%S", time.gmtime())}
     if not a.skip_speed:
-        res["speed"] = speed(work, a.reps)
+        hog = None
+        if a.busy_core:
+            make_bag(work / "sim_50s_4khz_10imp.mcap", 50.0, 4000.0, 10)  # not while it runs
+            hog = subprocess.Popen([sys.executable, "-c", "while 1: pass"])
+            time.sleep(1.0)
+            print(f"busy core: pid {hog.pid} spinning", flush=True)
+        try:
+            res["speed"] = speed(work, a.reps)
+        finally:
+            if hog is not None:
+                hog.kill()
+                hog.wait()
+        res["busy_core"] = bool(a.busy_core)
     if not a.skip_memory:
         res["memory"] = memory(work)
     out = Path(a.json)
