@@ -7,7 +7,8 @@ acceleration (sagittal), theta_b of the three planes (sagittal, coronal, axial) 
 distributions of the flag's combined rotation, BrIC, DAMAGE and the flag rate. The
 evaluation's figures are drawn in its workers from the states in memory (decimated
 traces, bounded ``FigureData`` when streaming), an overview per bag and the flagged
-impacts by default.
+impacts by default. They are drawn with :mod:`.raster` (Pillow), not matplotlib: its
+import and axes cost most of a whole evaluate's report (docs/performance.md, "Fifth pass").
 """
 
 from __future__ import annotations
@@ -25,19 +26,10 @@ from ..io.atomic import write_text_atomic
 MAX_IMPACT_FIGURES = 40
 
 
-def _plt():
-    import matplotlib
-    matplotlib.use("Agg")
-    # titles at the top of their axes: the automatic placement ("auto", None) measures the
-    # tight bounding box of every axes on every draw (a fifth of an overview figure's time);
-    # none of these figures has tick labels above an axes for it to avoid
-    matplotlib.rcParams["axes.titley"] = 1.0
-    import matplotlib.pyplot as plt
-    return plt
-
-
 def save_png(fig, png: Path, dpi: int = 90) -> None:
-    """Atomic: an interrupted run never leaves a half-written PNG under its final name."""
+    """A matplotlib figure (the identification reports' figures; this module's own are
+    drawn with raster.py), atomically: an interrupted run never leaves a half-written PNG
+    under its final name."""
     png = Path(png)
     png.parent.mkdir(parents=True, exist_ok=True)
     tmp = png.with_name(png.stem + ".partial.png")
