@@ -73,11 +73,12 @@ class _Forked:
 
 
 def _fork_worker():
-    """Fork the drawing process (runs :func:`main` on two pipes); None where fork is not
-    available or other Python threads run (a fork copies only the calling thread: a lock
-    another thread holds would stay locked in the child)."""
+    """Fork the drawing process (runs :func:`main` on two pipes); None off Linux (fork is
+    not safe after some system libraries on macOS) or where other Python threads run (a
+    fork copies only the calling thread: a lock another thread holds would stay locked in
+    the child)."""
     threading = sys.modules.get("threading")
-    if not hasattr(os, "fork") or (threading is not None and threading.active_count() > 1):
+    if not sys.platform.startswith("linux") or (threading is not None and threading.active_count() > 1):
         return None
     for f in (sys.stdout, sys.stderr):  # nothing buffered is written twice
         try:

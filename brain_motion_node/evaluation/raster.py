@@ -57,7 +57,10 @@ def _font(px: int):
     from PIL import ImageFont
     path = _font_path()
     if path:
-        return ImageFont.truetype(path, px)
+        try:
+            return ImageFont.truetype(path, px)
+        except OSError:
+            pass  # unreadable: Pillow's own font
     return ImageFont.load_default(px)
 
 
