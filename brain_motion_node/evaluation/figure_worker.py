@@ -4,9 +4,9 @@ The drawing of a bag's figures (raster.py: a few tens of ms each) is not per-sam
 but a user waits for it: on a machine with two cores it runs here, beside the evaluation,
 instead of after it. :class:`FigureWorker` forks the evaluating process at the beginning of
 ``evaluate`` (the child has numpy and this package already: a new interpreter would spend
-~0.2 s of CPU on start-up and imports, docs/performance.md "Fifth pass"; where fork is not
-available, or other Python threads run, it starts this module in a second interpreter,
-``sys.executable -m``), sends it each bag's figure data (``report.FigureData``:
+~0.2 s of CPU on start-up and imports, docs/performance.md "Fifth pass"; off Linux, or
+where other Python threads run, it starts this module in a second interpreter,
+``sys.executable -P -m``), sends it each bag's figure data (``report.FigureData``:
 impact windows and a min/max overview, bounded in size) as soon as the bag is evaluated,
 and at the end the summary for ``report.md`` and the distributions figure. The figures are
 ``report.plot_bag_figures``' and ``report.write_evaluation_report``'s, the same files as
