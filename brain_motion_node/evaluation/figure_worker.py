@@ -14,8 +14,8 @@ drawn in-process (tests/test_report_figures.py). If the worker cannot be started
 whatever it had not drawn is drawn in-process (the same functions): a slower run, never a
 missing figure.
 
-Protocol: pickled tuples on the worker's stdin, pickled replies on its stdout (its own
-prints go to stderr). Pickle is safe here, and only here: both ends are this package, over
+Protocol: pickled tuples on one pipe to the worker, pickled replies on another (its stdin
+and stdout when started with ``-m``; its own prints go to stderr). Pickle is safe here, and only here: both ends are this package, over
 the anonymous pipes evaluate creates for its own child; no input file or socket is ever
 unpickled (tests/test_inputs_are_data.py allows this one module).
 """
