@@ -125,3 +125,21 @@ def test_a_one_sample_peak_in_a_50_s_overview(tmp_path):
     assert abs(rows.min() - (top + 0.5 / 11 * height)) <= 2
     x_peak = 0.09 * 810 + (t[123_457] - 1.0 + 0.05 * (t[-1] - 1.0)) / (1.1 * (t[-1] - 1.0)) * 0.81 * 810
     assert abs(cols[rows == rows.min()].mean() - x_peak) <= 2
+
+
+def test_degenerate_inputs_still_draw(tmp_path):
+    # NaN runs (a gap in a trace), a constant trace, no risk records, a single impact,
+    # an infinite threshold (not drawn): every figure is written and has its size
+    from brain_motion_node.evaluation.report import plot_distributions
+    n = 400
+    t = np.arange(n) * 1e-3
+    w = np.sin(t * 50)
+    w[100:150] = np.nan
+    arr = {"t": t, "skull_angular_velocity": w, "skull_angular_acceleration": np.full(n, 2.0),
+           "theta": np.zeros(n), "theta_variance": np.full(n, np.nan)}
+    plot_states(arr, tmp_path / "s.png", float("inf"), "degenerate")
+    imp = {"peak_theta_combined_rad": 0.1, "peak_theta_rad": 0.1, "bric": 0.2, "damage": 0.3,
+           "at_risk": True}
+    plot_distributions([imp], tmp_path / "d.png", 0.3)
+    assert Image.open(tmp_path / "s.png").size == (810, 720)
+    assert Image.open(tmp_path / "d.png").size == (1170, 288)
