@@ -15,8 +15,8 @@ whatever it had not drawn is drawn in-process (the same functions): a slower run
 missing figure.
 
 Protocol: pickled tuples on one pipe to the worker, pickled replies on another (its stdin
-and stdout when started with ``-m``; its own prints go to stderr). Pickle is safe here, and only here: both ends are this package, over
-the anonymous pipes evaluate creates for its own child; no input file or socket is ever
+and stdout when started with ``-m``; its own prints go to stderr). Pickle is safe here, and
+only here: both ends are this package, over the anonymous pipes evaluate creates for its own child; no input file or socket is ever
 unpickled (tests/test_inputs_are_data.py allows this one module).
 """
 
@@ -100,6 +100,9 @@ def _fork_worker():
             os.close(w_in)
             os.close(r_out)
             code = main(os.fdopen(r_in, "rb"), os.fdopen(w_out, "wb"), parent)
+        except BaseException:  # noqa: BLE001 - shown, as python -m would; the parent draws
+            import traceback
+            traceback.print_exc()
         finally:
             os._exit(code)
     os.close(r_in)
