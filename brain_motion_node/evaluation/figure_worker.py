@@ -16,8 +16,9 @@ missing figure.
 
 Protocol: pickled tuples on one pipe to the worker, pickled replies on another (its stdin
 and stdout when started with ``-m``; its own prints go to stderr). Pickle is safe here, and
-only here: both ends are this package, over the anonymous pipes evaluate creates for its own child; no input file or socket is ever
-unpickled (tests/test_inputs_are_data.py allows this one module).
+only here: both ends are this package, over the anonymous pipes evaluate creates for its
+own child; no input file or socket is ever unpickled (tests/test_inputs_are_data.py allows
+this one module).
 """
 
 from __future__ import annotations
