@@ -26,13 +26,14 @@
   stops of 0.3 and 1.0 s). The node's own segment (4 MiB) does the same for its outputs
   towards a subscriber that stalls.
   Its writers (state_batch, state, injury_risk, diagnostics: all reliable) announce a
-  heartbeat every 20 ms instead of Fast DDS' 3 s. A reliable reader asks for a lost
-  sample only when a heartbeat tells it what exists, and delivers in order, so one lost
-  batch held back every later state until the next heartbeat: at 4 kHz such a stall
-  lasted 250-340 ms in 3 of 5 runs of 10 s (once 140 states were lost for good, the
-  KEEP_LAST history having moved on), against 21 ms at most in 4 runs with this period
-  (bench/bench_realtime.py, docs/realtime.md "round 6"). Why the batch is lost on the
-  shared-memory path was not found.
+  heartbeat every 20 ms instead of Fast DDS' 3 s. A reliable reader asks for a lost sample
+  only after a heartbeat, and delivers in order: with 3 s, one batch lost on a network
+  link would hold every later state for up to 3 s and then be gone (the KEEP_LAST history,
+  state_batch_depth, holds 0.1 s at one batch per ms). That is the RTPS protocol, not a
+  measurement: no loss on the writer's side was produced here. This period was first meant
+  for the 50-335 ms delivery stalls of the realtime benchmark; they stayed with it, and the
+  evidence points at the virtual machine (docs/realtime.md, round 6). Cost: the node's
+  event thread used 21 instead of 17 clock ticks over one 10 s stream at 4 kHz (one reader).
   The node uses this file unless FASTRTPS_DEFAULT_PROFILES_FILE is already set
   (parameter-free: it must be known before the DDS participant exists).
 -->
