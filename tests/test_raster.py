@@ -100,7 +100,7 @@ def test_pixels_where_the_data_say_and_clipped_to_the_axes(tmp_path):
     rows, cols = np.nonzero(green)
     assert set(cols) <= {149, 150, 151}           # x = 2.5: 100 + 0.25 * 200 = 150
     assert rows.min() >= 60 and rows.max() <= 241
-    assert not (tmp_path / "x.partial.png").exists()
+    assert not list(tmp_path.glob("x*partial*"))
 
 
 def test_a_one_sample_peak_in_a_50_s_overview(tmp_path):

@@ -489,20 +489,13 @@ class Figure:
         return img.reduce(self.ss)
 
     def save(self, png: Path) -> None:
-        """Atomically, as report.save_png does (a ``*.partial.png`` renamed when synced);
+        """Atomically (``io.atomic.atomic_file``: a ``*.partial.png``, the name evaluate
+        clears after an interruption, renamed when synced);
         zlib level 1: a third of level 6's encoding time for files ~10 % larger
         (docs/performance.md, "Fifth pass")."""
-        import os
+        from ..io.atomic import atomic_file
         img = self.render()
         png = Path(png)
         png.parent.mkdir(parents=True, exist_ok=True)
-        tmp = png.with_name(png.stem + ".partial.png")
-        try:
-            with open(tmp, "wb") as fh:
-                img.save(fh, format="PNG", compress_level=PNG_COMPRESS_LEVEL)
-                fh.flush()
-                os.fsync(fh.fileno())
-            os.replace(tmp, png)
-        except BaseException:
-            tmp.unlink(missing_ok=True)
-            raise
+        with atomic_file(png, "wb", partial_name=png.stem + ".partial.png") as fh:
+            img.save(fh, format="PNG", compress_level=PNG_COMPRESS_LEVEL)

@@ -15,12 +15,11 @@ from __future__ import annotations
 
 import json
 import math
-import os
 from pathlib import Path
 
 import numpy as np
 
-from ..io.atomic import write_text_atomic
+from ..io.atomic import atomic_file, write_text_atomic
 
 
 MAX_IMPACT_FIGURES = 40
@@ -32,15 +31,8 @@ def save_png(fig, png: Path, dpi: int = 90) -> None:
     under its final name."""
     png = Path(png)
     png.parent.mkdir(parents=True, exist_ok=True)
-    tmp = png.with_name(png.stem + ".partial.png")
-    try:
-        fig.savefig(tmp, dpi=dpi)
-        with open(tmp, "rb+") as fh:
-            os.fsync(fh.fileno())  # a full disk shows here, not after the rename
-        os.replace(tmp, png)
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
+    with atomic_file(png, "wb", partial_name=png.stem + ".partial.png") as fh:
+        fig.savefig(fh, format="png", dpi=dpi)
 
 
 def load_outputs(path) -> dict:

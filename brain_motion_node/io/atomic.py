@@ -16,11 +16,12 @@ __all__ = ["atomic_file", "write_text_atomic"]
 
 
 @contextmanager
-def atomic_file(path, mode: str = "w", **open_kw):
-    """``with atomic_file(path) as fh: ...``: ``fh`` is the open ``<path>.partial``; on a
-    normal exit it becomes ``path``, on any exception it is removed."""
+def atomic_file(path, mode: str = "w", *, partial_name: str | None = None, **open_kw):
+    """``with atomic_file(path) as fh: ...``: ``fh`` is the open ``<path>.partial`` (or
+    ``partial_name`` beside it); on a normal exit it becomes ``path``, on any exception it
+    is removed."""
     path = Path(path)
-    tmp = path.with_name(path.name + ".partial")
+    tmp = path.with_name(partial_name or path.name + ".partial")
     try:
         with open(tmp, mode, **open_kw) as fh:
             yield fh
