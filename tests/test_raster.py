@@ -143,3 +143,48 @@ def test_degenerate_inputs_still_draw(tmp_path):
     plot_distributions([imp], tmp_path / "d.png", 0.3)
     assert Image.open(tmp_path / "s.png").size == (810, 720)
     assert Image.open(tmp_path / "d.png").size == (1170, 288)
+
+
+def test_best_legend_keeps_off_the_data(tmp_path):
+    """legend(loc="best"): the first corner of matplotlib's order that hides the fewest line
+    points. A peak under the upper right corner sends the legend to the upper left; data high
+    across the panel, to a lower corner; and matplotlib picks the same corner."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    def frame_pixels(im, box):  # the legend's grey outline (204, 204, 204) inside box
+        x0, y0, x1, y1 = box
+        sub = im[y0:y1, x0:x1]
+        return int(np.count_nonzero((np.abs(sub.astype(int) - 204) <= 6).all(axis=2)))
+
+    x = np.linspace(0.0, 6.0, 601)
+    peak = np.exp(-((x - 4.6) / 0.05) ** 2)
+    cases = {"upper left": (peak, 0 * x),  # a late peak: not upper right
+             "lower left": (1.05 + 0.02 * peak, 1.0 + 0 * x)}  # data along the top: a lower corner
+    for want, (y1, y2) in cases.items():
+        fig = Figure(6.0, 3.0, dpi=90)
+        ax = fig.add_axes((0.1, 0.1, 0.95, 0.95))
+        ax.set_ylim(-0.1, 1.1)
+        ax.plot(x, y1, color="C2", label="theta_b sagittal (about y)")
+        ax.plot(x, y2, color="C4", label="theta_b coronal (about x)")
+        ax.legend(loc="best")
+        png = tmp_path / "best.png"
+        fig.save(png)
+        im = np.asarray(Image.open(png).convert("RGB"))
+        H, W = im.shape[:2]
+        quads = {"upper left": (0, 0, W // 2, H // 2), "upper right": (W // 2, 0, W, H // 2),
+                 "lower left": (0, H // 2, W // 2, H), "lower right": (W // 2, H // 2, W, H)}
+        counts = {k: frame_pixels(im, v) for k, v in quads.items()}
+        assert max(counts, key=counts.get) == want, counts
+        f, a = plt.subplots(figsize=(6.0, 3.0))
+        a.set_ylim(-0.1, 1.1)
+        a.plot(x, y1, label="theta_b sagittal (about y)")
+        a.plot(x, y2, label="theta_b coronal (about x)")
+        leg = a.legend(loc="best", fontsize=8)
+        f.canvas.draw()
+        bb = leg.get_window_extent()
+        fw, fh = f.canvas.get_width_height()
+        mpl = ("upper" if bb.y0 > fh / 2 else "lower") + (" left" if bb.x1 < fw / 2 else " right")
+        plt.close(f)
+        assert mpl == want, (mpl, want)

@@ -119,6 +119,17 @@ def _dash(points: np.ndarray, on: float, off: float) -> list[np.ndarray]:
     return np.split(xy, cuts)
 
 
+#: the corners ``legend(loc="best")`` tries, in matplotlib's order
+_BEST_ORDER = ("upper right", "upper left", "lower left", "lower right")
+
+
+def _legend_origin(loc, l, t, r, b, w, h, fs):
+    """Top-left corner of a ``w`` x ``h`` legend at ``loc`` in the frame (l, t, r, b)."""
+    x0 = l + 0.5 * fs if loc.endswith("left") else r - 0.5 * fs - w
+    y0 = t + 0.5 * fs if loc.startswith("upper") else b - 0.5 * fs - h
+    return x0, y0
+
+
 class Axes:
     """One panel: ``rect`` = (left, bottom, right, top) as fractions of the figure."""
 
@@ -202,6 +213,8 @@ class Axes:
         self.title = s
 
     def legend(self, loc="upper right", fontsize=8):
+        """``loc``: a corner ("upper right", ..., "lower left") or "best" (the corner that
+        hides the fewest points of the lines, as matplotlib's "best")."""
         self.legend_loc, self.legend_size = loc, fontsize
 
     def twinx(self) -> "Axes":
@@ -406,8 +419,16 @@ class Axes:
         rows = [font.getlength(it[-1]) for it in self.legend_items]
         w = pad + handle + 0.8 * fs + max(rows) + pad
         h = pad + len(rows) * fs * 1.25 + pad
-        x0 = l + 0.5 * fs if self.legend_loc.endswith("left") else r - 0.5 * fs - w
-        y0 = t + 0.5 * fs
+        loc = self.legend_loc
+        if loc == "best":  # matplotlib's rule: the first corner that hides the fewest data points
+            pts = [self._px(it[1], it[2]) for it in self.items if it[0] == "line"]
+
+            def hidden(corner):
+                cx, cy = _legend_origin(corner, l, t, r, b, w, h, fs)
+                return sum(int(np.count_nonzero((X >= cx) & (X <= cx + w) & (Y >= cy) & (Y <= cy + h)))
+                           for X, Y in pts)
+            loc = min(_BEST_ORDER, key=hidden)
+        x0, y0 = _legend_origin(loc, l, t, r, b, w, h, fs)
         draw.rounded_rectangle((x0, y0, x0 + w, y0 + h), radius=0.2 * fs, fill=(255, 255, 255, 204),
                                outline=(204, 204, 204), width=max(1, round(0.8 * fig.px_per_pt)))
         for i, it in enumerate(self.legend_items):

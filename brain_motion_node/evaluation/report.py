@@ -156,7 +156,7 @@ def plot_states(arr: dict, png: Path, theta_threshold: float, title: str, risks=
             ax[1].axhline(sgn * theta_threshold * 1e3, color="r", ls="--", lw=0.8,
                           label="flag threshold (combined rotation)" if sgn == 1 else None)
     ax[1].set_ylabel("theta_b [mrad]")
-    ax[1].legend(loc="upper right", fontsize=8)
+    ax[1].legend(loc="best", fontsize=8)  # not over the peak of a late impact (the overview)
     t0, t1 = ts[0], ts[-1]
     rs = [r for r in risks if t0 <= r["stamp_ns"] * 1e-9 <= t1]
     if rs:
