@@ -136,6 +136,16 @@ def _impact_stream(t0_ns, amp, n_impacts, rate=1000.0):
             for i, ti in enumerate(t)]
 
 
+def _offline(topic, data):
+    """The pipeline run offline (evaluate's per-sample code) on one sensor's samples:
+    its states and risk records."""
+    raw = [RawMessage(topic, "sensor_msgs/msg/Imu", i, i, i, m) for i, m in enumerate(data)]
+    states, risks = [], []
+    run_pipeline(raw, PipelineConfig(), on_state=lambda _t, s: states.append(s),
+                 on_risk=lambda _t, r: risks.append(r))
+    return states, risks
+
+
 def _stamp(m):
     return m.header.stamp.sec * 10**9 + m.header.stamp.nanosec
 
@@ -202,10 +212,7 @@ def test_two_sensors_outputs_kept_apart(tmp_path):
     assert node.returncode == 0, out[-2000:]
     assert "Traceback" not in out
     for ns, data in streams.items():
-        raw = [RawMessage(f"{ns}/head/imu", "sensor_msgs/msg/Imu", i, i, i, m) for i, m in enumerate(data)]
-        offline, off_risk = [], []
-        run_pipeline(raw, PipelineConfig(), on_state=lambda _t, s: offline.append(s),
-                     on_risk=lambda _t, r: off_risk.append(r))
+        offline, off_risk = _offline(f"{ns}/head/imu", data)
         g = got[ns]
         assert len(g["state"]) == len(offline) == len(data), (ns, len(g["state"]), out[-1500:])
         assert [_stamp(s) for s in g["state"]] == [s.stamp_ns for s in offline]
@@ -332,9 +339,7 @@ def test_held_batches_carry_every_state_once_in_order(tmp_path):
         rclpy.shutdown()
         out = reap(node)
     assert node.returncode == 0, out[-2000:]
-    raw = [RawMessage("/head/imu", "sensor_msgs/msg/Imu", i, i, i, m) for i, m in enumerate(data)]
-    offline = []
-    run_pipeline(raw, PipelineConfig(), on_state=lambda _t, s: offline.append(s))
+    offline, _risks = _offline("/head/imu", data)
     flat = [s for b in batches for s in b.states]
     assert [_stamp(s) for s in flat] == [s.stamp_ns for s in offline]
     assert np.array_equal([s.theta for s in flat], [s.theta for s in offline])

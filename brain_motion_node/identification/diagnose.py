@@ -281,16 +281,20 @@ def tie_share(best: np.ndarray, option: np.ndarray, statistic=selection_statisti
     bootstrap p-value of "the best is better". ``best``/``option``: (impacts, channels)
     per-impact values (:func:`per_impact_values`); impacts not finite in either are left
     out; None with fewer than 3 left."""
-    draws = TIE_DRAWS if draws is None else draws
-    seed = TIE_SEED if seed is None else seed
     m = np.all(np.isfinite(best), axis=1) & np.all(np.isfinite(option), axis=1)
     b, o = best[m], option[m]
     n = b.shape[0]
     if n < 3:
         return None
-    idx = np.random.default_rng(seed).integers(0, n, size=(draws, n))
+    idx = _resamples(n, draws, seed)
     d = statistic(o[idx]) - statistic(b[idx])
     return float(np.mean(d <= 0.0))
+
+
+def _resamples(n: int, draws: int | None, seed: int | None) -> np.ndarray:
+    """(draws, n) impact indices drawn with replacement (defaults TIE_DRAWS, TIE_SEED)."""
+    return np.random.default_rng(TIE_SEED if seed is None else seed).integers(
+        0, n, size=(TIE_DRAWS if draws is None else draws, n))
 
 
 def near_ties(tests: list[dict], z: float = TIE_Z, draws: int = None, seed: int = None,
@@ -332,8 +336,7 @@ def tie_shares(tests: list[dict], draws: int = None, seed: int = None, statistic
         return [None] + [tie_share(best, o, statistic, draws, seed) for o in opts]
     # the common case, every impact finite: one draw and the best's statistic once (what
     # tie_share would do per option with the same seed)
-    idx = np.random.default_rng(TIE_SEED if seed is None else seed).integers(
-        0, n, size=(TIE_DRAWS if draws is None else draws, n))
+    idx = _resamples(n, draws, seed)
     sb = statistic(best[idx])
     return [None] + [float(np.mean(statistic(o[idx]) - sb <= 0.0)) for o in opts]
 

@@ -46,7 +46,7 @@ class BurstLoop:
     def _rebuild(self, chans) -> None:
         self._ws = _rclpy.WaitSet(len(chans), 0, 0, 0, 0, 0, self.node.context.handle)
         self._ready_chans = tuple((c.sub.handle, c.sub.handle.pointer, c) for c in chans)
-        self._holding = any(c.batch_hold_s > 0.0 and c.pub_batch is not None for c in chans)
+        self._holding = any(c.holds_batches for c in chans)
 
     def run_once(self) -> None:
         """One wait (or one executor spin when no input is subscribed)."""
@@ -65,7 +65,8 @@ class BurstLoop:
             ws.add_subscription(handle)
         timeout = self.idle_wait_ns
         if self._holding:  # a held batch (state_batch_period_s) wakes the loop when it is due
-            due = min(c.batch_due_in(time.monotonic()) for c in chans)
+            now = time.monotonic()
+            due = min(c.batch_due_in(now) for c in chans)
             if due < self.idle_wait_ns * 1e-9:
                 timeout = max(int(due * 1e9), 0)
         ws.wait(timeout)

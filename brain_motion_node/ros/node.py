@@ -118,8 +118,9 @@ class SensorChannel:
         # state_batch_period_s: in the node's own loop the batch's states wait up to this
         # long to go out together (one publish costs ~70-90 us of CPU here, whatever its
         # size: docs/realtime.md); the loop flushes them when it is due (BurstLoop)
-        self.batch_hold_s = batch_hold_s
         self._hold = BatchHold(batch_hold_s, self.MAX_DRAIN)
+        #: this sensor's batch states are held (the receive loop must wake for them)
+        self.holds_batches = self.pub_batch is not None and batch_hold_s > 0.0
         self._depth = depth
         self.sub = None
         self._take = None
@@ -411,7 +412,7 @@ class SensorChannel:
         if not states:
             return
         if self.pub_batch is not None:
-            if self.batch_hold_s > 0.0 and self.node.receive_in_loop:
+            if self.holds_batches and self.node.receive_in_loop:
                 for batch in self._hold.add(states, time.monotonic()):
                     self._publish_batch(batch)
             else:
