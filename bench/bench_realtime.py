@@ -174,6 +174,15 @@ def _stop(p: subprocess.Popen, timeout: float = 20.0) -> None:
             p.wait(5)
 
 
+def kind_parts(kind: str) -> tuple[str, float, float]:
+    """``node_batch@4~1`` -> ("node_batch", 4.0, 1.0): the base kind, its
+    ``state_batch_period_s`` (after @) and its ``receive_period_s`` (after ~), in ms."""
+    m = re.fullmatch(r"([a-z_]+)(?:@([0-9.]+))?(?:~([0-9.]+))?", kind)
+    if m is None:
+        raise ValueError(f"unknown kind {kind!r}")
+    return m[1], float(m[2] or 0), float(m[3] or 0)
+
+
 def run_one(kind: str, schedule: str, work: Path, monitor_period: float = 0.25,
             node_args=(), rss_out: list | None = None, profile: bool = False,
             jitter_ns: int = 0) -> dict:
@@ -199,16 +208,20 @@ def run_one(kind: str, schedule: str, work: Path, monitor_period: float = 0.25,
             recv, f = _start([py, ROLES, "sink", "--topic", "/relay/imu", "--reliable", "--idle", "2",
                               "--out", str(work / f"{tag}_recv.json")], env, work / f"{tag}_recv.log")
             files.append(f)
-        elif kind == "node_nostate":
+        elif kind_parts(kind)[0] == "node_nostate":
+            rx_ms = kind_parts(kind)[2]
             dut, f = _start([str(BIN / "brain_motion_node"), "--ros-args", "-p", "publish_state:=false",
+                             *(["-p", f"receive_period_s:={rx_ms * 1e-3}"] if rx_ms else []),
                              *node_args], env, work / f"{tag}_dut.log")
             files.append(f)
         else:
-            base_kind, _, hold_ms = kind.partition("@")  # node_batch@4: state_batch_period_s 4 ms
+            base_kind, hold_ms, rx_ms = kind_parts(kind)
             extra = {"node_batch": ["-p", "publish_state:=false", "-p", "state_batch:=true"],
                      "node_both": ["-p", "state_batch:=true"]}.get(base_kind, [])
             if hold_ms:
-                extra += ["-p", f"state_batch_period_s:={float(hold_ms) * 1e-3}"]
+                extra += ["-p", f"state_batch_period_s:={hold_ms * 1e-3}"]
+            if rx_ms:
+                extra += ["-p", f"receive_period_s:={rx_ms * 1e-3}"]
             batch = bool(extra)
             dut, f = _start([str(BIN / "brain_motion_node"), "--ros-args", *extra, *node_args], env,
                             work / f"{tag}_dut.log")
@@ -245,7 +258,7 @@ def run_one(kind: str, schedule: str, work: Path, monitor_period: float = 0.25,
                 rss_out.append((s[0] - start[0], s[2], loadavg()))
             if pub.poll() is not None and time.monotonic() - start[0] > 3600:
                 break
-        if kind == "node_nostate":
+        if kind_parts(kind)[0] == "node_nostate":
             time.sleep(2.0)  # the same 2 s drain as the receivers' idle time
         end = mon.last if kind.startswith("null") else mon.sample()
         pub.wait(30)
@@ -412,15 +425,16 @@ def plot_rates(results: list[dict], path: Path) -> None:
     import matplotlib.pyplot as plt
     order = ("null", "null_ws", "relay", "node", "node_nostate", "node_batch", "node_both")
     kinds = sorted({r["kind"] for r in results},
-                   key=lambda k: (order.index(k.partition("@")[0]), float(k.partition("@")[2] or 0)))
+                   key=lambda k: (order.index(kind_parts(k)[0]), *kind_parts(k)[1:]))
     rates = sorted({r["phases"][0]["rate_hz"] for r in results})
     label = {"null": "do-nothing subscriber", "null_ws": "do-nothing subscriber, wait set",
              "relay": "relay (raw in -> raw out)",
              "node": "brain_motion_node", "node_nostate": "node, publish_state:=false",
              "node_batch": "node, batch only", "node_both": "node, per-sample + batch"}
     for k in kinds:
-        if "@" in k:
-            label[k] = f"{label[k.partition('@')[0]]}, held {k.partition('@')[2]} ms"
+        base, hold_ms, rx_ms = kind_parts(k)
+        label[k] = label[base] + (f", held {hold_ms:g} ms" if hold_ms else "") \
+            + (f", wake {rx_ms:g} ms" if rx_ms else "")
     fig, axes = plt.subplots(1, 2, figsize=(10, 4.6))
     w = 0.8 / len(kinds)
     for j, k in enumerate(kinds):

@@ -34,6 +34,17 @@
   for the 50-335 ms delivery stalls of the realtime benchmark; they stayed with it, and the
   evidence points at the virtual machine (docs/realtime.md, round 6). Cost: the node's
   event thread used 21 instead of 17 clock ticks over one 10 s stream at 4 kHz (one reader).
+  The same writers keep a sample's NACK suppression for 10 ms instead of Fast DDS' 0. The
+  suppression timer is restarted by every reliable write once it has run out, and a restart
+  wakes the participant's event thread: with 0 that was one wake-up of a sleeping thread
+  per publish (py-spy: 18 % of the node's main thread in ResourceEvent::notify), and on
+  this virtual machine waking a sleeping thread is what a publish costs. With 10 ms a
+  publish finds the timer running and wakes nobody but the reader. The node's CPU per
+  sample at 4 kHz, one batch per burst, went from 79-86 to 65-72 us (event thread 7.5 ->
+  1.5 us; bench/bench_realtime.py, docs/realtime.md round 7). What it changes in the
+  protocol: a NACK for a sample sent less than 10 ms ago is ignored (the sample is taken to
+  be in flight); it is repaired at the next heartbeat's NACK instead, 20-30 ms after it was
+  first sent.
   The node uses this file unless FASTRTPS_DEFAULT_PROFILES_FILE is already set
   (parameter-free: it must be known before the DDS participant exists).
 -->
@@ -78,6 +89,10 @@
         <sec>0</sec>
         <nanosec>20000000</nanosec>
       </heartbeatPeriod>
+      <nackSupressionDuration>
+        <sec>0</sec>
+        <nanosec>10000000</nanosec>
+      </nackSupressionDuration>
     </times>
   </data_writer>
 </profiles>

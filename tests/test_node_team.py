@@ -291,20 +291,20 @@ def test_losses_before_the_node_are_counted_exactly():
     assert acc["lost_in_transport"] == lost, acc
 
 
-def test_held_batches_carry_every_state_once_in_order(tmp_path):
-    """state_batch_period_s: the node holds a sensor's batch states for up to the period
-    and publishes them together. Every state is published once, in order, in batches of at
-    most MAX_DRAIN states, fewer batches than bursts, equal to the pipeline offline; a
-    stream that stops is flushed by the receive loop when the period is due, not at
-    shutdown (the states arrive while the node is still running)."""
+def _bursts_through_node(params):
+    """A 4 kHz impact stream into a batch-only node with ``params``: 300 samples at once
+    (more than a batch holds), then bursts of 5 every 5 ms. Returns (data, batches, risks,
+    accounting, publisher bursts); asserts every state arrived before the node stopped and
+    that the batches equal the pipeline offline, in order, at most MAX_DRAIN each."""
     from brain_motion_node.ros.node import SensorChannel
     d = fresh_domain()
     env = ros_env(d)
     node = start(["brain_motion_node", "--ros-args", "-p", "state_batch:=true", "-p", "publish_state:=false",
-                  "-p", "state_batch_period_s:=0.02", "-p", "overload_max_lag_s:=60.0"], env,
+                  *params, "-p", "overload_max_lag_s:=60.0"], env,
                  stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     data = _impact_stream(3_000_000_000_000, 4000.0, 1)
     batches, risks = [], []
+    sent_bursts = 1
     rclpy.init(domain_id=d)
     try:
         n = rclpy.create_node("test_hold_peer")
@@ -318,17 +318,17 @@ def test_held_batches_carry_every_state_once_in_order(tmp_path):
                                    and n.count_publishers("/brain/state_batch") > 0)[1], 20)
         for _ in range(10):
             ex.spin_once(timeout_sec=0.05)
-        # 300 samples at once (more than a batch holds), then bursts of 5 every 5 ms
         for m in data[:300]:
             pub.publish(m)
         due = time.perf_counter()
         for k in range(300, len(data), 5):
             for m in data[k:k + 5]:
                 pub.publish(m)
+            sent_bursts += 1
             due += 0.005
             while time.perf_counter() < due:
                 ex.spin_once(timeout_sec=0.001)
-        # flushed by the loop once due: all of it arrives with the node still running
+        # served by the loop: all of it arrives with the node still running
         assert wait_until(lambda: (ex.spin_once(timeout_sec=0.05),
                                    sum(len(b.states) for b in batches) >= len(data))[1], 10), \
             f"{sum(len(b.states) for b in batches)} of {len(data)} states before shutdown"
@@ -345,7 +345,31 @@ def test_held_batches_carry_every_state_once_in_order(tmp_path):
     assert np.array_equal([s.theta for s in flat], [s.theta for s in offline])
     assert max(len(b.states) for b in batches) <= SensorChannel.MAX_DRAIN
     assert all(_stamp(b) == _stamp(b.states[-1]) for b in batches)
+    assert [r.impact_id for r in risks if r.impact_complete] == [1]
     acc = json.loads(re.search(r"accounting: (\{.*\})", out).group(1))
+    assert acc["processed"] == len(data), acc
+    return data, batches, risks, acc, sent_bursts
+
+
+def test_held_batches_carry_every_state_once_in_order(tmp_path):
+    """state_batch_period_s: the node holds a sensor's batch states for up to the period
+    and publishes them together. Every state is published once, in order, in batches of at
+    most MAX_DRAIN states, fewer batches than bursts, equal to the pipeline offline; a
+    stream that stops is flushed by the receive loop when the period is due, not at
+    shutdown (the states arrive while the node is still running)."""
+    _data, batches, _risks, acc, _sent = _bursts_through_node(["-p", "state_batch_period_s:=0.02"])
     # held across bursts: fewer batches than bursts (20 ms of 5-ms bursts: ~4 per batch)
     assert len(batches) < acc["bursts"] / 2, (len(batches), acc["bursts"])
-    assert [r.impact_id for r in risks if r.impact_complete] == [1]
+
+
+def test_receive_period_takes_several_bursts_per_wakeup(tmp_path):
+    """receive_period_s: the receive loop wakes at most once per period while samples flow
+    and takes what arrived meanwhile as one burst: fewer wake-ups than the sensor's
+    bursts, one batch per wake-up, every state once and in order, equal to the pipeline
+    offline, and the end of the stream still served while the node runs (a batch is split
+    only where a risk message goes out between its states)."""
+    _data, batches, risks, acc, sent = _bursts_through_node(["-p", "receive_period_s:=0.02"])
+    # 20 ms per wake-up against a burst every 5 ms: about 4 of the sensor's bursts each
+    assert acc["bursts"] < sent / 2, (acc["bursts"], sent)
+    # one batch per wake-up, split only where a risk message goes out between its states
+    assert len(batches) <= acc["bursts"] + len(risks), (len(batches), acc["bursts"], len(risks))

@@ -13,7 +13,11 @@ the EventsExecutor, spun with timeout 0 at most every ``executor_period_s`` whil
 flow and whenever the wait set times out (``idle_wait_s``), so a service waits at most
 about that long for its answer. With ``state_batch_period_s`` > 0 a sensor's batch states
 are held for up to that long and published together: the wait then ends when the oldest
-held batch is due, and a due batch is published after the wait.
+held batch is due, and a due batch is published after the wait. With
+``receive_period_s`` > 0 the loop wakes at most once per that period while samples flow:
+after a wake-up that took samples it sleeps out the rest of the period, then takes
+everything that arrived meanwhile as one burst (one wake-up, one pass of the kernel, one
+publish for several samples; a stream that pauses is still served at its next sample).
 
 The node hides its IMU subscriptions from the executor while this loop runs
 (``BrainMotionShell.subscriptions``); any other executor spinning the node gets them as
@@ -31,8 +35,10 @@ class BurstLoop:
     """Waits on the IMU subscriptions of ``node.channels`` and serves ``executor``."""
 
     def __init__(self, node, executor, *, idle_wait_s: float = 0.01,
-                 executor_period_s: float = 0.01):
+                 executor_period_s: float = 0.01, receive_period_s: float = 0.0):
         self.node = node
+        self.receive_period_s = receive_period_s
+        self._took_at = None  # when the last wake-up that took samples began (monotonic s)
         self.executor = executor
         self.idle_wait_ns = int(idle_wait_s * 1e9)
         self.executor_period_s = executor_period_s
@@ -59,6 +65,10 @@ class BurstLoop:
         if key != self._key:  # subscribed or unsubscribed (lifecycle): a new wait set
             self._rebuild(chans)
             self._key = key
+        if self._took_at is not None:  # receive_period_s: wake at most once per period
+            rest = self._took_at + self.receive_period_s - time.monotonic()
+            if rest > 0.0:
+                time.sleep(rest)
         ws = self._ws
         ws.clear_entities()
         for handle, _ptr, _c in self._ready_chans:
@@ -71,12 +81,16 @@ class BurstLoop:
                 timeout = max(int(due * 1e9), 0)
         ws.wait(timeout)
         ready = ws.get_ready_entities("subscription")
+        took = False
         if ready:
-            took = False
+            woke = time.monotonic() if self.receive_period_s > 0.0 else None
             for _h, ptr, c in self._ready_chans:
                 if ptr in ready and c.take_burst():
                     took = True
             self.wakeups += took
+            self._took_at = woke if took else None
+        else:
+            self._took_at = None
         now = time.monotonic()
         if self._holding:
             for c in chans:

@@ -793,7 +793,8 @@ def run_node(make_node, program: str, args=None, done=lambda node: False,
         node.receive_in_loop = True
         executor = EventsExecutor()
         executor.add_node(node)
-        loop = BurstLoop(node, executor)
+        loop = BurstLoop(node, executor, receive_period_s=float(
+            node.get_parameter("receive_period_s").value))
         # everything made so far lives as long as the process: keep it out of the
         # collector's walks (a full collection of it stalls the callback for tens of ms)
         gc.collect()

@@ -20,6 +20,9 @@ NODE_PARAMS = {
     "state_batch_period_s": (0.0, "Hold the states of /brain/state_batch up to this long and "
                                   "publish them in one message (fewer publishes, less CPU, up "
                                   "to this much latency); 0: one batch per burst, s."),
+    "receive_period_s": (0.0, "Wake for the input at most once per this period while samples "
+                              "flow and take what arrived meanwhile together (less CPU per "
+                              "sample, up to this much latency); 0: wake for every burst, s."),
     "state_decimation": (1, "Publish every Nth /brain/state (1: every sample)."),
     "overload_max_lag_s": (0.25, "Shed load when the node is busy and this far behind the stream (s)."),
     "state_file": ("", "Where the node keeps its impact state across restarts (JSON); empty: "

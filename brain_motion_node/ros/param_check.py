@@ -149,6 +149,7 @@ def _imu_topics(v):
 RANGES = {
     "qos_depth": _ge1, "output_depth": _ge1, "state_decimation": _ge1,
     "state_batch_depth": _ge1, "state_batch_period_s": _ge0,
+    "receive_period_s": _ge0,
     "diagnostics_period_s": _gt0, "no_data_warning_s": _gt0, "overload_max_lag_s": _gt0,
     "imu_topics": _imu_topics,
     "model_params": _nonempty,
