@@ -317,21 +317,63 @@ def _fmt(x, f="{:.1f}"):
     return "-" if x is None else f.format(x)
 
 
+def _baselines(results: list[dict]) -> tuple[dict, dict]:
+    """CPU us/msg of null and null_ws per (round, schedule): a ratio is taken against the
+    baseline of its own round (``--repeat``)."""
+    base, base_ws = {}, {}
+    for r in results:
+        key = (r.get("round", 0), r["schedule"])
+        if r["kind"] == "null":
+            base[key] = r["cpu_us_per_msg"]
+        elif r["kind"] == "null_ws":
+            base_ws[key] = r["cpu_us_per_msg"]
+    return base, base_ws
+
+
+STALL_MS = 50.0  # a delivery gap this long at 4-8 kHz is a stall (docs/realtime.md, round 6)
+
+
+def summary(results: list[dict]) -> str:
+    """Over the rounds of ``--repeat``: per rate and kind, the median and range of the CPU
+    per message and of its ratio to the same round's do-nothing subscriber, the p99
+    latency's median and range, in how many rounds p99 was below 2 ms, and how many
+    rounds had a stall (a delivery gap of STALL_MS or more)."""
+    import statistics as st
+    base, _ = _baselines(results)
+    rows = ["| rate Hz | process | rounds | CPU us/msg median (range) | ratio to null median (range) | "
+            "p99 ms median (range) | rounds p99 < 2 ms | rounds with a stall | load |",
+            "|---|---|---|---|---|---|---|---|---|"]
+    groups: dict = {}
+    for r in results:
+        groups.setdefault((r["phases"][0]["rate_hz"], r["kind"]), []).append(r)
+    for (rate, kind), rs in groups.items():
+        cpu = [r["cpu_us_per_msg"] for r in rs]
+        ratios = [r["cpu_us_per_msg"] / base[(r.get("round", 0), r["schedule"])] for r in rs
+                  if base.get((r.get("round", 0), r["schedule"]))]
+        p99 = [r["lat_p99_ms"] for r in rs if r.get("lat_p99_ms") is not None]
+        gaps = [r.get("max_receive_gap_ms") for r in rs if r.get("max_receive_gap_ms") is not None]
+        loads = [x for r in rs for x in (r["load_start"], r["load_end"])]
+
+        def rng(v, f="{:.1f}"):
+            return f"{f.format(st.median(v))} ({f.format(min(v))}-{f.format(max(v))})" if v else "-"
+        rows.append(f"| {rate:.0f} | {kind} | {len(rs)} | {rng(cpu)} | {rng(ratios, '{:.2f}')} | "
+                    f"{rng(p99, '{:.2f}')} | {sum(x < 2.0 for x in p99) if p99 else '-'} of {len(p99)} | "
+                    f"{sum(g >= STALL_MS for g in gaps) if gaps else '-'} of {len(gaps)} | "
+                    f"{min(loads):.1f}-{max(loads):.1f} |")
+    return "\n".join(rows)
+
+
 def table(results: list[dict]) -> str:
     rows = ["| rate Hz | process | sent | in (node acct.) | out received | received Hz | loss % | p50 ms | "
             "p99 ms | longest gap ms | CPU us/msg | ratio to null | ratio to null_ws | main thread us/msg | RSS start/end MB | load |",
             "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
-    base, base_ws = {}, {}
-    for r in results:
-        if r["kind"] == "null":
-            base[r["schedule"]] = r["cpu_us_per_msg"]
-        elif r["kind"] == "null_ws":
-            base_ws[r["schedule"]] = r["cpu_us_per_msg"]
+    base, base_ws = _baselines(results)
     for r in results:
         rate = r["phases"][0]["rate_hz"]
-        b = base.get(r["schedule"])
+        key = (r.get("round", 0), r["schedule"])
+        b = base.get(key)
         ratio = r["cpu_us_per_msg"] / b if b else None
-        bw = base_ws.get(r["schedule"])
+        bw = base_ws.get(key)
         ratio_ws = r["cpu_us_per_msg"] / bw if bw else None
         th = r.get("threads_us_per_msg") or {}
         main = max(th.values()) if th else None  # the Python thread: the largest by far
@@ -418,23 +460,85 @@ def plot_soak(res: dict, path: Path, load: list | None = None) -> None:
     plt.close(fig)
 
 
+def _labels(kinds) -> dict:
+    label = {"null": "do-nothing subscriber", "null_ws": "do-nothing subscriber, wait set",
+             "relay": "relay (raw in -> raw out)",
+             "node": "brain_motion_node", "node_nostate": "node, publish_state:=false",
+             "node_batch": "node, batch only", "node_both": "node, per-sample + batch"}
+    out = {}
+    for k in kinds:
+        base, hold_ms, rx_ms = kind_parts(k)
+        out[k] = label[base] + (f", held {hold_ms:g} ms" if hold_ms else "") \
+            + (f", wake {rx_ms:g} ms" if rx_ms else "")
+    return out
+
+
+_ORDER = ("null", "null_ws", "relay", "node", "node_nostate", "node_batch", "node_both")
+
+
+def plot_repeats(results: list[dict], path: Path) -> None:
+    """``--repeat``: per rate and kind, the CPU ratio to its round's do-nothing subscriber
+    and the p99 latency, as the median over the rounds with the min-max range, beside the
+    issue's targets (1.5x, 2 ms)."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+    base, _ = _baselines(results)
+    kinds = sorted({r["kind"] for r in results},
+                   key=lambda k: (_ORDER.index(kind_parts(k)[0]), *kind_parts(k)[1:]))
+    rates = sorted({r["phases"][0]["rate_hz"] for r in results})
+    label = _labels(kinds)
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4.8))
+    w = 0.8 / max(len(kinds), 1)
+    for j, k in enumerate(kinds):
+        for i, rate in enumerate(rates):
+            rs = [r for r in results if r["kind"] == k and r["phases"][0]["rate_hz"] == rate]
+            ratio = [r["cpu_us_per_msg"] / base[(r.get("round", 0), r["schedule"])] for r in rs
+                     if base.get((r.get("round", 0), r["schedule"]))]
+            p99 = [r["lat_p99_ms"] for r in rs if r.get("lat_p99_ms") is not None]
+            x = i + (j - (len(kinds) - 1) / 2) * w
+            # the baseline's ratio is 1 by definition: only its latency is drawn
+            for ax, v in ((axes[0], [] if k == "null" else ratio), (axes[1], p99)):
+                if v:
+                    m = float(np.median(v))
+                    ax.bar(x, m, w, color=f"C{j}", label=label[k])
+                    ax.errorbar(x, m, yerr=[[m - min(v)], [max(v) - m]], color="k", lw=1, capsize=2)
+                    ax.plot([x] * len(v), v, ".", color="k", ms=3)
+    axes[0].axhline(1.5, color="r", ls="--", lw=1, label="target 1.5x")
+    axes[1].axhline(2.0, color="r", ls="--", lw=1, label="target 2 ms")
+    axes[1].set_yscale("log")
+    axes[0].set_ylabel("CPU per sample / do-nothing subscriber's (same round)")
+    axes[1].set_ylabel("p99 latency, sample stamp to its state, ms")
+    for ax in axes:
+        ax.set_xticks(range(len(rates)), [f"{x / 1000:g} kHz" for x in rates])
+        ax.grid(alpha=0.3, axis="y")
+    legend: dict = {}  # one entry per label, from both panels (the baseline is only in one)
+    for ax in axes:
+        for h, lab in zip(*ax.get_legend_handles_labels()):
+            legend.setdefault(lab, h)
+    fig.legend(list(legend.values()), list(legend), fontsize=8, loc="lower center", ncol=3)
+    loads = [r["load_start"] for r in results] + [r["load_end"] for r in results]
+    rounds = len({r.get("round", 0) for r in results})
+    lost = sum(r["loss_pct"] > 0 for r in results)
+    fig.suptitle(f"brain_motion node over DDS: median of {rounds} interleaved rounds (bars), each "
+                 f"round (dots), range (whiskers); {lost or 'no'} run(s) with loss; load "
+                 f"{min(loads):.1f}-{max(loads):.1f} on 2 CPUs", fontsize=9)
+    fig.tight_layout(rect=(0, 0.14, 1, 1))
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
 def plot_rates(results: list[dict], path: Path) -> None:
     """Per rate: CPU per message of each process under test, and the loss."""
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    order = ("null", "null_ws", "relay", "node", "node_nostate", "node_batch", "node_both")
     kinds = sorted({r["kind"] for r in results},
-                   key=lambda k: (order.index(kind_parts(k)[0]), *kind_parts(k)[1:]))
+                   key=lambda k: (_ORDER.index(kind_parts(k)[0]), *kind_parts(k)[1:]))
     rates = sorted({r["phases"][0]["rate_hz"] for r in results})
-    label = {"null": "do-nothing subscriber", "null_ws": "do-nothing subscriber, wait set",
-             "relay": "relay (raw in -> raw out)",
-             "node": "brain_motion_node", "node_nostate": "node, publish_state:=false",
-             "node_batch": "node, batch only", "node_both": "node, per-sample + batch"}
-    for k in kinds:
-        base, hold_ms, rx_ms = kind_parts(k)
-        label[k] = label[base] + (f", held {hold_ms:g} ms" if hold_ms else "") \
-            + (f", wake {rx_ms:g} ms" if rx_ms else "")
+    label = _labels(kinds)
     fig, axes = plt.subplots(1, 2, figsize=(10, 4.6))
     w = 0.8 / len(kinds)
     for j, k in enumerate(kinds):
@@ -492,6 +596,9 @@ def main(argv=None) -> int:
     ap.add_argument("--rates-figure", default=str(REPO / "docs" / "figures" / "realtime_rates.png"))
     ap.add_argument("--replot", default="", help="only redraw the figure(s) from a saved --json")
     ap.add_argument("--work", default="")
+    ap.add_argument("--repeat", type=int, default=1,
+                    help="rounds of every kind, interleaved (each ratio against its own round's "
+                         "null); a summary over the rounds is printed last")
     ap.add_argument("--profile", action="store_true",
                     help="py-spy the process under test (perturbs the CPU numbers; a separate run)")
     a = ap.parse_args(argv)
@@ -503,8 +610,11 @@ def main(argv=None) -> int:
             print(soak_text(saved[0]))
             print(f"wrote {a.figure}")
         else:
-            plot_rates(saved, Path(a.rates_figure))
+            repeated = len({r.get("round", 0) for r in saved}) > 1
+            (plot_repeats if repeated else plot_rates)(saved, Path(a.rates_figure))
             print(table(saved))
+            if repeated:
+                print(summary(saved))
             print(f"wrote {a.rates_figure}")
         return 0
     work = Path(a.work or tempfile.mkdtemp(prefix="bm_bench_rt_"))
@@ -528,20 +638,23 @@ def main(argv=None) -> int:
             print(f"wrote {a.figure}")
     else:
         kinds = a.kinds.split(",")
-        for rate in (float(x) for x in a.rates.split(",")):
-            for kind in kinds:
-                r = run_one(kind, f"{rate:g}:{a.duration:g}", work, profile=a.profile,
-                             jitter_ns=a.jitter_ns, node_args=tuple(a.node_args.split()))
-                results.append(r)
-                print(f"  {kind:5s} {rate:6.0f} Hz: sent {r['sent']}, out {r['received_out']}, "
-                      f"CPU {r['cpu_us_per_msg']:.1f} us/msg, p99 {_fmt(r['lat_p99_ms'], '{:.2f}')} ms",
-                      flush=True)
-                if r.get("threads_us_per_msg"):
-                    print("        by thread, us/msg: " + ", ".join(
-                        f"{k} {v:.1f}" for k, v in r["threads_us_per_msg"].items() if v >= 0.5), flush=True)
+        for rnd, rate, kind in ((n, float(x), k) for n in range(a.repeat)
+                                for x in a.rates.split(",") for k in kinds):
+            r = run_one(kind, f"{rate:g}:{a.duration:g}", work, profile=a.profile,
+                         jitter_ns=a.jitter_ns, node_args=tuple(a.node_args.split()))
+            r["round"] = rnd
+            results.append(r)
+            print(f"  {kind:5s} {rate:6.0f} Hz: sent {r['sent']}, out {r['received_out']}, "
+                  f"CPU {r['cpu_us_per_msg']:.1f} us/msg, p99 {_fmt(r['lat_p99_ms'], '{:.2f}')} ms",
+                  flush=True)
+            if r.get("threads_us_per_msg"):
+                print("        by thread, us/msg: " + ", ".join(
+                    f"{k} {v:.1f}" for k, v in r["threads_us_per_msg"].items() if v >= 0.5), flush=True)
         print(table(results))
+        if a.repeat > 1:
+            print(summary(results))
         if a.rates_figure:
-            plot_rates(results, Path(a.rates_figure))
+            (plot_repeats if a.repeat > 1 else plot_rates)(results, Path(a.rates_figure))
             print(f"wrote {a.rates_figure}")
     out = Path(a.json)
     out.parent.mkdir(parents=True, exist_ok=True)
