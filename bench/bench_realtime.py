@@ -640,7 +640,9 @@ def main(argv=None) -> int:
         kinds = a.kinds.split(",")
         for rnd, rate, kind in ((n, float(x), k) for n in range(a.repeat)
                                 for x in a.rates.split(",") for k in kinds):
-            r = run_one(kind, f"{rate:g}:{a.duration:g}", work, profile=a.profile,
+            wdir = work / f"round{rnd}" if a.repeat > 1 else work  # each round's files kept
+            wdir.mkdir(parents=True, exist_ok=True)
+            r = run_one(kind, f"{rate:g}:{a.duration:g}", wdir, profile=a.profile,
                          jitter_ns=a.jitter_ns, node_args=tuple(a.node_args.split()))
             r["round"] = rnd
             results.append(r)
