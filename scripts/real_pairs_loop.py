@@ -76,7 +76,9 @@ def _one(train, test, stage: str, folds: int = 5) -> dict:
             "noise_floor_uncertainty": r["residual"]["noise_floor"]["uncertainty"],
             "unexplained": r["unexplained"], "unexplained_reasons": r["unexplained_reasons"], "mimic": s["mimic"],
             "still_predictable": r["residual_after_selection"]["predictability"]["relative_drop"],
-            "stability": {k: st.get(k) for k in ("frequency", "list_frequency", "discovered_frequency", "per_fold")},
+            "stability": {k: st.get(k) for k in ("frequency", "list_frequency", "discovered_frequency", "per_fold",
+                                                 "ambiguous_fold_ties")},
+            "heldout_check": st.get("heldout_check"),
             "flags_reference": d["flags_reference"], "impacts_test": d["impacts"],
             "flag_disagreements_baseline": d["baseline"]["flag_disagreements"],
             "flag_disagreements_selected": d["selected"]["flag_disagreements"],
@@ -258,8 +260,36 @@ def _markdown(res) -> str:
         L.append("| part | stage | " + " | ".join(f"fold {k}" for k in range(K)) + " | frequency |")
         L.append("|---|---|" + "---|" * (K + 1))
         L += flines
+    L += _heldout_md(res)
     L += _steps_md(res)
     return "\n".join(L) + "\n"
+
+
+def _heldout_md(res) -> list[str]:
+    """The held-out check of the *after* runs (diagnose's method step 8b): every model of
+    the pool scored on every impact by the fold that held it out; the smallest adequate
+    model, its moves and the groups."""
+    L = ["", "Held-out check of the *after* runs (each impact predicted by the fold that held it out; "
+         "statistic: the selection's test nrmse over all held-out impacts; adequate: the best is not lower by "
+         ">= 10 % with bootstrap confidence):", "",
+         "| part | held-out impacts | models: held-out nrmse (share vs best; adequate = *) | best | "
+         "reported model (smallest adequate) | moves from it: held-out nrmse, share | groups (swap tied) | "
+         "dropped / not in enough folds |", "|---|---|---|---|---|---|---|---|"]
+    short = lambda es: "+".join(e.replace("sensor_", "").replace("bandwidth_zero_phase", "band") for e in es) or "baseline"
+    for label, st in res["parts"].items():
+        c = (st.get("after") or {}).get("heldout_check")
+        if not c:
+            continue
+        ms = "; ".join(f"{short(m['effects'])} {m['heldout_nrmse']:.4f}"
+                       + ("" if m["bootstrap_share_vs_best"] is None else f" ({m['bootstrap_share_vs_best']:.3f})")
+                       + ("*" if m["adequate"] else "") for m in c["models"])
+        mv = "; ".join(f"{mo['move']} {short([mo['effect']])}" + (f" for {short([mo['for']])}" if "for" in mo else "")
+                       + f" {mo['heldout_nrmse']:.4f}, {'-' if mo['bootstrap_share'] is None else format(mo['bootstrap_share'], '.3f')}"
+                       + (" tied" if mo.get("tied") else "") for mo in c["moves"])
+        gs = "; ".join(" or ".join(short([e]) for e in g) for g in c["groups"]) or "-"
+        L.append(f"| {label} | {c['impacts']} | {ms} | {short(c['best'])} | {short(c['reported_model'])} | {mv} | {gs} | "
+                 f"{', '.join(c['dropped']) or '-'} / {', '.join(c['not_in_enough_folds']) or '-'} |")
+    return L
 
 
 def _steps_md(res) -> list[str]:

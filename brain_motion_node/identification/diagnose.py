@@ -531,7 +531,8 @@ def _internal_names(layer: str, public: list[str]) -> list[str]:
 def run_layer(layer: str, train_imps, test_imps, prior=None, config=None, progress=None,
               folds: int = STABILITY_FOLDS, select_fn=None, workers: int | None = None,
               discovery: bool = True, fold_discovery: str = FOLD_DISCOVERY, skip_effects=(),
-              bias_draws: int = BOOTSTRAP_DRAWS_DIAGNOSE, tie_z: float | None = TIE_Z) -> LayerRun:
+              bias_draws: int = BOOTSTRAP_DRAWS_DIAGNOSE, tie_z: float | None = TIE_Z,
+              heldout: bool = True) -> LayerRun:
     """The whole diagnosis of one layer on given train/test impacts (returns the json dict
     in ``result`` and the fitted objects for the report).
 
@@ -544,7 +545,9 @@ def run_layer(layer: str, train_imps, test_imps, prior=None, config=None, progre
     ``skip_effects``: internal candidate names left out of the list; ``bias_draws``: draws
     of the bootstrap bias correction of the final model (:func:`.bias.bootstrap_bias`,
     brain layer; 0: off); ``tie_z``: the near-tie rule of :func:`select_effects`
-    (``None``: plain greedy).
+    (``None``: plain greedy); ``heldout``: the held-out check of the reported set on the
+    folds (:mod:`.heldout`; ``False``: the fold rule and the folds' tie groups alone, the
+    rule before issue 15's fourth round).
     """
     import functools
     log = progress or (lambda s: None)
@@ -625,13 +628,28 @@ def run_layer(layer: str, train_imps, test_imps, prior=None, config=None, progre
                               select_fn=fold_fn, progress=log, workers=workers, warm=main.warm_starts())
         timings["stability_s"] = time.perf_counter() - t1
         stable = [e for e, f in stab["frequency"].items() if f >= STABILITY_MIN_FREQ]
+        # the alternatives the folds' greedy paths met (before the held-out check; kept for the record)
+        fold_groups = ambiguous_groups([r["effects"] for r in stab["_runs"]], stab["frequency"],
+                                       tie_pairs([main.steps] + [r["steps"] for r in stab["_runs"]]))
+        check = None
+        if heldout:
+            from .heldout import heldout_check
+            t2 = time.perf_counter()
+            check = heldout_check(stab, layer, list(main.chosen), workers=_workers(workers), progress=log)
+            timings["heldout_check_s"] = time.perf_counter() - t2
+        if check is not None:
+            # the held-out check decides the set; the fold rule is applied inside it
+            stab["heldout_check"] = check
+            stab["ambiguous_fold_ties"] = fold_groups
+            stable = list(check["effects"])
+            stab["ambiguous"] = check["ambiguous"]
+        else:
+            stab["ambiguous"] = fold_groups
         # keep the main split's order for effects it chose, then the others by frequency
         pub_main = main.effects
         order = [e for e in pub_main if e in stable] + sorted(
             [e for e in stable if e not in pub_main], key=lambda e: -stab["frequency"][e])
         final_internal = _internal_names(layer, order)
-        stab["ambiguous"] = ambiguous_groups([r["effects"] for r in stab["_runs"]], stab["frequency"],
-                                             tie_pairs([main.steps] + [r["steps"] for r in stab["_runs"]]))
         for g in stab["ambiguous"]:
             log(f"ambiguous: one of {' | '.join(g['effects'])} in {g['folds_with_one']:.0%} of the folds")
         dfreq = stab.setdefault("discovered_frequency", {})
@@ -886,7 +904,16 @@ def _fold_run(args):
             "terms": s.term_labels, "term_specs": [term_spec(t) for t in s.terms], "steps": list(s.steps),
             "list_effects": [public_name(next(c for c in CANDIDATES if c.name == n))
                              for n in (s.list_chosen if s.list_chosen is not None else s.chosen)],
-            "train_names": [i.name for i in tr], "_train": trp}
+            "train_names": [i.name for i in tr], "_train": trp, "_test": tep,
+            "first_round_params": {n: dict(fr.params) for n, (fr, _te) in s.first_round.items()}}
+
+
+def _workers(workers: int | None) -> int:
+    """Processes for the folds: ``workers``, else env ``BRAIN_MOTION_DIAGNOSE_WORKERS``,
+    else min(2, CPUs)."""
+    if workers is None:
+        return int(os.environ.get("BRAIN_MOTION_DIAGNOSE_WORKERS", "0")) or min(2, os.cpu_count() or 1)
+    return workers
 
 
 def fold_stability(impacts, layer: str, prior, config=None, folds: int = STABILITY_FOLDS, select_fn=None,
@@ -910,8 +937,7 @@ def fold_stability(impacts, layer: str, prior, config=None, folds: int = STABILI
         tr = [imp for imp, f in zip(impacts, fa) if f != k]
         te = [imp for imp, f in zip(impacts, fa) if f == k]
         jobs.append((layer, tr, te, prior, config, select_fn, warm))
-    if workers is None:
-        workers = int(os.environ.get("BRAIN_MOTION_DIAGNOSE_WORKERS", "0")) or min(2, os.cpu_count() or 1)
+    workers = _workers(workers)
     if workers > 1:
         import multiprocessing as mp
         from concurrent.futures import ProcessPoolExecutor
