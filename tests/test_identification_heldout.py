@@ -33,14 +33,16 @@ def _old_rule(fold_effects, min_freq=0.8):
 
 def _level(s: set) -> float:
     """The real pairs' pattern: misalignment needed; gain and band limit each lower the
-    error by ~25 % after it and by about the same; both together 5 % below gain alone
+    error by ~25 % after it and by about the same (gain 1 % lower); both together 5 % below gain alone
     (below the 10 % bar); gravity_preload nothing."""
     lv = 0.20
     if MIS in s:
         lv = 0.14
         if GAIN in s and BAND in s:
             lv = 0.100
-        elif GAIN in s or BAND in s:
+        elif GAIN in s:
+            lv = 0.104
+        elif BAND in s:
             lv = 0.105
     elif GAIN in s or BAND in s:
         lv = 0.17
@@ -61,10 +63,10 @@ def test_a_tied_swap_is_an_ambiguous_group_where_the_fold_rule_alone_picks_one()
     the bootstrap cannot separate them); the folds chose the band limit in 4 of 5. The fold
     rule alone reports misalignment + band limit; the check: misalignment, and "band limit
     or gain" (one of them in 5 of 5 folds)."""
-    vals = _values({m: _level(set(m)) for m in model_family([MIS, GAIN, BAND, GRAV])}, own=0.03, seed=1)
+    vals = _values({m: _level(set(m)) for m in model_family([MIS, GAIN, BAND, GRAV])}, own=0.03, seed=0)
     assert _old_rule(FOLDS_HALF) == [BAND, MIS]
     r = decide(vals, FOLDS_HALF)
-    assert len(r["reported_model"]) == 2 and MIS in r["reported_model"]  # parsimony: not the 3-effect best
+    assert r["reported_model"] == [GAIN, MIS]  # parsimony: not the 3-effect best
     assert len(r["best"]) == 3
     assert r["effects"] == [MIS]
     assert [g["effects"] for g in r["ambiguous"]] == [[BAND, GAIN]]
@@ -74,7 +76,7 @@ def test_a_tied_swap_is_an_ambiguous_group_where_the_fold_rule_alone_picks_one()
     # the effect added to the reported model lowers the statistic by < 10 %: not added
     add = [m for m in r["moves"] if m["move"] == "add" and m["effect"] in (GAIN, BAND)]
     assert add and not add[0]["better"] and add[0]["lower_by"] < 0.10
-    assert r["dropped"] == []  # the band limit is in the group, not dropped
+    assert r["dropped"] == []  # the band limit (4 of 5 folds) is in the group, not dropped
 
 
 def test_a_separable_swap_gives_one_effect():

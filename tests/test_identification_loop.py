@@ -268,15 +268,24 @@ def test_mouthguard_halves_agree_on_the_misalignment_and_stay_unexplained(mouthg
 
 
 def test_mouthguard_halves_give_the_same_effects(mouthguard_halves):
-    """Issue 15: disjoint halves of one sensor's data give the same effects. With plain
-    greedy the second effect was a near-tie between sensor_gain and
-    sensor_bandwidth_zero_phase resolved differently per fold (half 0: misalignment only,
-    half 1: misalignment + gain); with the near-tie rule (train AIC decides among options
-    the test impacts cannot separate) both halves report misalignment + the zero-phase band
-    limit (measured: the band limit in 4 of 5 folds on each half - at the 80 % rule's edge)."""
-    effects = [sorted(r["selected"]["effects"]) for r in mouthguard_halves]
-    assert effects[0] == effects[1], [(r["selected"]["effects"], r["stability"]["frequency"])
-                                      for r in mouthguard_halves]
+    """Issue 15: disjoint halves of one sensor's data give the same answer - the reported
+    effects and the ambiguous groups. Before the held-out check (the fold rule alone) both
+    halves reported misalignment + the zero-phase band limit (the band limit in 4 of 5
+    folds, at the 80 % rule's edge) and half A also "gravity_preload or gain", while all
+    pairs reported misalignment + "band limit or gain"; the folds' held-out impacts cannot
+    separate gain from band limit on any part (swap tied). Measured with the check, on all
+    three parts: misalignment + "band limit or gain" (docs/results.md)."""
+    def answer(r):
+        return (sorted(r["selected"]["effects"]), sorted(g["effects"] for g in r["selected"]["ambiguous"]))
+    answers = [answer(r) for r in mouthguard_halves]
+    assert answers[0] == answers[1], [(a, r["stability"]["frequency"]) for a, r in zip(answers, mouthguard_halves)]
+    for r in mouthguard_halves:
+        hc = r["stability"]["heldout_check"]
+        from brain_motion_node.identification.heldout import model_family
+        assert hc["impacts"] == 50 and len(hc["models"]) == len(model_family(hc["pool"]))  # every impact held out once
+        # the answer is the check's: its reported model needs every one of its effects on held-out impacts
+        assert all(m["needed"] for m in hc["moves"] if m["move"] == "remove"), hc["moves"]
+        assert sorted(r["selected"]["effects"]) == sorted(hc["effects"])
 
 
 def test_mouthguard_halves_report_shows_their_ambiguous_groups(mouthguard_halves):

@@ -209,6 +209,9 @@ class Selection:
     list_fit: object = None
     list_test: dict | None = None
     layer: str = "brain"
+    #: every model the greedy path fitted jointly on train: sorted tuple of internal names ->
+    #: parameters (the held-out check reuses them on the folds instead of refitting)
+    fits: dict = field(default_factory=dict)
 
     @property
     def effects(self) -> list[str]:
@@ -368,10 +371,18 @@ def select_effects(train: Problem, test: Problem, prior, log=None, warm: dict | 
     # on a fold (warm starts given) the joint refit is skipped for an effect whose fit alone
     # does not pass the rule's dAIC (as in the later rounds): null effects cost one small fit
     first_screen = (lambda f, b=base: b.aic - f.aic >= FOLD_FIRST_SCREEN_DAIC) if warm else None
+    fits = {}
+
+    def record(fr, cur, c, model):
+        # a joint fit (not the stage-1 fit a screen stopped at): all of the model's parameters free
+        if set(fr.free) == set(cur.free) | {p.name for p in c.params} and math.isfinite(fr.rss):
+            fits[tuple(sorted(model))] = dict(fr.params)
+
     for c in cands:
         fr = _fit_candidate(train, base, c, screen=first_screen, warm=warm.get("cands", {}).get(c.name))
         te = test.metrics(fr.params)
         first_round[c.name] = (fr, te)
+        record(fr, base, c, [c.name])
         cand_json.append({"effect": public_name(c), "physics": c.physics,
                           "params": _param_report(fr, [p.name for p in c.params]),
                           "params_at_bound": [n for n in fr.at_bound if n in {p.name for p in c.params}],
@@ -397,6 +408,7 @@ def select_effects(train: Problem, test: Problem, prior, log=None, warm: dict | 
                 fr = _fit_candidate(train, current, c,
                                     screen=lambda f, cur=current: cur.aic - f.aic >= SELECT_MIN_DAIC)
                 te = test.metrics(fr.params)
+                record(fr, current, c, chosen + [c.name])
             drop = 1.0 - te["nrmse"] / current_test["nrmse"]
             daic = current.aic - fr.aic
             if drop >= SELECT_MIN_DROP and daic >= SELECT_MIN_DAIC:
@@ -423,7 +435,8 @@ def select_effects(train: Problem, test: Problem, prior, log=None, warm: dict | 
                       "lowest_test_nrmse": public_name(options[0][1])})
         current, current_test = fr, te
         log(f"selected {public_name(c)} (test nrmse {te['nrmse']:.4f}, drop {drop:.1%}, dAIC {daic:.1f})")
-    return Selection(base, base_test, first_round, cand_json, chosen, steps, current, current_test, layer=layer)
+    return Selection(base, base_test, first_round, cand_json, chosen, steps, current, current_test, layer=layer,
+                     fits=fits)
 
 
 def confirm_terms(train: Problem, test: Problem, current, chosen: list, specs: list[dict],
@@ -493,7 +506,7 @@ def _with_discovery(sel: Selection, disc: dict) -> Selection:
     """``sel`` (the list's selection) updated with a discovery result."""
     out = Selection(sel.base, sel.base_test, sel.first_round, sel.cand_json, list(sel.chosen), sel.steps,
                     sel.fit, sel.test, layer=sel.layer, list_chosen=list(sel.chosen), list_fit=sel.fit,
-                    list_test=sel.test, disc=disc)
+                    list_test=sel.test, disc=disc, fits=sel.fits)
     if disc["terms"] or disc["pruned"]:
         out.fit, out.test, out.chosen, out.terms = disc["fit"], disc["test"], list(disc["chosen"]), disc["terms"]
     return out
@@ -905,7 +918,8 @@ def _fold_run(args):
             "list_effects": [public_name(next(c for c in CANDIDATES if c.name == n))
                              for n in (s.list_chosen if s.list_chosen is not None else s.chosen)],
             "train_names": [i.name for i in tr], "_train": trp, "_test": tep,
-            "first_round_params": {n: dict(fr.params) for n, (fr, _te) in s.first_round.items()}}
+            "first_round_params": {n: dict(fr.params) for n, (fr, _te) in s.first_round.items()},
+            "fits": dict(s.fits)}
 
 
 def _workers(workers: int | None) -> int:

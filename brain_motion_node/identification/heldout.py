@@ -60,31 +60,32 @@ def _free(layer: str, effects) -> list[tuple]:
 
 def cv_fold(args) -> dict:
     """One fold of the check (top-level for the process pool): every model of ``family``
-    (tuples of internal names) fitted on the fold's train problem and scored on its test
-    problem. Starts: the fold's baseline with each effect's first-round fit on this fold
-    (the effect fitted alone on the baseline), and - when the fold's own final model is
-    part of the model - that fit completed by the first-round values of the rest; the best
-    start (screened in one batch) is refined. Returns {model: {"values": (impacts,
-    channels), "test_nrmse", "train_aic"}}."""
-    layer, trp, tep, base_params, first_round, final_chosen, final_params, family = args
+    (tuples of internal names) on the fold's train problem, scored on its test problem. A
+    model the fold's greedy path already fitted jointly (``fits``, :attr:`.diagnose.
+    Selection.fits`) is taken as fitted there; the others are fitted from the fold's
+    baseline with each effect's first-round values on this fold (the effect fitted alone on
+    the baseline) and from the largest path fit inside the model completed by those values
+    (the best start, screened in one batch, is refined). Returns {model: {"values":
+    (impacts, channels), "test_nrmse", "path_fit": bool}}."""
+    layer, trp, tep, base_params, first_round, fits, family = args
     by = {c.name: c for c in candidates_for(layer)}
     out = {}
     for model in family:
         if not model:
-            params, aic = dict(base_params), None
+            params = dict(base_params)
+        elif model in fits:
+            params = dict(fits[model])
         else:
             own = {}
             for e in model:
                 own.update({p.name: first_round[e][p.name] for p in by[e].params if p.name in first_round.get(e, {})})
             starts = [{**base_params, **own}]
-            if final_chosen and set(final_chosen) <= set(model):
-                starts.append({**own, **final_params})
-            if len(model) == 1 and model[0] in first_round:
-                starts.append(dict(first_round[model[0]]))
-            fr = fit_model(trp, _free(layer, model), {}, starts, keep=1)
-            params, aic = fr.params, fr.aic
+            inside = [k for k in fits if set(k) < set(model)]
+            if inside:
+                starts.append({**own, **fits[max(inside, key=lambda k: (len(k), k))]})
+            params = fit_model(trp, _free(layer, model), {}, starts, keep=1).params
         m = tep.metrics(params)
-        out[model] = {"values": per_impact_values(m), "test_nrmse": m["nrmse"], "train_aic": aic}
+        out[model] = {"values": per_impact_values(m), "test_nrmse": m["nrmse"], "path_fit": bool(model in fits)}
     return out
 
 
@@ -180,7 +181,7 @@ def decide(values: dict, fold_effects: list[list[str]], min_freq: float = STABIL
             ambiguous.append(entry)
         else:
             not_enough.append(" or ".join(sorted(g)))
-    dropped = [e for e in pool if freq[e] >= min_freq and e not in R]
+    dropped = [e for e in pool if freq[e] >= min_freq and e not in R and e not in grouped]
     return {"pool": pool, "models": rows, "best": list(best), "reported_model": list(reported),
             "moves": moves, "groups": [sorted(g) for g in groups], "effects": effects, "ambiguous": ambiguous,
             "dropped": dropped, "not_in_enough_folds": not_enough, "frequency": freq,
@@ -198,8 +199,8 @@ def heldout_check(stab: dict, layer: str, main_chosen: list[str], workers: int =
         return None
     pool = sorted({e for r in runs for e in r["chosen"]} | set(main_chosen))
     family = model_family(pool)
-    jobs = [(layer, r["_train"], r["_test"], r["baseline_params"], r["first_round_params"], list(r["chosen"]),
-             r["params"], family) for r in runs]
+    jobs = [(layer, r["_train"], r["_test"], r["baseline_params"], r["first_round_params"], r.get("fits", {}),
+             family) for r in runs]
     if workers > 1:
         import multiprocessing as mp
         from concurrent.futures import ProcessPoolExecutor
@@ -212,7 +213,7 @@ def heldout_check(stab: dict, layer: str, main_chosen: list[str], workers: int =
               for m in family}
     out = decide(values, [r["effects"] for r in runs])
     out["per_fold"] = [{" + ".join(sorted(pub[e] for e in m)) or "baseline":
-                        {"test_nrmse": pf[m]["test_nrmse"], "train_aic": pf[m]["train_aic"]} for m in family}
+                        {"test_nrmse": pf[m]["test_nrmse"], "path_fit": pf[m]["path_fit"]} for m in family}
                        for pf in per_fold]
     out["impacts"] = int(next(iter(values.values())).shape[0])
     log(f"held-out check ({out['impacts']} impacts, {len(family)} models): reported model "

@@ -249,12 +249,25 @@ def report_markdown(res: dict, pngs: list[str]) -> str:
         L.append("Per fold: " + "; ".join(f"{p['fold'] + 1}: {'+'.join(p['effects']) or 'nothing'}"
                                         + (f" + {', '.join(p['discovered'])}" if p.get("discovered") else "")
                                         + f" ({p['test_nrmse']:.4f})" for p in st["per_fold"]))
+        hc = st.get("heldout_check")
+        if hc:
+            short = lambda es: " + ".join(es) or "the baseline"  # noqa: E731
+            L.append(f"\nHeld-out check ({hc['impacts']} impacts, each predicted by the fold that held it out; "
+                     f"{len(hc['models'])} models of {', '.join(hc['pool']) or 'no effect'}): best "
+                     f"{short(hc['best'])}; the smallest model it is not better than (>= "
+                     f"{hc['rule']['min_relative_drop']:.0%} lower with bootstrap confidence) is "
+                     f"**{short(hc['reported_model'])}**"
+                     + (f"; not needed although in {st['min_frequency']:.0%} of the folds: {', '.join(hc['dropped'])}"
+                        if hc["dropped"] else "")
+                     + (f"; needed but not in {st['min_frequency']:.0%} of the folds: "
+                        f"{', '.join(hc['not_in_enough_folds'])}" if hc["not_in_enough_folds"] else "") + ".")
         for g in st.get("ambiguous", []):
             fr = ", ".join(f"{e} {g['frequency'][e]:.0%}" for e in g["effects"])
+            why = ("the held-out impacts cannot separate the model with one from the model with the other"
+                   if hc else f"neither is alone in {st['min_frequency']:.0%} of the folds")
             L.append(f"\n**Ambiguous: one of {' or '.join(g['effects'])}** - the folds' final models hold "
-                     f"one of them in {g['folds_with_one']:.0%} of the folds ({fr}), neither alone in "
-                     f"{st['min_frequency']:.0%}: the data support one of them, not which (not added to the "
-                     "reported model).")
+                     f"one of them in {g['folds_with_one']:.0%} of the folds ({fr}); {why}: the data support "
+                     "one of them, not which (not added to the reported model).")
         if s.get("stability_note"):
             L.append(f"\n{s['stability_note']}.")
         fi = st.get("final_model_fold_intervals", {})
