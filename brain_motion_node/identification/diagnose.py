@@ -648,7 +648,9 @@ def run_layer(layer: str, train_imps, test_imps, prior=None, config=None, progre
         if heldout:
             from .heldout import heldout_check
             t2 = time.perf_counter()
-            check = heldout_check(stab, layer, list(main.chosen), workers=_workers(workers), progress=log)
+            # in this process: its few fits per fold cost less than a process pool's start
+            # (half A of the real pairs: 5.8 s against 8.4-9.2 s with 2 workers)
+            check = heldout_check(stab, layer, list(main.chosen), workers=1, progress=log)
             timings["heldout_check_s"] = time.perf_counter() - t2
         if check is not None:
             # the held-out check decides the set; the fold rule is applied inside it
