@@ -26,6 +26,11 @@ check the selection on K folds, compare with the noise floor.
    folds' final models (the reported model is refitted if that changes the set). The
    final model refitted on each fold gives delete-a-fold jackknife intervals
    (``ci95_fold``) beside the local and the impact-level (``ci95_robust``) ones.
+   8b. The held-out check of the reported set (:mod:`.heldout`): every model of the folds'
+   effects fitted on each fold and scored on the impacts it held out (pooled: a
+   cross-validated prediction of every impact); the smallest model the best one is not
+   better than (``SELECT_MIN_DROP`` and the paired bootstrap) is the answer, a swap the
+   bootstrap cannot separate an ambiguous group, the fold rule still applies.
 9. ``unexplained``: the final model's test nrmse stands above the noise floor (the input
    noise propagated through the final model) by more than its uncertainty
    (:func:`.noise_floor.above_floor`), OR a generic black-box model of the remaining train
