@@ -188,16 +188,18 @@ def decide(values: dict, fold_effects: list[list[str]], min_freq: float = STABIL
             "rule": {"min_relative_drop": min_drop, "tie_z": z, "tie_alpha": alpha, "min_frequency": min_freq}}
 
 
-def heldout_check(stab: dict, layer: str, main_chosen: list[str], workers: int = 1, progress=None) -> dict | None:
+def heldout_check(stab: dict, layer: str, main_chosen: list[str], workers: int = 1, progress=None,
+                  extra=()) -> dict | None:
     """Run the check on the folds of :func:`.diagnose.fold_stability` (``stab`` with its
     ``_runs``): the pool, every fold's fits (:func:`cv_fold`, in ``workers`` processes),
     the pooled values and :func:`decide`. Effect names in the result are public. None
-    without folds."""
+    without folds. ``extra``: internal names added to the pool (for measurements; the
+    diagnosis passes none)."""
     log = progress or (lambda s: None)
     runs = stab.get("_runs") or []
     if len(runs) < 2:
         return None
-    pool = sorted({e for r in runs for e in r["chosen"]} | set(main_chosen))
+    pool = sorted({e for r in runs for e in r["chosen"]} | set(main_chosen) | set(extra))
     family = model_family(pool)
     jobs = [(layer, r["_train"], r["_test"], r["baseline_params"], r["first_round_params"], r.get("fits", {}),
              family) for r in runs]
