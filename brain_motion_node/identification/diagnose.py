@@ -26,6 +26,11 @@ check the selection on K folds, compare with the noise floor.
    folds' final models (the reported model is refitted if that changes the set). The
    final model refitted on each fold gives delete-a-fold jackknife intervals
    (``ci95_fold``) beside the local and the impact-level (``ci95_robust``) ones.
+   8b. The held-out check of the reported set (:mod:`.heldout`): every model of the folds'
+   effects fitted on each fold and scored on the impacts it held out (pooled: a
+   cross-validated prediction of every impact); the smallest model the best one is not
+   better than (``SELECT_MIN_DROP`` and the paired bootstrap) is the answer, a swap the
+   bootstrap cannot separate an ambiguous group, the fold rule still applies.
 9. ``unexplained``: the final model's test nrmse stands above the noise floor (the input
    noise propagated through the final model) by more than its uncertainty
    (:func:`.noise_floor.above_floor`), OR a generic black-box model of the remaining train
@@ -209,6 +214,9 @@ class Selection:
     list_fit: object = None
     list_test: dict | None = None
     layer: str = "brain"
+    #: every model the greedy path fitted jointly on train: sorted tuple of internal names ->
+    #: parameters (the held-out check reuses them on the folds instead of refitting)
+    fits: dict = field(default_factory=dict)
 
     @property
     def effects(self) -> list[str]:
@@ -368,10 +376,18 @@ def select_effects(train: Problem, test: Problem, prior, log=None, warm: dict | 
     # on a fold (warm starts given) the joint refit is skipped for an effect whose fit alone
     # does not pass the rule's dAIC (as in the later rounds): null effects cost one small fit
     first_screen = (lambda f, b=base: b.aic - f.aic >= FOLD_FIRST_SCREEN_DAIC) if warm else None
+    fits = {}
+
+    def record(fr, cur, c, model):
+        # a joint fit (not the stage-1 fit a screen stopped at): all of the model's parameters free
+        if set(fr.free) == set(cur.free) | {p.name for p in c.params} and math.isfinite(fr.rss):
+            fits[tuple(sorted(model))] = dict(fr.params)
+
     for c in cands:
         fr = _fit_candidate(train, base, c, screen=first_screen, warm=warm.get("cands", {}).get(c.name))
         te = test.metrics(fr.params)
         first_round[c.name] = (fr, te)
+        record(fr, base, c, [c.name])
         cand_json.append({"effect": public_name(c), "physics": c.physics,
                           "params": _param_report(fr, [p.name for p in c.params]),
                           "params_at_bound": [n for n in fr.at_bound if n in {p.name for p in c.params}],
@@ -397,6 +413,7 @@ def select_effects(train: Problem, test: Problem, prior, log=None, warm: dict | 
                 fr = _fit_candidate(train, current, c,
                                     screen=lambda f, cur=current: cur.aic - f.aic >= SELECT_MIN_DAIC)
                 te = test.metrics(fr.params)
+                record(fr, current, c, chosen + [c.name])
             drop = 1.0 - te["nrmse"] / current_test["nrmse"]
             daic = current.aic - fr.aic
             if drop >= SELECT_MIN_DROP and daic >= SELECT_MIN_DAIC:
@@ -423,7 +440,8 @@ def select_effects(train: Problem, test: Problem, prior, log=None, warm: dict | 
                       "lowest_test_nrmse": public_name(options[0][1])})
         current, current_test = fr, te
         log(f"selected {public_name(c)} (test nrmse {te['nrmse']:.4f}, drop {drop:.1%}, dAIC {daic:.1f})")
-    return Selection(base, base_test, first_round, cand_json, chosen, steps, current, current_test, layer=layer)
+    return Selection(base, base_test, first_round, cand_json, chosen, steps, current, current_test, layer=layer,
+                     fits=fits)
 
 
 def confirm_terms(train: Problem, test: Problem, current, chosen: list, specs: list[dict],
@@ -493,7 +511,7 @@ def _with_discovery(sel: Selection, disc: dict) -> Selection:
     """``sel`` (the list's selection) updated with a discovery result."""
     out = Selection(sel.base, sel.base_test, sel.first_round, sel.cand_json, list(sel.chosen), sel.steps,
                     sel.fit, sel.test, layer=sel.layer, list_chosen=list(sel.chosen), list_fit=sel.fit,
-                    list_test=sel.test, disc=disc)
+                    list_test=sel.test, disc=disc, fits=sel.fits)
     if disc["terms"] or disc["pruned"]:
         out.fit, out.test, out.chosen, out.terms = disc["fit"], disc["test"], list(disc["chosen"]), disc["terms"]
     return out
@@ -531,7 +549,8 @@ def _internal_names(layer: str, public: list[str]) -> list[str]:
 def run_layer(layer: str, train_imps, test_imps, prior=None, config=None, progress=None,
               folds: int = STABILITY_FOLDS, select_fn=None, workers: int | None = None,
               discovery: bool = True, fold_discovery: str = FOLD_DISCOVERY, skip_effects=(),
-              bias_draws: int = BOOTSTRAP_DRAWS_DIAGNOSE, tie_z: float | None = TIE_Z) -> LayerRun:
+              bias_draws: int = BOOTSTRAP_DRAWS_DIAGNOSE, tie_z: float | None = TIE_Z,
+              heldout: bool = True) -> LayerRun:
     """The whole diagnosis of one layer on given train/test impacts (returns the json dict
     in ``result`` and the fitted objects for the report).
 
@@ -544,7 +563,9 @@ def run_layer(layer: str, train_imps, test_imps, prior=None, config=None, progre
     ``skip_effects``: internal candidate names left out of the list; ``bias_draws``: draws
     of the bootstrap bias correction of the final model (:func:`.bias.bootstrap_bias`,
     brain layer; 0: off); ``tie_z``: the near-tie rule of :func:`select_effects`
-    (``None``: plain greedy).
+    (``None``: plain greedy); ``heldout``: the held-out check of the reported set on the
+    folds (:mod:`.heldout`; ``False``: the fold rule and the folds' tie groups alone, the
+    rule before issue 15's fourth round).
     """
     import functools
     log = progress or (lambda s: None)
@@ -625,13 +646,30 @@ def run_layer(layer: str, train_imps, test_imps, prior=None, config=None, progre
                               select_fn=fold_fn, progress=log, workers=workers, warm=main.warm_starts())
         timings["stability_s"] = time.perf_counter() - t1
         stable = [e for e, f in stab["frequency"].items() if f >= STABILITY_MIN_FREQ]
+        # the alternatives the folds' greedy paths met (before the held-out check; kept for the record)
+        fold_groups = ambiguous_groups([r["effects"] for r in stab["_runs"]], stab["frequency"],
+                                       tie_pairs([main.steps] + [r["steps"] for r in stab["_runs"]]))
+        check = None
+        if heldout:
+            from .heldout import heldout_check
+            t2 = time.perf_counter()
+            # in this process: its few fits per fold cost less than a process pool's start
+            # (half A of the real pairs: 5.8 s against 8.4-9.2 s with 2 workers)
+            check = heldout_check(stab, layer, list(main.chosen), workers=1, progress=log)
+            timings["heldout_check_s"] = time.perf_counter() - t2
+        if check is not None:
+            # the held-out check decides the set; the fold rule is applied inside it
+            stab["heldout_check"] = check
+            stab["ambiguous_fold_ties"] = fold_groups
+            stable = list(check["effects"])
+            stab["ambiguous"] = check["ambiguous"]
+        else:
+            stab["ambiguous"] = fold_groups
         # keep the main split's order for effects it chose, then the others by frequency
         pub_main = main.effects
         order = [e for e in pub_main if e in stable] + sorted(
             [e for e in stable if e not in pub_main], key=lambda e: -stab["frequency"][e])
         final_internal = _internal_names(layer, order)
-        stab["ambiguous"] = ambiguous_groups([r["effects"] for r in stab["_runs"]], stab["frequency"],
-                                             tie_pairs([main.steps] + [r["steps"] for r in stab["_runs"]]))
         for g in stab["ambiguous"]:
             log(f"ambiguous: one of {' | '.join(g['effects'])} in {g['folds_with_one']:.0%} of the folds")
         dfreq = stab.setdefault("discovered_frequency", {})
@@ -886,7 +924,17 @@ def _fold_run(args):
             "terms": s.term_labels, "term_specs": [term_spec(t) for t in s.terms], "steps": list(s.steps),
             "list_effects": [public_name(next(c for c in CANDIDATES if c.name == n))
                              for n in (s.list_chosen if s.list_chosen is not None else s.chosen)],
-            "train_names": [i.name for i in tr], "_train": trp}
+            "train_names": [i.name for i in tr], "_train": trp, "_test": tep,
+            "first_round_params": {n: dict(fr.params) for n, (fr, _te) in s.first_round.items()},
+            "fits": dict(s.fits)}
+
+
+def _workers(workers: int | None) -> int:
+    """Processes for the folds: ``workers``, else env ``BRAIN_MOTION_DIAGNOSE_WORKERS``,
+    else min(2, CPUs)."""
+    if workers is None:
+        return int(os.environ.get("BRAIN_MOTION_DIAGNOSE_WORKERS", "0")) or min(2, os.cpu_count() or 1)
+    return workers
 
 
 def fold_stability(impacts, layer: str, prior, config=None, folds: int = STABILITY_FOLDS, select_fn=None,
@@ -910,8 +958,7 @@ def fold_stability(impacts, layer: str, prior, config=None, folds: int = STABILI
         tr = [imp for imp, f in zip(impacts, fa) if f != k]
         te = [imp for imp, f in zip(impacts, fa) if f == k]
         jobs.append((layer, tr, te, prior, config, select_fn, warm))
-    if workers is None:
-        workers = int(os.environ.get("BRAIN_MOTION_DIAGNOSE_WORKERS", "0")) or min(2, os.cpu_count() or 1)
+    workers = _workers(workers)
     if workers > 1:
         import multiprocessing as mp
         from concurrent.futures import ProcessPoolExecutor
