@@ -49,12 +49,12 @@ brain_motion:
     state_batch_depth: 100
     # Hold the states of /<ns>/brain/state_batch for up to this long (s) and publish
     # them in one message. A publish costs the node about the same CPU whatever the
-    # number of states in it (70-90 us here, most of it Fast DDS waking its event thread
-    # and the reader), so fewer, larger batches cut the node's CPU per sample; every
-    # state is still published, at most this much later (a risk message first sends the
-    # states before it). 0: one batch per burst of samples, the lowest latency. Applies
-    # in the node's own receive loop (brain_motion_node); under another executor each
-    # burst is published at once (docs/realtime.md).
+    # number of states in it (most of it waking the reader's thread: docs/realtime.md,
+    # rounds 6-7), so fewer, larger batches cut the node's CPU per sample; every state
+    # is still published, at most this much later (a risk message first sends the states
+    # before it). 0: one batch per burst of samples, the lowest latency. Applies in the
+    # node's own receive loop (brain_motion_node); under another executor each burst is
+    # published at once (docs/realtime.md).
     state_batch_period_s: 0.0
     # Wake for the IMU input at most once per this period (s) while samples flow: after
     # a wake-up that took samples the node sleeps out the rest of the period, then takes

@@ -39,9 +39,11 @@
   wakes the participant's event thread: with 0 that was one wake-up of a sleeping thread
   per publish (py-spy: 18 % of the node's main thread in ResourceEvent::notify), and on
   this virtual machine waking a sleeping thread is what a publish costs. With 10 ms a
-  publish finds the timer running and wakes nobody but the reader. The node's CPU per
-  sample at 4 kHz, one batch per burst, went from 79-86 to 65-72 us (event thread 7.5 ->
-  1.5 us; bench/bench_realtime.py, docs/realtime.md round 7). What it changes in the
+  publish finds the timer running and wakes nobody but the reader. Measured in three
+  interleaved pairs at 4 kHz, one batch per burst: the event thread's CPU fell from
+  7.5-13.2 to 1.2-1.5 us per sample in every pair; the node's total fell in two of the
+  three, within a run-to-run spread as large as the saving (bench/bench_realtime.py,
+  docs/realtime.md round 7). What it changes in the
   protocol: a NACK for a sample sent less than 10 ms ago is ignored (the sample is taken to
   be in flight); it is repaired at the next heartbeat's NACK instead, 20-30 ms after it was
   first sent.

@@ -116,8 +116,8 @@ class SensorChannel:
             if state_batch else None
         self.pub_risk = make(InjuryRisk, topics.risk, out_qos)
         # state_batch_period_s: in the node's own loop the batch's states wait up to this
-        # long to go out together (one publish costs ~70-90 us of CPU here, whatever its
-        # size: docs/realtime.md); the loop flushes them when it is due (BurstLoop)
+        # long to go out together (a publish costs about the same CPU whatever its
+        # size: docs/realtime.md, rounds 6-7); the loop flushes them when it is due (BurstLoop)
         self._hold = BatchHold(batch_hold_s, self.MAX_DRAIN)
         #: this sensor's batch states are held (the receive loop must wake for them)
         self.holds_batches = self.pub_batch is not None and batch_hold_s > 0.0

@@ -47,8 +47,8 @@ DOCS = {
                          "that a subscriber may fall behind before it loses batches.",
     "state_batch_period_s": "Hold the states of /<ns>/brain/state_batch for up to this long (s) "
                             "and publish them in one message. A publish costs the node about "
-                            "the same CPU whatever the number of states in it (70-90 us here, "
-                            "most of it Fast DDS waking its event thread and the reader), so "
+                            "the same CPU whatever the number of states in it (most of it waking "
+                            "the reader's thread: docs/realtime.md, rounds 6-7), so "
                             "fewer, larger batches cut the node's CPU per sample; every state "
                             "is still published, at most this much later (a risk message "
                             "first sends the states before it). 0: one batch per burst of "
