@@ -70,7 +70,8 @@ def compiled_kernels():
     build_src.parent.mkdir(parents=True, exist_ok=True)
     generated = (text[:begin] + "import cython\n"
                  "from cython.cimports.libc.math import ceil, cos, exp, log, sin, sqrt\n"
-                 "from cython.cimports.libc.math import round as c_round\n" + text[end:])
+                 "from cython.cimports.libc.math import round as c_round\n"
+                 "from cython.cimports.libc.string import memcmp, memcpy\n" + text[end:])
     if not build_src.exists() or build_src.read_text() != generated:
         build_src.write_text(generated)
     # the hash is written once the extension is built (build_ext below): a failed build

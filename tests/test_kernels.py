@@ -213,3 +213,98 @@ def test_a_stale_compiled_build_is_not_used(tmp_path, monkeypatch):
     stale = importlib.import_module("bm_stale_copy.kernels")
     assert not stale.COMPILED and "stale" in stale.WHY_PURE
     assert stale.brain_rk4_foh is stale.PURE["brain_rk4_foh"]
+
+
+# -- the node's bursts: CDR in and out (kernels.imu_burst_columns, brain_state_batch_cdr) --
+
+any_float = st.floats(allow_nan=True, allow_infinity=True)
+frame_ids = st.sampled_from(["", "a", "ab", "abc", "imu", "head", "mouthguard", "imu_link_0", "ü-frame"])
+
+
+def _imu(stamp_ns, frame, vals):
+    from brain_motion_node.io import cdr
+    return cdr.encode_imu(stamp_ns, frame, vals[0:3], vals[3:6], vals[6:15], vals[15:24])
+
+
+@needs_compiled
+@settings(max_examples=300, deadline=None)
+@given(frame=frame_ids, n=st.integers(1, 6), stamp=st.integers(-2**31 * 10**9, 2**31 * 10**9 - 10**7),
+       vals=st.lists(any_float, min_size=24, max_size=24), now=st.integers(0, 2**62),
+       lag0=st.integers(-2**62, 2**62))
+def test_imu_burst_columns_decodes_as_cdr_does(frame, n, stamp, vals, now, lag0):
+    """A well-formed burst: the compiled decoder takes every message (once the frame_id is
+    known) and gives the bits decode_imu_fields gives each, with the Python build's lag floor."""
+    from brain_motion_node.io import cdr
+    datas = [_imu(stamp + 250_000 * i, frame, vals) for i in range(n)]
+    ref = [cdr.decode_imu_fields(d) for d in datas]  # also puts the frame_id in the cache
+    out = {}
+    for build in ("compiled", "python"):
+        f = kernels.imu_burst_columns if build == "compiled" else kernels.PURE["imu_burst_columns"]
+        cols = [[], [], [], [], [], []]
+        k, lag = f(datas, cdr.FRAME_IDS, cols, now, lag0)
+        assert k == n, build
+        out[build] = (bits(tuple(tuple(c) for c in cols)), lag)
+    assert out["compiled"] == out["python"]
+    assert out["compiled"][0] == bits(tuple(tuple(r[j] for r in ref) for j in range(6)))
+
+
+@needs_compiled
+@pytest.mark.parametrize("damage", ["truncated", "short", "big_endian", "zero_length_frame",
+                                    "frame_longer_than_message", "not_bytes", "unknown_frame"])
+def test_imu_burst_columns_stops_where_a_message_is_not_the_common_case(damage):
+    """A damaged message in a burst: the compiled decoder stops before it, never later than
+    the Python build (which stops where decode_imu_fields raises), and what it decoded
+    before it is the same."""
+    from brain_motion_node.io import cdr
+    good = [_imu(10**18 + i, "head", [0.5] * 24) for i in range(4)]
+    cdr.decode_imu_fields(good[0])
+    bad = bytearray(good[2])
+    if damage == "truncated":
+        bad = bad[:-8]
+    elif damage == "short":
+        bad = bad[:10]
+    elif damage == "big_endian":
+        bad[1] = 0
+    elif damage == "zero_length_frame":
+        bad[12:16] = (0).to_bytes(4, "little")
+    elif damage == "frame_longer_than_message":
+        bad[12:16] = (10**6).to_bytes(4, "little")
+    elif damage == "unknown_frame":
+        bad = bytearray(_imu(10**18 + 2, "never-seen-%d" % id(bad), [0.5] * 24))
+    datas = good[:2] + [bytearray(bad) if damage == "not_bytes" else bytes(bad)] + good[3:]
+    if damage == "not_bytes":
+        datas[2] = bytearray(good[2])
+    cols_c, cols_p = [[] for _ in range(6)], [[] for _ in range(6)]
+    k_c, _ = kernels.imu_burst_columns(datas, cdr.FRAME_IDS, cols_c, 10**18, 1 << 62)
+    k_p, _ = kernels.PURE["imu_burst_columns"](datas, cdr.FRAME_IDS, cols_p, 10**18, 1 << 62)
+    assert k_c == 2
+    assert k_p >= k_c
+    assert bits(tuple(tuple(c) for c in cols_c)) == bits(tuple(tuple(c[:k_c]) for c in cols_p))
+
+
+state_floats = st.floats(allow_nan=True, allow_infinity=True)
+
+
+@needs_compiled
+@settings(max_examples=300, deadline=None)
+@given(frame=frame_ids, model=st.sampled_from(["", "m", "laksari2015-1dof-nonlinear/subject1", "ü"]),
+       stamps=st.lists(st.integers(-2**31 * 10**9, 2**31 * 10**9 - 1), min_size=0, max_size=6),
+       body=st.lists(state_floats, min_size=13, max_size=13), iid=st.integers(0, 2**32 - 1))
+def test_brain_state_batch_cdr_gives_the_bytes_of_cdr(frame, model, stamps, body, iid):
+    from brain_motion_node.io import cdr
+    states = [(s, *body[:7], iid, *body[7:]) for s in stamps]
+    head = stamps[-1] if stamps else 0
+    mine = kernels.brain_state_batch_cdr(head, frame, states, model)
+    assert mine is not None
+    assert mine == cdr.encode_brain_state_batch(head, frame, states, model)
+
+
+@needs_compiled
+def test_brain_state_batch_cdr_leaves_other_states_to_cdr():
+    """States the compiled writer does not take (a float impact_id, a short tuple, an
+    impact_id out of uint32) give None; the node then encodes with cdr."""
+    st0 = (10**18,) + (0.0,) * 7 + (1,) + (0.0,) * 6
+    assert kernels.brain_state_batch_cdr(10**18, "f", [st0], "m") is not None
+    for bad in (st0[:8] + (1.0,) + st0[9:], st0[:14], st0[:8] + (-1,) + st0[9:],
+                st0[:8] + (2**32,) + st0[9:]):
+        assert kernels.brain_state_batch_cdr(10**18, "f", [st0, bad], "m") is None

@@ -9,6 +9,8 @@ import time
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 rclpy = pytest.importorskip("rclpy")
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy  # noqa: E402
@@ -93,6 +95,27 @@ def test_sequence_loss_counter():
     for s in (1, 2, 5):                  # a new writer: 3 and 4 lost
         c.seen(s)
     assert (c.lost, c.restarts) == (4, 1)
+
+
+@settings(max_examples=300, deadline=None)
+@given(before=st.lists(st.one_of(st.none(), st.integers(0, 40)), max_size=6),
+       burst=st.lists(st.one_of(st.none(), st.integers(0, 40)), min_size=1, max_size=8),
+       run=st.integers(1, 8))
+def test_sequence_loss_counter_seen_all_is_seen_of_each(before, burst, run):
+    """seen_all (the node's bursts) counts as seen of each number in order, in its
+    one-step case (a run that follows on from the last number) and otherwise."""
+    for seqs in (burst, None):
+        a, b = SequenceLossCounter(), SequenceLossCounter()
+        for s in before:
+            a.seen(s)
+            b.seen(s)
+        if seqs is None:  # the one-step case: the numbers after the last one
+            start = (a.last if a.last is not None else 0) + 1
+            seqs = list(range(start, start + run))
+        for s in seqs:
+            a.seen(s)
+        b.seen_all(list(seqs))
+        assert [getattr(a, k) for k in a.__slots__] == [getattr(b, k) for k in b.__slots__]
 
 
 def test_batch_hold_keeps_every_state_once_in_order():

@@ -70,7 +70,8 @@ c_round = round  # the compiled build has libm's round (halves away from 0): see
 
 __all__ = ["brain_rk4_foh", "brain_rk4_foh3", "kalman_shared_update", "kalman_axis_step", "sdof_foh_coefficients",
            "damage_foh_coefficients", "damage_modal_input", "damage_modal_step",
-           "hic_best_start", "iir2_run", "quiet_run", "gaps_steady_run"]
+           "hic_best_start", "iir2_run", "quiet_run", "gaps_steady_run",
+           "imu_burst_columns", "brain_state_batch_cdr"]
 
 
 @cython.cfunc
@@ -1345,6 +1346,201 @@ def gaps_steady_run(stamps: list, i0: cython.Py_ssize_t, i1: cython.Py_ssize_t,
         period = period + 0.01 * (d - period)
         last = s
     return i1, last, period
+
+
+# -- the node's bursts: CDR in and out ---------------------------------------------------------
+# The Python build of these two is the CDR module's own code (brain_motion_node.io.cdr); the
+# compiled build reads and writes the bytes in C, and gives up (the caller then uses the
+# Python build) on anything but the common case.
+
+@cython.cfunc
+@cython.inline
+def _rd_f64(p: cython.p_char, off: cython.Py_ssize_t) -> cython.double:
+    x: cython.double
+    memcpy(cython.address(x), p + off, 8)
+    return x
+
+
+@cython.cfunc
+@cython.inline
+def _wr_f64(p: cython.p_char, off: cython.Py_ssize_t, x: cython.double) -> cython.void:
+    memcpy(p + off, cython.address(x), 8)
+
+
+@cython.cfunc
+@cython.inline
+def _wr_u32(p: cython.p_char, off: cython.Py_ssize_t, x: cython.uint) -> cython.void:
+    memcpy(p + off, cython.address(x), 4)
+
+
+@cython.boundscheck(False)
+@cython.wraparound(False)
+def imu_burst_columns(datas: list, frames_cache: dict, cols: list, now_ns: cython.longlong,
+                      lag0: cython.longlong) -> tuple:
+    """Decode the ``sensor_msgs/msg/Imu`` CDR messages ``datas`` (bytes) in order, as
+    ``cdr.decode_imu_fields`` does, appending each one's fields to the six lists of
+    ``cols`` (stamps, frames, angular velocities, linear accelerations and their
+    covariances), and follow the node's lag floor over them (``lag0``: the smallest
+    ``now_ns - stamp`` seen, restarted by a jump of over an hour). Stops before the first
+    message it does not decode; the compiled build also stops at a frame_id that is not
+    yet in ``frames_cache`` (``cdr``'s cache of decoded frame_ids) or a message that is not
+    bytes, where the Python build goes on. Returns ``(messages decoded, lag0)``."""
+    i: cython.Py_ssize_t
+    n: cython.Py_ssize_t = len(datas)
+    lag: cython.longlong
+    stamp: cython.longlong
+    if not cython.compiled:
+        from ..io import cdr
+        decode = cdr.decode_imu_fields
+        for i in range(n):
+            try:
+                fields = decode(datas[i])
+            except cdr.CdrError:
+                return i, lag0
+            for col, v in zip(cols, fields):
+                col.append(v)
+            lag = now_ns - fields[0]
+            if lag < lag0 or abs(lag - lag0) > 3_600_000_000_000:
+                lag0 = lag
+        return n, lag0
+    stamps, frames, gyros, accels, gcovs, acovs = cols
+    p: cython.p_char
+    size: cython.Py_ssize_t
+    nf: cython.uint
+    sec: cython.int
+    nsec: cython.uint
+    dbl: cython.Py_ssize_t
+    frame_id: object = None
+    prev_fb: bytes = None
+    q: cython.p_char = cython.NULL  # the bytes of prev_fb
+    for i in range(n):
+        data = datas[i]
+        if type(data) is not bytes:
+            return i, lag0
+        size = len(data)
+        if size < 16:
+            return i, lag0
+        p = data
+        if p[0] != 0 or p[1] != 1:
+            return i, lag0
+        memcpy(cython.address(nf), p + 12, 4)
+        if nf < 1 or 16 + nf > size:
+            return i, lag0
+        dbl = 16 + nf
+        dbl += (8 - (dbl - 4) % 8) % 8  # the 37 doubles start 8-aligned past the encapsulation
+        if dbl + 296 > size:
+            return i, lag0
+        if prev_fb is None or len(prev_fb) != nf or memcmp(q, p + 16, nf) != 0:
+            prev_fb = data[16:16 + nf]
+            q = prev_fb
+            frame_id = frames_cache.get(prev_fb)
+            if frame_id is None:
+                return i, lag0
+        memcpy(cython.address(sec), p + 4, 4)
+        memcpy(cython.address(nsec), p + 8, 4)
+        stamp = cython.cast(cython.longlong, sec) * 1000000000 + nsec
+        stamps.append(stamp)
+        frames.append(frame_id)
+        gyros.append((_rd_f64(p, dbl + 104), _rd_f64(p, dbl + 112), _rd_f64(p, dbl + 120)))
+        gcovs.append((_rd_f64(p, dbl + 128), _rd_f64(p, dbl + 136), _rd_f64(p, dbl + 144),
+                      _rd_f64(p, dbl + 152), _rd_f64(p, dbl + 160), _rd_f64(p, dbl + 168),
+                      _rd_f64(p, dbl + 176), _rd_f64(p, dbl + 184), _rd_f64(p, dbl + 192)))
+        accels.append((_rd_f64(p, dbl + 200), _rd_f64(p, dbl + 208), _rd_f64(p, dbl + 216)))
+        acovs.append((_rd_f64(p, dbl + 224), _rd_f64(p, dbl + 232), _rd_f64(p, dbl + 240),
+                      _rd_f64(p, dbl + 248), _rd_f64(p, dbl + 256), _rd_f64(p, dbl + 264),
+                      _rd_f64(p, dbl + 272), _rd_f64(p, dbl + 280), _rd_f64(p, dbl + 288)))
+        lag = now_ns - stamp
+        if lag < lag0 or (lag - lag0 if lag > lag0 else lag0 - lag) > 3600000000000:
+            lag0 = lag
+    return n, lag0
+
+
+@cython.boundscheck(False)
+@cython.wraparound(False)
+def brain_state_batch_cdr(stamp_ns: object, frame_id: str, states: list, model: str) -> object:
+    """``cdr.encode_brain_state_batch(stamp_ns, frame_id, states, model)``: the same bytes.
+    The compiled build writes them in C for states of the common kind (tuples of 15:
+    an int stamp in ns, floats, an int impact_id) and gives None for anything else (the
+    caller then encodes with ``cdr``)."""
+    if not cython.compiled:
+        from ..io import cdr
+        return cdr.encode_brain_state_batch(stamp_ns, frame_id, states, model)
+    fid: bytes = frame_id.encode("utf-8") + b"\x00"
+    mod: bytes = model.encode("utf-8") + b"\x00"
+    nf: cython.Py_ssize_t = len(fid)
+    nm: cython.Py_ssize_t = len(mod)
+    k: cython.Py_ssize_t = len(states)
+    j: cython.Py_ssize_t
+    m: cython.Py_ssize_t
+    off: cython.Py_ssize_t
+    t: cython.longlong
+    sec: cython.longlong
+    if type(stamp_ns) is not int:
+        return None
+    t = stamp_ns
+    # the size: relative offsets (from the end of the 4-byte encapsulation) as cdr aligns them
+    off = 8 + 4 + nf
+    off += (4 - off % 4) % 4
+    off += 4
+    for j in range(k):
+        st = states[j]
+        if not isinstance(st, tuple) or len(st) != 15 or type(st[0]) is not int \
+                or type(st[8]) is not int:
+            return None
+        off += (4 - off % 4) % 4
+        off += 12 + nf
+        off += (8 - off % 8) % 8
+        off += 60
+        off += (4 - off % 4) % 4
+        off += 4 + nm
+        off += (8 - off % 8) % 8
+        off += 48
+    out: bytes = bytes(4 + off)
+    p: cython.p_char = out
+    fp: cython.p_char = fid
+    mp: cython.p_char = mod
+    p[1] = 1  # little-endian CDR
+    sec = t // 1000000000
+    if sec < -2147483648 or sec > 2147483647:
+        return None
+    x: cython.int = cython.cast(cython.int, sec)
+    memcpy(p + 4, cython.address(x), 4)
+    _wr_u32(p, 8, cython.cast(cython.uint, t - sec * 1000000000))
+    _wr_u32(p, 12, cython.cast(cython.uint, nf))
+    memcpy(p + 16, fp, nf)
+    off = 8 + 4 + nf
+    off += (4 - off % 4) % 4
+    _wr_u32(p, 4 + off, cython.cast(cython.uint, k))
+    off += 4
+    iid: cython.longlong
+    for j in range(k):
+        st = states[j]
+        t = st[0]
+        sec = t // 1000000000
+        iid = st[8]
+        if sec < -2147483648 or sec > 2147483647 or iid < 0 or iid > 4294967295:
+            return None
+        off += (4 - off % 4) % 4
+        x = cython.cast(cython.int, sec)
+        memcpy(p + 4 + off, cython.address(x), 4)
+        _wr_u32(p, 4 + off + 4, cython.cast(cython.uint, t - sec * 1000000000))
+        _wr_u32(p, 4 + off + 8, cython.cast(cython.uint, nf))
+        memcpy(p + 4 + off + 12, fp, nf)
+        off += 12 + nf
+        off += (8 - off % 8) % 8
+        for m in range(7):
+            _wr_f64(p, 4 + off + 8 * m, st[1 + m])
+        _wr_u32(p, 4 + off + 56, cython.cast(cython.uint, iid))
+        off += 60
+        off += (4 - off % 4) % 4
+        _wr_u32(p, 4 + off, cython.cast(cython.uint, nm))
+        memcpy(p + 4 + off + 4, mp, nm)
+        off += 4 + nm
+        off += (8 - off % 8) % 8
+        for m in range(6):
+            _wr_f64(p, 4 + off + 8 * m, st[9 + m])
+        off += 48
+    return out
 
 
 # -- which build the package uses ---------------------------------------------------------

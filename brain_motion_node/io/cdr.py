@@ -83,6 +83,7 @@ def decode_imu(data: bytes | memoryview) -> ImuSample:
 
 _IMU_LAYOUTS: dict = {}  # frame_id length (with NUL) -> Struct of the message from byte 4
 _FRAMES: dict = {}       # frame_id bytes -> str
+FRAME_IDS = _FRAMES      # the same, for the compiled burst decoder (kernels.imu_burst_columns)
 
 
 def decode_imu_fields(data: bytes | memoryview) -> tuple:

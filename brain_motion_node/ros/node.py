@@ -251,13 +251,27 @@ class SensorChannel:
         if got is None:  # a burst of one: the per-sample path costs less
             self._sample(data, seq, states, risks)
             return 1
+        datas = [data]
+        seqs = [seq]
+        limit = self.MAX_DRAIN
+        while got is not None:  # the rest of the burst, if it is already queued
+            datas.append(got[0])
+            seqs.append(got[1].get("publication_sequence_number"))
+            got = take(Imu, True) if len(datas) < limit else None
+        self.seq.seen_all(seqs)
+        if not self._shedding and self._busy <= 0.25:
+            # the common case: shedding starts only when saturated, so no sample of this
+            # burst can be shed; decoded in one call (the lags of one clock reading)
+            cols = [[], [], [], [], [], []]
+            k, lag0 = kernels.imu_burst_columns(datas, cdr.FRAME_IDS, cols, time.time_ns(),
+                                                self._lag0)
+            if k == len(datas):
+                self._lag0 = lag0
+                self._run_decoded(*cols, states, risks)
+                return k
         stamps, frames, gyros, accels, gcovs, acovs = [], [], [], [], [], []
         decode = cdr.decode_imu_fields
-        seen = self.seq.seen
-        n = 0
-        while True:
-            seen(seq)
-            n += 1
+        for data in datas:
             try:
                 stamp_ns, frame_id, gyro, accel, gyro_cov, accel_cov = decode(data)
             except cdr.CdrError:
@@ -276,14 +290,9 @@ class SensorChannel:
                 accels.append(accel)
                 gcovs.append(gyro_cov)
                 acovs.append(accel_cov)
-            if got is None:
-                break
-            data, seq = got[0], got[1].get("publication_sequence_number")
-            # the rest of the burst, if it is already queued
-            got = take(Imu, True) if n + 1 < self.MAX_DRAIN else None
         if stamps:
             self._run_decoded(stamps, frames, gyros, accels, gcovs, acovs, states, risks)
-        return n
+        return len(datas)
 
     def _run_decoded(self, stamps, frames, gyros, accels, gcovs, acovs, states: list,
                      risks: list) -> None:
@@ -432,8 +441,12 @@ class SensorChannel:
                 pub.publish(bytes(buf))
 
     def _publish_batch(self, states) -> None:
-        self.pub_batch.publish(cdr.encode_brain_state_batch(
-            states[-1][0], self.out_frame, states, self.model_name))
+        stamp_ns = states[-1][0]
+        data = kernels.brain_state_batch_cdr(stamp_ns, self.out_frame, states, self.model_name)
+        if data is None:  # not the common kind of state: the compiled build leaves it to cdr
+            data = cdr.encode_brain_state_batch(stamp_ns, self.out_frame, states,
+                                                self.model_name)
+        self.pub_batch.publish(data)
 
     def flush_batch(self) -> None:
         """Publish the states held for the batch topic (``state_batch_period_s``), if any."""

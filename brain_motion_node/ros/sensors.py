@@ -137,6 +137,19 @@ class SequenceLossCounter:
         self.last = seq
         self.between = 0
 
+    def seen_all(self, seqs: list) -> None:
+        """:meth:`seen` of each of ``seqs`` in order; a run that follows on from the last
+        number one by one (a burst of one writer, the common case) in one step."""
+        last = self.last
+        n = len(seqs)
+        if (last is not None and not self.between and seqs[0] == last + 1
+                and seqs[-1] == last + n and seqs == list(range(last + 1, last + n + 1))):
+            self.known += n
+            self.last = last + n
+            return
+        for seq in seqs:
+            self.seen(seq)
+
 
 class BatchHold:
     """The states a sensor's batch topic holds back (``state_batch_period_s``): states
