@@ -28,6 +28,7 @@ import struct
 from dataclasses import dataclass, field
 
 from ..io import cdr
+from . import kernels
 
 OK, WARN, ERROR, STALE = 0, 1, 2, 3
 INPUT_STATUS = "brain_motion: input"
@@ -145,8 +146,6 @@ class TransportGaps:
 
     def add_run(self, stamps, start: int, stop: int) -> None:
         """:meth:`add` of ``stamps[start:stop]`` (ints), the steady steps in a kernel."""
-        from . import kernels
-
         i = start
         while i < stop:
             if self.last is None or self.period is None:

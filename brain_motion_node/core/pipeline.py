@@ -769,10 +769,10 @@ class Pipeline:
         if self._fast_skip:
             self._fast_skip -= 1
             return start
-        if not (eligible and self.fast_ready()):
+        if not (eligible and self.fast_ready()) or start >= stop:
             return start
-        j = self.process_run(stamps, frames, gyros, accels, gcovs, start, stop, out, log_times,
-                             next_log_ns)
+        j = self._run_ready(stamps, frames, gyros, accels, gcovs, start, stop, out, log_times,
+                            next_log_ns)
         if j > start:
             self._fast_backoff = 1
         else:
@@ -799,6 +799,12 @@ class Pipeline:
         """
         if start >= stop or not self.fast_ready():
             return start
+        return self._run_ready(stamps, frames, gyros, accels, gcovs, start, stop, out,
+                               log_times, next_log_ns)
+
+    def _run_ready(self, stamps, frames, gyros, accels, gcovs, start, stop, out, log_times,
+                   next_log_ns) -> int:
+        """:meth:`process_run` once ``start < stop`` and :meth:`fast_ready` are known."""
         est = self.estimator
         flt = est.filter
         planes = self.planes
