@@ -23,6 +23,9 @@ each rate, in the same run and one after the other:
            -> receiver on /brain/state_batch (every state, one message per burst; the
            receiver counts and times each state inside)
 ``node_both``  the same with the per-sample /brain/state too (receiver on the batch)
+``floor``  publisher -> ``rt_roles.py sink --waitset --batch-to``: the node's receive loop and
+           one BrainStateBatch per burst (the node's QoS, profile and encoder) without the
+           pipeline -> receiver: the part of the node's cost no pipeline change can remove
 
 Reported per rate and configuration: sent, received by the process under test (the node:
 its accounting, ``samples_in`` / ``processed`` / ``rejected``), messages at the receiver,
@@ -208,6 +211,17 @@ def run_one(kind: str, schedule: str, work: Path, monitor_period: float = 0.25,
             recv, f = _start([py, ROLES, "sink", "--topic", "/relay/imu", "--reliable", "--idle", "2",
                               "--out", str(work / f"{tag}_recv.json")], env, work / f"{tag}_recv.log")
             files.append(f)
+        elif kind == "floor":
+            # brain_motion_node's receive loop and batch publish without its pipeline, on the
+            # node's Fast DDS profile: what no change to the pipeline can go below
+            fenv = dict(env, FASTRTPS_DEFAULT_PROFILES_FILE=str(REPO / "config" / "fastdds_brain_motion.xml"))
+            dut, f = _start([py, ROLES, "sink", "--waitset", "--batch-to", "/brain/state_batch"], fenv,
+                            work / f"{tag}_dut.log")
+            files.append(f)
+            recv, f = _start([py, ROLES, "sink", "--topic", "/brain/state_batch", "--type", "batch",
+                              "--reliable", "--idle", "2", "--npz", str(work / f"{tag}_recv.npz"),
+                              "--out", str(work / f"{tag}_recv.json")], env, work / f"{tag}_recv.log")
+            files.append(f)
         elif kind_parts(kind)[0] == "node_nostate":
             rx_ms = kind_parts(kind)[2]
             dut, f = _start([str(BIN / "brain_motion_node"), "--ros-args", "-p", "publish_state:=false",
@@ -300,7 +314,7 @@ def run_one(kind: str, schedule: str, work: Path, monitor_period: float = 0.25,
                 res["received_out"] = acc["processed"] if acc else 0
         else:
             res["received_dut"] = None  # the relay does not count; its output is checked
-    for k in ("lat_p50_ms", "lat_p99_ms", "lat_max_ms", "max_receive_gap_ms"):
+    for k in ("lat_p50_ms", "lat_p99_ms", "lat_p99_steady_ms", "lat_max_ms", "max_receive_gap_ms"):
         res[k] = r.get(k)
     res["loss_pct"] = 100.0 * (1 - res["received_out"] / max(res["sent"], 1))
     n_dut = res["received_dut"] if res["received_dut"] is not None else res["received_out"]
@@ -341,8 +355,9 @@ def summary(results: list[dict]) -> str:
     import statistics as st
     base, _ = _baselines(results)
     rows = ["| rate Hz | process | rounds | CPU us/msg median (range) | ratio to null median (range) | "
-            "p99 ms median (range) | rounds p99 < 2 ms | rounds with a stall | load |",
-            "|---|---|---|---|---|---|---|---|---|"]
+            "p99 ms median (range) | rounds p99 < 2 ms | p99 after 3 s, ms, median (range) | "
+            "rounds p99 after 3 s < 2 ms | rounds with a stall | load |",
+            "|---|---|---|---|---|---|---|---|---|---|---|"]
     groups: dict = {}
     for r in results:
         groups.setdefault((r["phases"][0]["rate_hz"], r["kind"]), []).append(r)
@@ -351,6 +366,7 @@ def summary(results: list[dict]) -> str:
         ratios = [r["cpu_us_per_msg"] / base[(r.get("round", 0), r["schedule"])] for r in rs
                   if base.get((r.get("round", 0), r["schedule"]))]
         p99 = [r["lat_p99_ms"] for r in rs if r.get("lat_p99_ms") is not None]
+        steady = [r["lat_p99_steady_ms"] for r in rs if r.get("lat_p99_steady_ms") is not None]
         gaps = [r.get("max_receive_gap_ms") for r in rs if r.get("max_receive_gap_ms") is not None]
         loads = [x for r in rs for x in (r["load_start"], r["load_end"])]
 
@@ -358,6 +374,7 @@ def summary(results: list[dict]) -> str:
             return f"{f.format(st.median(v))} ({f.format(min(v))}-{f.format(max(v))})" if v else "-"
         rows.append(f"| {rate:.0f} | {kind} | {len(rs)} | {rng(cpu)} | {rng(ratios, '{:.2f}')} | "
                     f"{rng(p99, '{:.2f}')} | {sum(x < 2.0 for x in p99) if p99 else '-'} of {len(p99)} | "
+                    f"{rng(steady, '{:.2f}')} | {sum(x < 2.0 for x in steady) if steady else '-'} of {len(steady)} | "
                     f"{sum(g >= STALL_MS for g in gaps) if gaps else '-'} of {len(gaps)} | "
                     f"{min(loads):.1f}-{max(loads):.1f} |")
     return "\n".join(rows)
@@ -464,7 +481,8 @@ def _labels(kinds) -> dict:
     label = {"null": "do-nothing subscriber", "null_ws": "do-nothing subscriber, wait set",
              "relay": "relay (raw in -> raw out)",
              "node": "brain_motion_node", "node_nostate": "node, publish_state:=false",
-             "node_batch": "node, batch only", "node_both": "node, per-sample + batch"}
+             "node_batch": "node, batch only", "node_both": "node, per-sample + batch",
+             "floor": "node's loop + batch publish, no pipeline"}
     out = {}
     for k in kinds:
         base, hold_ms, rx_ms = kind_parts(k)
@@ -473,7 +491,7 @@ def _labels(kinds) -> dict:
     return out
 
 
-_ORDER = ("null", "null_ws", "relay", "node", "node_nostate", "node_batch", "node_both")
+_ORDER = ("null", "null_ws", "relay", "floor", "node", "node_nostate", "node_batch", "node_both")
 
 
 def plot_repeats(results: list[dict], path: Path) -> None:
@@ -505,6 +523,10 @@ def plot_repeats(results: list[dict], path: Path) -> None:
                     ax.bar(x, m, w, color=f"C{j}", label=label[k])
                     ax.errorbar(x, m, yerr=[[m - min(v)], [max(v) - m]], color="k", lw=1, capsize=2)
                     ax.plot([x] * len(v), v, ".", color="k", ms=3)
+            steady = [r["lat_p99_steady_ms"] for r in rs if r.get("lat_p99_steady_ms") is not None]
+            if steady:  # the same rounds without their first 3 s (start-up stalls)
+                axes[1].plot([x] * len(steady), steady, "x", color="w", mec="k", ms=5,
+                             label="p99 after the first 3 s (each round)")
     axes[0].axhline(1.5, color="r", ls="--", lw=1, label="target 1.5x")
     axes[1].axhline(2.0, color="r", ls="--", lw=1, label="target 2 ms")
     axes[1].set_yscale("log")

@@ -41,6 +41,10 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 _STAMP = struct.Struct("<iI")
 
 
+#: the steady-state latency leaves out the samples of the stream's first seconds [s]
+STEADY_AFTER_S = 3.0
+
+
 def _qos(reliable: bool, depth: int):
     from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
     return QoSProfile(reliability=ReliabilityPolicy.RELIABLE if reliable else ReliabilityPolicy.BEST_EFFORT,
@@ -200,6 +204,31 @@ def sink(a) -> int:
             sec, nsec = unpack(data, 4)
             l_app(t - sec * 1_000_000_000 - nsec)
             st["last"] = t
+    if a.batch_to:
+        # the floor of brain_motion_node: its receive loop (--waitset) and one BrainStateBatch
+        # per burst (the node's batch QoS and compiled encoder), each sample's stamp in a
+        # state of zeros - every cost of the node but the pipeline's
+        from brain_motion_node.core import kernels
+        from brain_motion_node.io import cdr
+        bout = node.create_publisher(BrainStateBatch, a.batch_to, _qos(True, a.batch_depth))
+        bpub = bout.publish
+        burst = []
+        zeros = (0.0,) * 7 + (0,) + (0.0,) * 6
+
+        def cb(data):
+            sec, nsec = unpack(data, 4)
+            burst.append((sec * 1_000_000_000 + nsec,) + zeros)
+            st["last"] = 1
+
+        def end_of_burst():
+            if burst:
+                b = kernels.brain_state_batch_cdr(burst[-1][0], "head", burst, "floor")
+                bpub(b if b is not None else cdr.encode_brain_state_batch(burst[-1][0], "head", burst, "floor"))
+                count["n"] += len(burst)
+                burst.clear()
+    else:
+        def end_of_burst():
+            pass
     count = {"n": 0}
     if a.relay_to:
         def counted(data):
@@ -240,6 +269,7 @@ def sink(a) -> int:
                 while got is not None:
                     cb(got[0])
                     got = take(mtype, True)
+            end_of_burst()
     else:
         ex = EventsExecutor()
         ex.add_node(node)
@@ -253,7 +283,7 @@ def sink(a) -> int:
         if not ready and all(node.count_publishers(t) > 0 for t in a.topic.split(",")):
             ready = True
             print("ready", flush=True)
-        n = count["n"] if a.relay_to else len(lats)
+        n = count["n"] if a.relay_to or a.batch_to else len(lats)
         now = time.monotonic()
         if n != last_seen_n:
             if last_seen_n == 0:
@@ -263,7 +293,7 @@ def sink(a) -> int:
             cpu_last = time.process_time()
         elif n and a.idle and now - last_change > a.idle:
             break
-    n = count["n"] if a.relay_to else len(lats)
+    n = count["n"] if a.relay_to or a.batch_to else len(lats)
     res = {"count": n}
     if lats:
         import numpy as np
@@ -275,6 +305,12 @@ def sink(a) -> int:
         if len(stamps) == len(lats) > 1:  # (the do-nothing sink keeps latencies only)
             recv_ns = np.sort(np.frombuffer(stamps, dtype=np.int64) + np.frombuffer(lats, dtype=np.int64))
             res["max_receive_gap_ms"] = float(np.diff(recv_ns).max() * 1e-6)
+            # the steady state: the samples stamped STEADY_AFTER_S or more after the first,
+            # past the start-up stalls of peer discovery (docs/realtime.md, rounds 7-8)
+            st_ns = np.frombuffer(stamps, dtype=np.int64)
+            late = lat[st_ns >= st_ns.min() + int(STEADY_AFTER_S * 1e9)]
+            if late.size:
+                res["lat_p99_steady_ms"] = float(np.percentile(late, 99))
         if a.npz:
             np.savez(a.npz, stamp_ns=np.frombuffer(stamps, dtype=np.int64),
                      latency_ns=np.frombuffer(lats, dtype=np.int64))
@@ -315,6 +351,11 @@ def main(argv=None) -> int:
     s.add_argument("--waitset", action="store_true",
                    help="receive with one rcl wait set per burst (take until empty) instead of "
                         "the EventsExecutor's one spin_once per message")
+    s.add_argument("--batch-to", default="",
+                   help="with --waitset: publish one BrainStateBatch per burst on this topic, a "
+                        "state of zeros per sample with its stamp (brain_motion_node without its "
+                        "pipeline: bench_realtime.py's kind floor)")
+    s.add_argument("--batch-depth", type=int, default=100, help="its KEEP_LAST depth")
     s.add_argument("--out", default="")
     a = ap.parse_args(argv)
     return publish(a) if a.role == "publish" else sink(a)
