@@ -209,7 +209,6 @@ def sink(a) -> int:
         # per burst (the node's batch QoS and compiled encoder), each sample's stamp in a
         # state of zeros - every cost of the node but the pipeline's
         from brain_motion_node.core import kernels
-        from brain_motion_node.io import cdr
         bout = node.create_publisher(BrainStateBatch, a.batch_to, _qos(True, a.batch_depth))
         bpub = bout.publish
         burst = []
@@ -222,8 +221,7 @@ def sink(a) -> int:
 
         def end_of_burst():
             if burst:
-                b = kernels.brain_state_batch_cdr(burst[-1][0], "head", burst, "floor")
-                bpub(b if b is not None else cdr.encode_brain_state_batch(burst[-1][0], "head", burst, "floor"))
+                bpub(kernels.brain_state_batch_cdr(burst[-1][0], "head", burst, "floor"))
                 count["n"] += len(burst)
                 burst.clear()
     else:

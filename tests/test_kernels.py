@@ -301,10 +301,21 @@ def test_brain_state_batch_cdr_gives_the_bytes_of_cdr(frame, model, stamps, body
 
 @needs_compiled
 def test_brain_state_batch_cdr_leaves_other_states_to_cdr():
-    """States the compiled writer does not take (a float impact_id, a short tuple, an
-    impact_id out of uint32) give None; the node then encodes with cdr."""
+    """States the compiled writer does not take go to cdr: the same bytes where cdr takes
+    them (a float stamp, a numpy impact_id, a list), the same error where it does not (a
+    float impact_id, a short tuple, an impact_id out of uint32, seconds out of int32)."""
+    import struct
+    from brain_motion_node.io import cdr
     st0 = (10**18,) + (0.0,) * 7 + (1,) + (0.0,) * 6
-    assert kernels.brain_state_batch_cdr(10**18, "f", [st0], "m") is not None
+    taken = [[st0], [st0, st0[:8] + (np.uint32(1),) + st0[9:]], [st0, list(st0)]]
+    for states in taken:
+        assert kernels.brain_state_batch_cdr(10**18, "f", states, "m") == \
+            cdr.encode_brain_state_batch(10**18, "f", states, "m")
+    assert kernels.brain_state_batch_cdr(1e18, "f", [st0], "m") == \
+        cdr.encode_brain_state_batch(1e18, "f", [st0], "m")
     for bad in (st0[:8] + (1.0,) + st0[9:], st0[:14], st0[:8] + (-1,) + st0[9:],
-                st0[:8] + (2**32,) + st0[9:]):
-        assert kernels.brain_state_batch_cdr(10**18, "f", [st0, bad], "m") is None
+                st0[:8] + (2**32,) + st0[9:], (2**31 * 10**9,) + st0[1:]):
+        with pytest.raises(struct.error):
+            cdr.encode_brain_state_batch(10**18, "f", [st0, bad], "m")
+        with pytest.raises(struct.error):
+            kernels.brain_state_batch_cdr(10**18, "f", [st0, bad], "m")

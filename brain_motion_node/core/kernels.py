@@ -1350,8 +1350,18 @@ def gaps_steady_run(stamps: list, i0: cython.Py_ssize_t, i1: cython.Py_ssize_t,
 
 # -- the node's bursts: CDR in and out ---------------------------------------------------------
 # The Python build of these two is the CDR module's own code (brain_motion_node.io.cdr); the
-# compiled build reads and writes the bytes in C, and gives up (the caller then uses the
-# Python build) on anything but the common case.
+# compiled build reads and writes the bytes in C for the common case only.
+
+#: a lag (wall clock - stamp) this far from the floor restarts it: a new timeline [ns]
+#: (the node's load shedding, ros/node.py, and imu_burst_columns)
+LAG_RESTART_NS = 3_600_000_000_000
+
+
+@cython.cfunc
+@cython.inline
+def _al(off: cython.Py_ssize_t, a: cython.Py_ssize_t) -> cython.Py_ssize_t:
+    """``off`` rounded up to a multiple of ``a`` (CDR alignment)."""
+    return off + (a - off % a) % a
 
 @cython.cfunc
 @cython.inline
@@ -1400,10 +1410,11 @@ def imu_burst_columns(datas: list, frames_cache: dict, cols: list, now_ns: cytho
             for col, v in zip(cols, fields):
                 col.append(v)
             lag = now_ns - fields[0]
-            if lag < lag0 or abs(lag - lag0) > 3_600_000_000_000:
+            if lag < lag0 or abs(lag - lag0) > LAG_RESTART_NS:
                 lag0 = lag
         return n, lag0
     stamps, frames, gyros, accels, gcovs, acovs = cols
+    restart: cython.longlong = LAG_RESTART_NS
     p: cython.p_char
     size: cython.Py_ssize_t
     nf: cython.uint
@@ -1426,8 +1437,7 @@ def imu_burst_columns(datas: list, frames_cache: dict, cols: list, now_ns: cytho
         memcpy(cython.address(nf), p + 12, 4)
         if nf < 1 or 16 + nf > size:
             return i, lag0
-        dbl = 16 + nf
-        dbl += (8 - (dbl - 4) % 8) % 8  # the 37 doubles start 8-aligned past the encapsulation
+        dbl = 4 + _al(12 + nf, 8)  # the 37 doubles start 8-aligned past the encapsulation
         if dbl + 296 > size:
             return i, lag0
         if prev_fb is None or len(prev_fb) != nf or memcmp(q, p + 16, nf) != 0:
@@ -1450,21 +1460,25 @@ def imu_burst_columns(datas: list, frames_cache: dict, cols: list, now_ns: cytho
                       _rd_f64(p, dbl + 248), _rd_f64(p, dbl + 256), _rd_f64(p, dbl + 264),
                       _rd_f64(p, dbl + 272), _rd_f64(p, dbl + 280), _rd_f64(p, dbl + 288)))
         lag = now_ns - stamp
-        if lag < lag0 or (lag - lag0 if lag > lag0 else lag0 - lag) > 3600000000000:
+        if lag < lag0 or (lag - lag0 if lag > lag0 else lag0 - lag) > restart:
             lag0 = lag
     return n, lag0
 
 
+def _cdr_state_batch(stamp_ns, frame_id: str, states, model: str) -> bytes:
+    from ..io import cdr
+    return cdr.encode_brain_state_batch(stamp_ns, frame_id, states, model)
+
+
 @cython.boundscheck(False)
 @cython.wraparound(False)
-def brain_state_batch_cdr(stamp_ns: object, frame_id: str, states: list, model: str) -> object:
+def brain_state_batch_cdr(stamp_ns: object, frame_id: str, states: list, model: str) -> bytes:
     """``cdr.encode_brain_state_batch(stamp_ns, frame_id, states, model)``: the same bytes.
-    The compiled build writes them in C for states of the common kind (tuples of 15:
-    an int stamp in ns, floats, an int impact_id) and gives None for anything else (the
-    caller then encodes with ``cdr``)."""
+    The compiled build writes them in C for states of the common kind (tuples of 15: an
+    int stamp in ns within int32 seconds, floats, an int impact_id within uint32) and
+    hands anything else to ``cdr`` (which raises where it raises)."""
     if not cython.compiled:
-        from ..io import cdr
-        return cdr.encode_brain_state_batch(stamp_ns, frame_id, states, model)
+        return _cdr_state_batch(stamp_ns, frame_id, states, model)
     fid: bytes = frame_id.encode("utf-8") + b"\x00"
     mod: bytes = model.encode("utf-8") + b"\x00"
     nf: cython.Py_ssize_t = len(fid)
@@ -1475,68 +1489,59 @@ def brain_state_batch_cdr(stamp_ns: object, frame_id: str, states: list, model: 
     off: cython.Py_ssize_t
     t: cython.longlong
     sec: cython.longlong
+    iid: cython.longlong
     if type(stamp_ns) is not int:
-        return None
+        return _cdr_state_batch(stamp_ns, frame_id, states, model)
     t = stamp_ns
-    # the size: relative offsets (from the end of the 4-byte encapsulation) as cdr aligns them
-    off = 8 + 4 + nf
-    off += (4 - off % 4) % 4
-    off += 4
+    if not -2147483648 <= t // 1000000000 <= 2147483647:
+        return _cdr_state_batch(stamp_ns, frame_id, states, model)
+    # the size, and every state checked before a byte is written; offsets are relative to
+    # the end of the 4-byte encapsulation, aligned as cdr aligns them
+    off = _al(8 + 4 + nf, 4) + 4
     for j in range(k):
         st = states[j]
         if not isinstance(st, tuple) or len(st) != 15 or type(st[0]) is not int \
                 or type(st[8]) is not int:
-            return None
-        off += (4 - off % 4) % 4
-        off += 12 + nf
-        off += (8 - off % 8) % 8
-        off += 60
-        off += (4 - off % 4) % 4
-        off += 4 + nm
-        off += (8 - off % 8) % 8
-        off += 48
+            return _cdr_state_batch(stamp_ns, frame_id, states, model)
+        t = st[0]
+        iid = st[8]
+        if not -2147483648 <= t // 1000000000 <= 2147483647 or not 0 <= iid <= 4294967295:
+            return _cdr_state_batch(stamp_ns, frame_id, states, model)
+        off = _al(_al(_al(_al(off, 4) + 12 + nf, 8) + 60, 4) + 4 + nm, 8) + 48
     out: bytes = bytes(4 + off)
     p: cython.p_char = out
     fp: cython.p_char = fid
     mp: cython.p_char = mod
     p[1] = 1  # little-endian CDR
+    t = stamp_ns
     sec = t // 1000000000
-    if sec < -2147483648 or sec > 2147483647:
-        return None
     x: cython.int = cython.cast(cython.int, sec)
     memcpy(p + 4, cython.address(x), 4)
     _wr_u32(p, 8, cython.cast(cython.uint, t - sec * 1000000000))
     _wr_u32(p, 12, cython.cast(cython.uint, nf))
     memcpy(p + 16, fp, nf)
-    off = 8 + 4 + nf
-    off += (4 - off % 4) % 4
+    off = _al(8 + 4 + nf, 4)
     _wr_u32(p, 4 + off, cython.cast(cython.uint, k))
     off += 4
-    iid: cython.longlong
     for j in range(k):
         st = states[j]
         t = st[0]
         sec = t // 1000000000
         iid = st[8]
-        if sec < -2147483648 or sec > 2147483647 or iid < 0 or iid > 4294967295:
-            return None
-        off += (4 - off % 4) % 4
+        off = _al(off, 4)
         x = cython.cast(cython.int, sec)
         memcpy(p + 4 + off, cython.address(x), 4)
         _wr_u32(p, 4 + off + 4, cython.cast(cython.uint, t - sec * 1000000000))
         _wr_u32(p, 4 + off + 8, cython.cast(cython.uint, nf))
         memcpy(p + 4 + off + 12, fp, nf)
-        off += 12 + nf
-        off += (8 - off % 8) % 8
+        off = _al(off + 12 + nf, 8)
         for m in range(7):
             _wr_f64(p, 4 + off + 8 * m, st[1 + m])
         _wr_u32(p, 4 + off + 56, cython.cast(cython.uint, iid))
-        off += 60
-        off += (4 - off % 4) % 4
+        off = _al(off + 60, 4)
         _wr_u32(p, 4 + off, cython.cast(cython.uint, nm))
         memcpy(p + 4 + off + 4, mp, nm)
-        off += 4 + nm
-        off += (8 - off % 8) % 8
+        off = _al(off + 4 + nm, 8)
         for m in range(6):
             _wr_f64(p, 4 + off + 8 * m, st[9 + m])
         off += 48

@@ -769,10 +769,10 @@ class Pipeline:
         if self._fast_skip:
             self._fast_skip -= 1
             return start
-        if not (eligible and self.fast_ready()) or start >= stop:
+        if not (eligible and self.fast_ready()):
             return start
         j = self._run_ready(stamps, frames, gyros, accels, gcovs, start, stop, out, log_times,
-                            next_log_ns)
+                            next_log_ns) if start < stop else start
         if j > start:
             self._fast_backoff = 1
         else:

@@ -82,8 +82,8 @@ def decode_imu(data: bytes | memoryview) -> ImuSample:
 
 
 _IMU_LAYOUTS: dict = {}  # frame_id length (with NUL) -> Struct of the message from byte 4
-_FRAMES: dict = {}       # frame_id bytes -> str
-FRAME_IDS = _FRAMES      # the same, for the compiled burst decoder (kernels.imu_burst_columns)
+#: frame_id bytes -> str (also the compiled burst decoder's: kernels.imu_burst_columns)
+FRAME_IDS: dict = {}
 
 
 def decode_imu_fields(data: bytes | memoryview) -> tuple:
@@ -107,11 +107,11 @@ def decode_imu_fields(data: bytes | memoryview) -> tuple:
     except (struct.error, IndexError) as exc:
         raise CdrError("truncated Imu message (%s)" % exc) from None
     fb = v[3]
-    frame_id = _FRAMES.get(fb)
+    frame_id = FRAME_IDS.get(fb)
     if frame_id is None:
         frame_id = fb[:-1].decode("utf-8", "replace")
-        if len(_FRAMES) < 64:
-            _FRAMES[fb] = frame_id
+        if len(FRAME_IDS) < 64:
+            FRAME_IDS[fb] = frame_id
     return (v[0] * 1_000_000_000 + v[1], frame_id, v[17:20], v[29:32], v[20:29], v[32:41])
 
 

@@ -374,7 +374,7 @@ class SensorChannel:
         The threshold is capped at half of what the input queue holds at the stream's rate:
         beyond that the queue itself would drop, silently."""
         lag = time.time_ns() - stamp_ns
-        if lag < self._lag0 or abs(lag - self._lag0) > 3_600_000_000_000:
+        if lag < self._lag0 or abs(lag - self._lag0) > kernels.LAG_RESTART_NS:
             self._lag0 = lag  # first sample, faster clock, or a new timeline
         behind = (lag - self._lag0) * 1e-9
         limit = self._max_lag
@@ -441,12 +441,8 @@ class SensorChannel:
                 pub.publish(bytes(buf))
 
     def _publish_batch(self, states) -> None:
-        stamp_ns = states[-1][0]
-        data = kernels.brain_state_batch_cdr(stamp_ns, self.out_frame, states, self.model_name)
-        if data is None:  # not the common kind of state: the compiled build leaves it to cdr
-            data = cdr.encode_brain_state_batch(stamp_ns, self.out_frame, states,
-                                                self.model_name)
-        self.pub_batch.publish(data)
+        self.pub_batch.publish(kernels.brain_state_batch_cdr(
+            states[-1][0], self.out_frame, states, self.model_name))
 
     def flush_batch(self) -> None:
         """Publish the states held for the batch topic (``state_batch_period_s``), if any."""

@@ -142,8 +142,7 @@ class SequenceLossCounter:
         number one by one (a burst of one writer, the common case) in one step."""
         last = self.last
         n = len(seqs)
-        if (last is not None and not self.between and seqs[0] == last + 1
-                and seqs[-1] == last + n and seqs == list(range(last + 1, last + n + 1))):
+        if last is not None and not self.between and seqs == list(range(last + 1, last + n + 1)):
             self.known += n
             self.last = last + n
             return
