@@ -60,11 +60,12 @@ brain_motion:
     # a wake-up that took samples the node sleeps out the rest of the period, then takes
     # everything that arrived meanwhile as one burst (one pass of the compiled pipeline,
     # one state batch). Each wake-up and each publish costs tens of microseconds here
-    # whatever it carries, so at 4 kHz 0.001 cuts the node's CPU per sample by 10-25 %
-    # and, with state_batch_period_s 0.002, to about 1.2x a do-nothing subscriber; every
-    # sample is still processed, up to this much later (docs/realtime.md). A stream that
-    # pauses is served at its next sample. 0: wake for every burst, the lowest latency.
-    # Applies in the node's own receive loop (brain_motion_node).
+    # whatever it carries, so at 4 kHz 0.001 cuts the node's CPU per sample by 15-20 %
+    # (about 1.4-1.5x a do-nothing subscriber, quiet medians; with state_batch_period_s
+    # 0.005 and this 0.002, about 1x); every sample is still processed, up to this much
+    # later (docs/realtime.md). A stream that pauses is served at its next sample. 0:
+    # wake for every burst, the lowest latency. Applies in the node's own receive loop
+    # (brain_motion_node).
     receive_period_s: 0.0
     # Publish every Nth /brain/state (1: every sample). The model, the metrics and the
     # flag still run on every sample; at 8 kHz input, 2 halves the output cost that

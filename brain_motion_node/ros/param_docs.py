@@ -60,9 +60,10 @@ DOCS = {
                         "of the period, then takes everything that arrived meanwhile as one "
                         "burst (one pass of the compiled pipeline, one state batch). Each "
                         "wake-up and each publish costs tens of microseconds here whatever it "
-                        "carries, so at 4 kHz 0.001 cuts the node's CPU per sample by 10-25 % "
-                        "and, with state_batch_period_s 0.002, to about 1.2x a do-nothing "
-                        "subscriber; every sample is still processed, up to this "
+                        "carries, so at 4 kHz 0.001 cuts the node's CPU per sample by 15-20 % "
+                        "(about 1.4-1.5x a do-nothing subscriber, quiet medians; with "
+                        "state_batch_period_s 0.005 and this 0.002, about 1x); every sample "
+                        "is still processed, up to this "
                         "much later (docs/realtime.md). A stream that pauses is served at its "
                         "next sample. 0: wake for every burst, the lowest latency. Applies in "
                         "the node's own receive loop (brain_motion_node).",
