@@ -246,7 +246,8 @@ def sink(a) -> int:
                                   "processed": int(kv.get("processed", 0)),
                                   "overload": int(kv.get("rejected.overload", 0)),
                                   "rate_hz": float(kv.get("rate_hz", 0)),
-                                  "gc_max_pause_ms": float(kv.get("gc_max_pause_ms", "nan"))})
+                                  "gc_max_pause_ms": float(kv.get("gc_max_pause_ms", "nan")),
+                                  "samples_per_burst": float(kv.get("samples_per_burst", "nan"))})
         node.create_subscription(DiagnosticArray, "/diagnostics", on_diag, 100)
     ws = None
     if a.waitset and not a.relay_to:

@@ -344,3 +344,47 @@ def test_random_streams_fast_path_equals_the_per_sample_code(seed):
     assert dict(dict(want["counters"])["rejected"])["malformed"] > 0
     # dense with events (every ~50 samples): the kernel gets the runs between them
     assert got["taken"] > 100, got["taken"]
+
+
+@pytest.mark.parametrize("build", ["compiled", "python"])
+def test_flat_runs_in_bursts_give_the_per_sample_states(stress_bag, build):
+    """The node's way (ros/node.py ``_run_decoded``): bursts of 4, ``process_common`` with
+    ``flat`` appending the states themselves, every sample it declines through
+    ``process``: the states and the internal state of the per-sample code, bit for bit."""
+    if build == "compiled" and not kernels.COMPILED:
+        pytest.skip(kernels.describe())
+    cols = fastread.read_imu(stress_bag, ReadReport(str(stress_bag)))
+    n = 8000
+    c = (cols.stamp_ns[:n], cols.frame_id[:n], cols.angular_velocity[:n],
+         cols.linear_acceleration[:n], cols.angular_velocity_covariance[:n],
+         cols.linear_acceleration_covariance[:n])
+    ref = Pipeline(PipelineConfig(), fast=False)
+    want = []
+    for i in range(n):
+        if c[0][i] is not None:
+            want += ref.process(*(col[i] for col in c))[0]
+    p = Pipeline(PipelineConfig(), fast=True)
+    taken = [0]
+    kern = kernels.quiet_run if build == "compiled" else kernels.PURE["quiet_run"]
+
+    def counting(*args):
+        k, new = kern(*args)
+        taken[0] += k
+        return k, new
+    p._fast_kernel = counting
+    got = []
+    for i0 in range(0, n, 4):
+        i1 = min(i0 + 4, n)
+        i = i0
+        while i < i1:
+            j = p.process_common(c[0], c[1], c[2], c[3], c[4], i, i1, got, flat=True)
+            if j > i:
+                i = j
+                continue
+            if c[0][i] is not None:
+                got += p.process(*(col[i] for col in c))[0]
+            i += 1
+    assert all(type(s).__name__ == "StateRecord" for s in got[:50])
+    assert bits(got) == bits(want)
+    assert internal_state(p) == internal_state(ref)
+    assert taken[0] > 0.5 * n, taken[0]

@@ -248,6 +248,39 @@ def test_imu_burst_columns_decodes_as_cdr_does(frame, n, stamp, vals, now, lag0)
     assert out["compiled"][0] == bits(tuple(tuple(r[j] for r in ref) for j in range(6)))
 
 
+covariance_rows = st.lists(any_float, min_size=9, max_size=9)
+
+
+@needs_compiled
+@settings(max_examples=200, deadline=None)
+@given(pool=st.lists(covariance_rows, min_size=1, max_size=3),
+       picks=st.lists(st.tuples(st.integers(0, 2), st.integers(0, 2)), min_size=1, max_size=12),
+       split=st.integers(0, 12))
+def test_imu_burst_columns_shares_only_bit_equal_covariances(pool, picks, split):
+    """With a covariance cache kept over two calls (the node's bursts), every message's
+    covariances are the bits of its own message; a tuple is shared only between messages
+    whose 72 bytes are equal, and a changed covariance gets new values at once."""
+    from brain_motion_node.io import cdr
+    rows = [(pool[g % len(pool)], pool[a % len(pool)]) for g, a in picks]
+    datas = [_imu(10**18 + 250_000 * i, "head", [0.1, 0.2, 0.3, 1.0, 2.0, 3.0] + g[:] + a[:])
+             for i, (g, a) in enumerate(rows)]
+    ref = [cdr.decode_imu_fields(d) for d in datas]
+    cache = [None, None, None, None]
+    cols = [[], [], [], [], [], []]
+    cut = min(split, len(datas))
+    k1, _ = kernels.imu_burst_columns(datas[:cut], cdr.FRAME_IDS, cols, 10**18, 1 << 62, cache)
+    k2, _ = kernels.imu_burst_columns(datas[cut:], cdr.FRAME_IDS, cols, 10**18, 1 << 62, cache)
+    assert k1 + k2 == len(datas)
+    assert bits(tuple(tuple(c) for c in cols)) == bits(tuple(tuple(r[j] for r in ref) for j in range(6)))
+    for j in (4, 5):  # the gyro and the acceleration covariances
+        raw = [d[-(296 - 128 if j == 4 else 296 - 224):][:72] for d in datas]
+        for i in range(1, len(datas)):
+            if cols[j][i] is cols[j][i - 1]:
+                assert raw[i] == raw[i - 1]
+            elif raw[i] == raw[i - 1]:
+                pytest.fail(f"message {i}: an equal covariance was not shared (column {j})")
+
+
 @needs_compiled
 @pytest.mark.parametrize("damage", ["truncated", "short", "big_endian", "zero_length_frame",
                                     "frame_longer_than_message", "not_bytes", "unknown_frame"])

@@ -592,7 +592,7 @@ def _fin(x: cython.double) -> cython.bint:
 def quiet_run(stamps: list, frames: list, gyros: list, accels: list, gcovs: list,
               i0: cython.Py_ssize_t, i1: cython.Py_ssize_t, out: list, cfg: tuple, st: tuple,
               pay: cython.double[:, :], calls: tuple, lts: object,
-              next_log: cython.longlong, direct: object) -> tuple:
+              next_log: cython.longlong, direct: object, flat: cython.bint = False) -> tuple:
     """The pipeline's common case over the samples ``i0 .. i1 - 1`` of a piece of columns:
     valid, on the locked timeline with steady stamps, gyro and accelerometer within full
     scale, covariance absent or usable, filters running, gravity baseline ready, no impact
@@ -607,7 +607,7 @@ def quiet_run(stamps: list, frames: list, gyros: list, accels: list, gcovs: list
     (dt, R) bin (its caches stay its own) and how the state records are made.
 
     ``cfg``, ``st``: constants and state as ``Pipeline._fast_args`` packs them. Appends
-    ``(StateRecord,)`` per sample to ``out``; writes each sample's segmenter payload and
+    ``(StateRecord,)`` per sample to ``out`` (with ``flat``: the StateRecord itself); writes each sample's segmenter payload and
     offline-series values into the rows of ``pay`` (16 columns; 20 with the clip tracker's
     history: its clock and the raw gyro). ``lts``: the log times
     [ns] of the samples or None; with a list, the run stops before the first sample whose
@@ -1282,8 +1282,9 @@ def quiet_run(stamps: list, frames: list, gyros: list, accels: list, gcovs: list
             if has_clips:
                 et = et + dt
                 hist.append((et, gx, gy, gz))
-            out.append((new_tuple(record, (so, th0, om0, pv, wy, ay, sfx, sfz, 0, th1, th2,
-                                           om1, om2, pv_c, pv_a)),))
+            rec = new_tuple(record, (so, th0, om0, pv, wy, ay, sfx, sfz, 0, th1, th2, om1,
+                                     om2, pv_c, pv_a))
+            out.append(rec if flat else (rec,))
             k += 1
             continue
         pay[k, 0] = t
@@ -1308,8 +1309,9 @@ def quiet_run(stamps: list, frames: list, gyros: list, accels: list, gcovs: list
             pay[k, 17] = gx
             pay[k, 18] = gy
             pay[k, 19] = gz
-        out.append((new_tuple(record, (so, th0, om0, pv, wy, ay, sfx, sfz, 0, th1, th2, om1,
-                                       om2, pv_c, pv_a)),))
+        rec = new_tuple(record, (so, th0, om0, pv, wy, ay, sfx, sfz, 0, th1, th2, om1, om2,
+                                 pv_c, pv_a))
+        out.append(rec if flat else (rec,))
         k += 1
     if k == 0:
         return 0, None
@@ -1386,7 +1388,7 @@ def _wr_u32(p: cython.p_char, off: cython.Py_ssize_t, x: cython.uint) -> cython.
 @cython.boundscheck(False)
 @cython.wraparound(False)
 def imu_burst_columns(datas: list, frames_cache: dict, cols: list, now_ns: cython.longlong,
-                      lag0: cython.longlong) -> tuple:
+                      lag0: cython.longlong, cov_cache: list = None) -> tuple:
     """Decode the ``sensor_msgs/msg/Imu`` CDR messages ``datas`` (bytes) in order, as
     ``cdr.decode_imu_fields`` does, appending each one's fields to the six lists of
     ``cols`` (stamps, frames, angular velocities, linear accelerations and their
@@ -1394,7 +1396,13 @@ def imu_burst_columns(datas: list, frames_cache: dict, cols: list, now_ns: cytho
     ``now_ns - stamp`` seen, restarted by a jump of over an hour). Stops before the first
     message it does not decode; the compiled build also stops at a frame_id that is not
     yet in ``frames_cache`` (``cdr``'s cache of decoded frame_ids) or a message that is not
-    bytes, where the Python build goes on. Returns ``(messages decoded, lag0)``."""
+    bytes, where the Python build goes on. Returns ``(messages decoded, lag0)``.
+
+    ``cov_cache``: None, or a list ``[gyro covariance bytes, its tuple, acceleration
+    covariance bytes, its tuple]`` (initially four Nones) that the compiled build keeps
+    across calls: a message whose covariance has the same 72 bytes as the last one gets
+    the same tuple object (equal values, bit for bit) instead of nine new floats. Sensors
+    send one constant covariance, so most messages then make 6 floats, not 24."""
     i: cython.Py_ssize_t
     n: cython.Py_ssize_t = len(datas)
     lag: cython.longlong
@@ -1424,45 +1432,76 @@ def imu_burst_columns(datas: list, frames_cache: dict, cols: list, now_ns: cytho
     frame_id: object = None
     prev_fb: bytes = None
     q: cython.p_char = cython.NULL  # the bytes of prev_fb
+    # the last covariances (bytes, tuple): an equal one shares the tuple
+    has_cache: cython.bint = cov_cache is not None
+    gb: bytes = None
+    ab: bytes = None
+    gco: object = None
+    aco: object = None
+    gq: cython.p_char = cython.NULL  # the bytes of gb (NULL: none yet)
+    aq: cython.p_char = cython.NULL
+    if has_cache:
+        gb, gco, ab, aco = cov_cache
+        if gb is not None and len(gb) == 72 and type(gco) is tuple:
+            gq = gb
+        if ab is not None and len(ab) == 72 and type(aco) is tuple:
+            aq = ab
+    k: cython.Py_ssize_t = 0  # messages decoded
     for i in range(n):
         data = datas[i]
         if type(data) is not bytes:
-            return i, lag0
+            break
         size = len(data)
         if size < 16:
-            return i, lag0
+            break
         p = data
         if p[0] != 0 or p[1] != 1:
-            return i, lag0
+            break
         memcpy(cython.address(nf), p + 12, 4)
         if nf < 1 or 16 + nf > size:
-            return i, lag0
+            break
         dbl = 4 + _al(12 + nf, 8)  # the 37 doubles start 8-aligned past the encapsulation
         if dbl + 296 > size:
-            return i, lag0
+            break
         if prev_fb is None or len(prev_fb) != nf or memcmp(q, p + 16, nf) != 0:
             prev_fb = data[16:16 + nf]
             q = prev_fb
             frame_id = frames_cache.get(prev_fb)
             if frame_id is None:
-                return i, lag0
+                break
         memcpy(cython.address(sec), p + 4, 4)
         memcpy(cython.address(nsec), p + 8, 4)
         stamp = cython.cast(cython.longlong, sec) * 1000000000 + nsec
         stamps.append(stamp)
         frames.append(frame_id)
         gyros.append((_rd_f64(p, dbl + 104), _rd_f64(p, dbl + 112), _rd_f64(p, dbl + 120)))
-        gcovs.append((_rd_f64(p, dbl + 128), _rd_f64(p, dbl + 136), _rd_f64(p, dbl + 144),
-                      _rd_f64(p, dbl + 152), _rd_f64(p, dbl + 160), _rd_f64(p, dbl + 168),
-                      _rd_f64(p, dbl + 176), _rd_f64(p, dbl + 184), _rd_f64(p, dbl + 192)))
+        if gq == cython.NULL or memcmp(gq, p + dbl + 128, 72) != 0:
+            gco = (_rd_f64(p, dbl + 128), _rd_f64(p, dbl + 136), _rd_f64(p, dbl + 144),
+                   _rd_f64(p, dbl + 152), _rd_f64(p, dbl + 160), _rd_f64(p, dbl + 168),
+                   _rd_f64(p, dbl + 176), _rd_f64(p, dbl + 184), _rd_f64(p, dbl + 192))
+            if has_cache:
+                gb = data[dbl + 128:dbl + 200]
+                gq = gb
+        gcovs.append(gco)
         accels.append((_rd_f64(p, dbl + 200), _rd_f64(p, dbl + 208), _rd_f64(p, dbl + 216)))
-        acovs.append((_rd_f64(p, dbl + 224), _rd_f64(p, dbl + 232), _rd_f64(p, dbl + 240),
-                      _rd_f64(p, dbl + 248), _rd_f64(p, dbl + 256), _rd_f64(p, dbl + 264),
-                      _rd_f64(p, dbl + 272), _rd_f64(p, dbl + 280), _rd_f64(p, dbl + 288)))
+        if aq == cython.NULL or memcmp(aq, p + dbl + 224, 72) != 0:
+            aco = (_rd_f64(p, dbl + 224), _rd_f64(p, dbl + 232), _rd_f64(p, dbl + 240),
+                   _rd_f64(p, dbl + 248), _rd_f64(p, dbl + 256), _rd_f64(p, dbl + 264),
+                   _rd_f64(p, dbl + 272), _rd_f64(p, dbl + 280), _rd_f64(p, dbl + 288))
+            if has_cache:
+                ab = data[dbl + 224:dbl + 296]
+                aq = ab
+        acovs.append(aco)
         lag = now_ns - stamp
         if lag < lag0 or (lag - lag0 if lag > lag0 else lag0 - lag) > restart:
             lag0 = lag
-    return n, lag0
+        k += 1
+    if has_cache:
+        cov_cache[0] = gb
+        cov_cache[1] = gco
+        cov_cache[2] = ab
+        cov_cache[3] = aco
+    return k, lag0
 
 
 def _cdr_state_batch(stamp_ns, frame_id: str, states, model: str) -> bytes:

@@ -759,20 +759,21 @@ class Pipeline:
                 and (clips is None or not (clips.active or clips.done)))
 
     def process_common(self, stamps, frames, gyros, accels, gcovs, start, stop, out,
-                       log_times=None, next_log_ns=None, eligible: bool = True) -> int:
+                       log_times=None, next_log_ns=None, eligible: bool = True,
+                       flat: bool = False) -> int:
         """:meth:`process_run` for a caller that offers it every sample it is about to hand
         to :meth:`process` (``evaluate``'s loop, the node's bursts; ``eligible``: the caller's
         own condition): after a call that took nothing although the pipeline was ready, the
         next 1, 2, 4, ... 64 offers are declined at once (the kernel's set-up would cost
         more than those samples save). Returns as :meth:`process_run` does (``start``: the
-        caller processes the sample itself)."""
+        caller processes the sample itself; ``flat``: as :meth:`process_run`)."""
         if self._fast_skip:
             self._fast_skip -= 1
             return start
         if not (eligible and self.fast_ready()):
             return start
         j = self._run_ready(stamps, frames, gyros, accels, gcovs, start, stop, out, log_times,
-                            next_log_ns) if start < stop else start
+                            next_log_ns, flat) if start < stop else start
         if j > start:
             self._fast_backoff = 1
         else:
@@ -781,11 +782,11 @@ class Pipeline:
         return j
 
     def process_run(self, stamps, frames, gyros, accels, gcovs, start, stop, out,
-                    log_times=None, next_log_ns=None) -> int:
+                    log_times=None, next_log_ns=None, flat: bool = False) -> int:
         """:meth:`process` of the samples ``start``, ``start + 1``, ... of columns (lists,
         one entry per sample, as ``process`` takes them) while they are the common case,
         in the compiled kernel ``kernels.quiet_run``; ``(state,)`` per sample is appended to
-        ``out``. Returns the index of the first sample not processed (``stop`` if all
+        ``out`` (``flat``: the state itself, for a caller that wants the states only). Returns the index of the first sample not processed (``stop`` if all
         were): the caller hands that one to :meth:`process` (an impact starting, a reject,
         a stamp gap, a saturated channel, ...), then asks again (:meth:`fast_ready`).
 
@@ -800,10 +801,10 @@ class Pipeline:
         if start >= stop or not self.fast_ready():
             return start
         return self._run_ready(stamps, frames, gyros, accels, gcovs, start, stop, out,
-                               log_times, next_log_ns)
+                               log_times, next_log_ns, flat)
 
     def _run_ready(self, stamps, frames, gyros, accels, gcovs, start, stop, out, log_times,
-                   next_log_ns) -> int:
+                   next_log_ns, flat=False) -> int:
         """:meth:`process_run` once ``start < stop`` and :meth:`fast_ready` are known."""
         est = self.estimator
         flt = est.filter
@@ -830,7 +831,7 @@ class Pipeline:
                       seg.pre_trigger_s, self._series_keep_s)
         k, new = self._fast_kernel(stamps, frames, gyros, accels, gcovs, start, start + n, out,
                                    self._fast_const, st, pay, self._fast_calls, log_times,
-                                   0 if next_log_ns is None else next_log_ns, direct)
+                                   0 if next_log_ns is None else next_log_ns, direct, flat)
         if k == 0:
             return start
         (self._last_ns, self._hold_ns, t_last, flt._x, flt._p, flt._innov, planes._s,

@@ -38,6 +38,7 @@ from rclpy.signals import SignalHandlerOptions
 from rclpy.exceptions import ParameterException
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
+from rclpy.publisher import Publisher
 from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
@@ -68,6 +69,18 @@ def parameter_overrides(node: Node) -> dict:
 
 def _ros_value(v):
     return list(v) if isinstance(v, tuple) else v
+
+
+def raw_publish(pub):
+    """The call that publishes CDR ``bytes`` on ``pub``: for a plain rclpy ``Publisher`` its
+    handle's ``publish_raw`` itself, without ``Publisher.publish``'s type checks and
+    handle context (the handle's use count, which guards against a destruction from
+    another thread: the node's publishers are made, used and destroyed on its one
+    thread). That is about 8 % of a burst's CPU (bench/bench_node_burst.py, round 9). A
+    lifecycle publisher keeps its ``publish``, which drops messages while inactive."""
+    if type(pub) is Publisher:
+        return pub.handle.publish_raw
+    return pub.publish
 
 
 def _descriptor(desc: str) -> ParameterDescriptor:
@@ -115,6 +128,8 @@ class SensorChannel:
         self.pub_batch = make(BrainStateBatch, topics.state_batch, batch_qos) \
             if state_batch else None
         self.pub_risk = make(InjuryRisk, topics.risk, out_qos)
+        self._send_state = raw_publish(self.pub_state) if self.pub_state is not None else None
+        self._send_batch = raw_publish(self.pub_batch) if self.pub_batch is not None else None
         # state_batch_period_s: in the node's own loop the batch's states wait up to this
         # long to go out together (a publish costs about the same CPU whatever its
         # size: docs/realtime.md, rounds 6-7); the loop flushes them when it is due (BurstLoop)
@@ -128,6 +143,7 @@ class SensorChannel:
         self._state_warned = False
         self._max_lag = max_lag_s
         self._lag0 = 1 << 62
+        self._cov_cache = [None, None, None, None]  # kernels.imu_burst_columns: shared covariances
         self._busy = 0.0
         self._cb_start = 0.0
         self._shedding = False
@@ -264,7 +280,7 @@ class SensorChannel:
             # burst can be shed; decoded in one call (the lags of one clock reading)
             cols = [[], [], [], [], [], []]
             k, lag0 = kernels.imu_burst_columns(datas, cdr.FRAME_IDS, cols, time.time_ns(),
-                                                self._lag0)
+                                                self._lag0, self._cov_cache)
             if k == len(datas):
                 self._lag0 = lag0
                 self._run_decoded(*cols, states, risks)
@@ -302,14 +318,11 @@ class SensorChannel:
         p = self.pipeline
         n = len(stamps)
         i = 0
-        run = []
         while i < n:
-            j = p.process_common(stamps, frames, gyros, accels, gcovs, i, n, run,
-                                 eligible=n - i >= self.FAST_MIN_RUN)
+            j = p.process_common(stamps, frames, gyros, accels, gcovs, i, n, states,
+                                 eligible=n - i >= self.FAST_MIN_RUN, flat=True)
             if j > i:
                 self.gaps.add_run(stamps, i, j)
-                states.extend([r[0] for r in run])
-                run.clear()
                 i = j
                 if i >= n:
                     break
@@ -426,8 +439,8 @@ class SensorChannel:
                     self._publish_batch(batch)
             else:
                 self._publish_batch(states)
-        pub = self.pub_state
-        if pub is None:
+        send = self._send_state
+        if send is None:
             return
         every = self._state_every
         put, head = self._put_state, cdr.CDR_LE_HEADER
@@ -438,10 +451,10 @@ class SensorChannel:
                 self._state_count = 0
                 buf = bytearray(head)
                 put(buf, st)
-                pub.publish(bytes(buf))
+                send(bytes(buf))
 
     def _publish_batch(self, states) -> None:
-        self.pub_batch.publish(kernels.brain_state_batch_cdr(
+        self._send_batch(kernels.brain_state_batch_cdr(
             states[-1][0], self.out_frame, states, self.model_name))
 
     def flush_batch(self) -> None:
