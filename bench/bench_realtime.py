@@ -39,6 +39,8 @@ may be using them: compare the ratios, and look at the load average printed besi
 Results: a table on stdout, ``--json`` (default ``out/bench_realtime.json``) and
 ``docs/figures/realtime_rates.png`` (``--rates-figure``); the soak writes
 ``docs/figures/realtime_rss.png`` (``--figure``: RSS, loss and latency per 10 s, load).
+``--subscriber-profile XML`` gives the receiver of the node's output its own Fast DDS
+profile (round 9: the 333 ms stalls are that receiver's shared-memory port waits).
 ``--jitter-ns J`` jitters the stamps (+-J ns, seeded); ``--profile`` runs py-spy on the
 process under test; ``--replot FILE.json`` redraws the figures. docs/realtime.md has the
 results and what they mean.
@@ -188,11 +190,12 @@ def kind_parts(kind: str) -> tuple[str, float, float]:
 
 def run_one(kind: str, schedule: str, work: Path, monitor_period: float = 0.25,
             node_args=(), rss_out: list | None = None, profile: bool = False,
-            jitter_ns: int = 0) -> dict:
+            jitter_ns: int = 0, subscriber_profile: str = "") -> dict:
     """One measurement: kind in null / relay / node / node_nostate (the node with
     ``publish_state:=false``, no receiver) / node_batch (the batch topic only) /
     node_batch@MS (the same with ``state_batch_period_s`` MS milliseconds); schedule as
-    for rt_roles publish."""
+    for rt_roles publish. ``subscriber_profile``: a Fast DDS XML profile for the receiver of
+    the node's output only (FASTRTPS_DEFAULT_PROFILES_FILE; default: Fast DDS' own)."""
     d = fresh_domain()
     env = ros_env(d)
     tag = f"{kind}_{schedule.replace(':', '-').replace(',', '_')}"
@@ -209,7 +212,9 @@ def run_one(kind: str, schedule: str, work: Path, monitor_period: float = 0.25,
             dut, f = _start([py, ROLES, "sink", "--relay-to", "/relay/imu"], env, work / f"{tag}_dut.log")
             files.append(f)
             recv, f = _start([py, ROLES, "sink", "--topic", "/relay/imu", "--reliable", "--idle", "2",
-                              "--out", str(work / f"{tag}_recv.json")], env, work / f"{tag}_recv.log")
+                              "--out", str(work / f"{tag}_recv.json")],
+                             dict(env, FASTRTPS_DEFAULT_PROFILES_FILE=subscriber_profile)
+                             if subscriber_profile else env, work / f"{tag}_recv.log")
             files.append(f)
         elif kind == "floor":
             # brain_motion_node's receive loop and batch publish without its pipeline, on the
@@ -220,7 +225,9 @@ def run_one(kind: str, schedule: str, work: Path, monitor_period: float = 0.25,
             files.append(f)
             recv, f = _start([py, ROLES, "sink", "--topic", "/brain/state_batch", "--type", "batch",
                               "--reliable", "--idle", "2", "--npz", str(work / f"{tag}_recv.npz"),
-                              "--out", str(work / f"{tag}_recv.json")], env, work / f"{tag}_recv.log")
+                              "--out", str(work / f"{tag}_recv.json")],
+                             dict(env, FASTRTPS_DEFAULT_PROFILES_FILE=subscriber_profile)
+                             if subscriber_profile else env, work / f"{tag}_recv.log")
             files.append(f)
         elif kind_parts(kind)[0] == "node_nostate":
             rx_ms = kind_parts(kind)[2]
@@ -243,7 +250,9 @@ def run_one(kind: str, schedule: str, work: Path, monitor_period: float = 0.25,
             recv, f = _start([py, ROLES, "sink", "--topic", "/brain/state_batch" if batch else "/brain/state",
                               "--type", "batch" if batch else "state",
                               "--reliable", "--idle", "2", "--diagnostics", "--npz", str(work / f"{tag}_recv.npz"),
-                              "--out", str(work / f"{tag}_recv.json")], env, work / f"{tag}_recv.log")
+                              "--out", str(work / f"{tag}_recv.json")],
+                             dict(env, FASTRTPS_DEFAULT_PROFILES_FILE=subscriber_profile)
+                             if subscriber_profile else env, work / f"{tag}_recv.log")
             files.append(f)
         procs = [p for p in (dut, recv) if p is not None]
         if recv is not None and not _wait_line(work / f"{tag}_recv.log", "ready", 30, recv):
@@ -292,7 +301,8 @@ def run_one(kind: str, schedule: str, work: Path, monitor_period: float = 0.25,
            "publisher_cpu_us_per_msg": pubr["cpu_s"] / max(pubr["sent"], 1) * 1e6,
            "cpu_s": end[1] - start[1], "wall_s": end[0] - start[0],
            "rss_start_mb": start[2], "rss_end_mb": end[2],
-           "rss_max_mb": max(s[2] for s in mon.series), "load_start": load0, "load_end": load1}
+           "rss_max_mb": max(s[2] for s in mon.series), "load_start": load0, "load_end": load1,
+           "subscriber_profile": subscriber_profile}
     if kind.startswith("null"):
         r = json.loads((work / f"{tag}_dut.json").read_text())
         res["received_dut"] = r["count"]
@@ -621,6 +631,9 @@ def main(argv=None) -> int:
     ap.add_argument("--repeat", type=int, default=1,
                     help="rounds of every kind, interleaved (each ratio against its own round's "
                          "null); a summary over the rounds is printed last")
+    ap.add_argument("--subscriber-profile", default="",
+                    help="a Fast DDS XML profile for the receiver of the node's output only "
+                         "(e.g. bench/fastdds_subscriber_shm60.xml: docs/realtime.md round 9)")
     ap.add_argument("--profile", action="store_true",
                     help="py-spy the process under test (perturbs the CPU numbers; a separate run)")
     a = ap.parse_args(argv)
@@ -665,7 +678,8 @@ def main(argv=None) -> int:
             wdir = work / f"round{rnd}" if a.repeat > 1 else work  # each round's files kept
             wdir.mkdir(parents=True, exist_ok=True)
             r = run_one(kind, f"{rate:g}:{a.duration:g}", wdir, profile=a.profile,
-                         jitter_ns=a.jitter_ns, node_args=tuple(a.node_args.split()))
+                         jitter_ns=a.jitter_ns, node_args=tuple(a.node_args.split()),
+                         subscriber_profile=a.subscriber_profile)
             r["round"] = rnd
             results.append(r)
             print(f"  {kind:5s} {rate:6.0f} Hz: sent {r['sent']}, out {r['received_out']}, "

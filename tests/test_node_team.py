@@ -100,10 +100,25 @@ def test_sequence_loss_counter():
 @settings(max_examples=300, deadline=None)
 @given(before=st.lists(st.one_of(st.none(), st.integers(0, 40)), max_size=6),
        burst=st.lists(st.one_of(st.none(), st.integers(0, 40)), min_size=1, max_size=8),
-       run=st.integers(1, 8))
-def test_sequence_loss_counter_seen_all_is_seen_of_each(before, burst, run):
+       run=st.integers(1, 8), base=st.sampled_from([0, 2**63 - 5, 2**64]),
+       build=st.sampled_from(["compiled", "python"]))
+def test_sequence_loss_counter_seen_all_is_seen_of_each(before, burst, run, base, build):
     """seen_all (the node's bursts) counts as seen of each number in order, in its
-    one-step case (a run that follows on from the last number) and otherwise."""
+    one-step case (a run that follows on from the last number) and otherwise, with either
+    build of kernels.sequence_run, also for numbers at and beyond int64."""
+    from brain_motion_node.core import kernels
+    from brain_motion_node.ros import sensors
+    before = [None if s is None else base + s for s in before]
+    burst = [None if s is None else base + s for s in burst]
+    kept = sensors.sequence_run
+    sensors.sequence_run = kernels.sequence_run if build == "compiled" else kernels.PURE["sequence_run"]
+    try:
+        _seen_all_is_seen_of_each(before, burst, run)
+    finally:
+        sensors.sequence_run = kept
+
+
+def _seen_all_is_seen_of_each(before, burst, run):
     for seqs in (burst, None):
         a, b = SequenceLossCounter(), SequenceLossCounter()
         for s in before:

@@ -71,7 +71,7 @@ c_round = round  # the compiled build has libm's round (halves away from 0): see
 __all__ = ["brain_rk4_foh", "brain_rk4_foh3", "kalman_shared_update", "kalman_axis_step", "sdof_foh_coefficients",
            "damage_foh_coefficients", "damage_modal_input", "damage_modal_step",
            "hic_best_start", "iir2_run", "quiet_run", "gaps_steady_run",
-           "imu_burst_columns", "brain_state_batch_cdr"]
+           "imu_burst_columns", "brain_state_batch_cdr", "sequence_run"]
 
 
 @cython.cfunc
@@ -934,6 +934,8 @@ def quiet_run(stamps: list, frames: list, gyros: list, accels: list, gcovs: list
     pre_s: cython.double = 0.0
     keep_s: cython.double = 0.0
     t_min: cython.double
+    t_o: object
+    wy_o: object
     has_direct: cython.bint = direct is not None
     buf = series = hist = None
     if has_direct:
@@ -1270,7 +1272,10 @@ def quiet_run(stamps: list, frames: list, gyros: list, accels: list, gcovs: list
         abs_a = th2 if th2 >= 0.0 else -th2
         if has_direct:
             # ImpactSegmenter.update's buffer, the pipeline's series, ClipTracker's history
-            buf.append((t, (t, th_abs, wx, wy, wz, an, lin, d2, abs_c, abs_a)))
+            # one float object for a value used twice (the same bits, fewer allocations)
+            t_o = t
+            wy_o = wy
+            buf.append((t_o, (t_o, th_abs, wx, wy_o, wz, an, lin, d2, abs_c, abs_a)))
             t_min = t - pre_s - _SEG_EPS
             while buf[0][0] < t_min:
                 buf.popleft()
@@ -1282,7 +1287,7 @@ def quiet_run(stamps: list, frames: list, gyros: list, accels: list, gcovs: list
             if has_clips:
                 et = et + dt
                 hist.append((et, gx, gy, gz))
-            rec = new_tuple(record, (so, th0, om0, pv, wy, ay, sfx, sfz, 0, th1, th2, om1,
+            rec = new_tuple(record, (so, th0, om0, pv, wy_o, ay, sfx, sfz, 0, th1, th2, om1,
                                      om2, pv_c, pv_a))
             out.append(rec if flat else (rec,))
             k += 1
@@ -1502,6 +1507,40 @@ def imu_burst_columns(datas: list, frames_cache: dict, cols: list, now_ns: cytho
         cov_cache[2] = ab
         cov_cache[3] = aco
     return k, lag0
+
+
+@cython.boundscheck(False)
+@cython.wraparound(False)
+def sequence_run(seqs: list, last: object) -> cython.bint:
+    """True when ``seqs`` are the ints ``last + 1, last + 2, ...`` in order (a burst of one
+    DDS writer that follows on from the last sequence number; ``ros/sensors.py``). The
+    compiled build also says False for numbers beyond int64, where the caller counts them
+    one by one."""
+    if not cython.compiled:
+        return last is not None and seqs == list(range(last + 1, last + len(seqs) + 1))
+    if type(last) is not int:
+        return False
+    i: cython.Py_ssize_t
+    n: cython.Py_ssize_t = len(seqs)
+    lv: cython.longlong
+    x: cython.longlong
+    try:
+        lv = last
+    except OverflowError:
+        return False
+    if lv > 9223372036854775807 - n:
+        return False
+    for i in range(n):
+        v = seqs[i]
+        if type(v) is not int:
+            return False
+        try:
+            x = v
+        except OverflowError:
+            return False
+        if x != lv + 1 + i:
+            return False
+    return True
 
 
 def _cdr_state_batch(stamp_ns, frame_id: str, states, model: str) -> bytes:

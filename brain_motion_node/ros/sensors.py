@@ -13,6 +13,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from ..io.bags import IMU_TOPIC, RISK_TOPIC, STATE_TOPIC
+from ..core.kernels import sequence_run
 
 STATE_BATCH_TOPIC = "/brain/state_batch"
 
@@ -140,11 +141,10 @@ class SequenceLossCounter:
     def seen_all(self, seqs: list) -> None:
         """:meth:`seen` of each of ``seqs`` in order; a run that follows on from the last
         number one by one (a burst of one writer, the common case) in one step."""
-        last = self.last
-        n = len(seqs)
-        if last is not None and not self.between and seqs == list(range(last + 1, last + n + 1)):
+        if not self.between and sequence_run(seqs, self.last):
+            n = len(seqs)
             self.known += n
-            self.last = last + n
+            self.last += n
             return
         for seq in seqs:
             self.seen(seq)
