@@ -1,0 +1,87 @@
+"""Where the node's main thread spends its CPU, measured inside the node over DDS (round 9).
+
+Put this directory first on PYTHONPATH for a benchmark run; only a process whose
+``sys.argv[0]`` names ``brain_motion_node`` is touched::
+
+    PYTHONPATH=bench/insitu .venv/bin/python bench/bench_realtime.py --rates 4000 \\
+        --duration 10 --kinds node_batch --work out/insitu
+    grep insitu out/insitu/*_dut.log
+
+Once ``ros/node.py`` and ``ros/burst_loop.py`` are imported, it wraps (per process) the
+receive loop's ``BurstLoop.run_once``, ``SensorChannel.take_burst``, and inside each channel
+the subscription's take and the batch publish, and adds up each one's main-thread CPU
+(``time.thread_time_ns``); at exit one line on stderr gives each per sample taken. The
+wrappers cost a little themselves (about 0.1-0.4 us a call), so compare runs made with it.
+"""
+
+import atexit
+import builtins
+import sys
+import time
+
+if "brain_motion_node" in (sys.argv[0] if sys.argv else ""):
+    _acc = {"take": 0, "publish": 0, "burst": 0, "bursts": 0, "samples": 0, "loop": 0}
+    _tt = time.thread_time_ns
+
+    def _wrap_channel(c) -> None:
+        raw_take = c._take
+
+        def take(*a):
+            t = _tt()
+            r = raw_take(*a)
+            _acc["take"] += _tt() - t
+            return r
+        c._take = take
+        send = getattr(c, "_send_batch", None)
+        if send is not None:
+            def timed_send(b):
+                t = _tt()
+                send(b)
+                _acc["publish"] += _tt() - t
+            c._send_batch = timed_send
+
+    def _patch(node_mod, loop_mod) -> None:
+        take_burst = node_mod.SensorChannel.take_burst
+        run_once = loop_mod.BurstLoop.run_once
+
+        def timed_take_burst(self):
+            if not getattr(self, "_insitu", False):
+                self._insitu = True
+                _wrap_channel(self)
+            t = _tt()
+            k = take_burst(self)
+            _acc["burst"] += _tt() - t
+            if k:
+                _acc["bursts"] += 1
+                _acc["samples"] += k
+            return k
+
+        def timed_run_once(self):
+            t = _tt()
+            run_once(self)
+            _acc["loop"] += _tt() - t
+        node_mod.SensorChannel.take_burst = timed_take_burst
+        loop_mod.BurstLoop.run_once = timed_run_once
+
+        def report():
+            s = max(_acc["samples"], 1)
+            us = {k: _acc[k] / s * 1e-3 for k in ("loop", "burst", "take", "publish")}
+            sys.stderr.write(
+                f"insitu: main-thread CPU per sample over {_acc['samples']} samples in "
+                f"{_acc['bursts']} bursts ({_acc['samples'] / max(_acc['bursts'], 1):.2f} per "
+                f"burst): receive loop {us['loop']:.1f} us, of it take_burst {us['burst']:.1f} us "
+                f"= takes {us['take']:.1f} + batch publish {us['publish']:.1f} + the rest "
+                f"{us['burst'] - us['take'] - us['publish']:.1f}\n")
+        atexit.register(report)
+
+    _import = builtins.__import__
+
+    def _watching_import(name, *args, **kwargs):
+        module = _import(name, *args, **kwargs)
+        n = sys.modules.get("brain_motion_node.ros.node")
+        b = sys.modules.get("brain_motion_node.ros.burst_loop")
+        if hasattr(n, "run_node") and hasattr(b, "BurstLoop"):  # both fully imported
+            builtins.__import__ = _import
+            _patch(n, b)
+        return module
+    builtins.__import__ = _watching_import
