@@ -37,8 +37,10 @@ resident memory (``VmRSS``) at the start and the end. The machine has 2 cores an
 may be using them: compare the ratios, and look at the load average printed beside them.
 
 Results: a table on stdout, ``--json`` (default ``out/bench_realtime.json``) and
-``docs/figures/realtime_rates.png`` (``--rates-figure``); the soak writes
-``docs/figures/realtime_rss.png`` (``--figure``: RSS, loss and latency per 10 s, load).
+``out/figures/realtime_rates.png`` (``--rates-figure``); the soak writes
+``out/figures/realtime_rss.png`` (``--figure``: RSS, loss and latency per 10 s, load). The
+committed figures in ``docs/figures/`` are written only when a path there is given (two
+development runs had overwritten them with the old defaults).
 ``--subscriber-profile XML`` gives the receiver of the node's output its own Fast DDS
 profile (round 9: the 333 ms stalls are that receiver's shared-memory port waits).
 ``--jitter-ns J`` jitters the stamps (+-J ns, seeded); ``--profile`` runs py-spy on the
@@ -483,6 +485,7 @@ def plot_soak(res: dict, path: Path, load: list | None = None) -> None:
     ax.grid(alpha=0.3)
     fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
+    Path(path).parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=110)
     plt.close(fig)
 
@@ -558,6 +561,7 @@ def plot_repeats(results: list[dict], path: Path) -> None:
                  f"{min(loads):.1f}-{max(loads):.1f} on 2 CPUs", fontsize=9)
     fig.tight_layout(rect=(0, 0.14, 1, 1))
     path.parent.mkdir(parents=True, exist_ok=True)
+    Path(path).parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=110)
     plt.close(fig)
 
@@ -599,6 +603,7 @@ def plot_rates(results: list[dict], path: Path) -> None:
                  f"{min(loads):.1f}-{max(loads):.1f} on 2 CPUs", fontsize=9)
     fig.tight_layout(rect=(0, 0.12, 1, 1))
     path.parent.mkdir(parents=True, exist_ok=True)
+    Path(path).parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=110)
     plt.close(fig)
 
@@ -622,10 +627,10 @@ def main(argv=None) -> int:
     ap.add_argument("--soak", type=float, default=0.0, help="instead: the node alone at 4 kHz for SOAK s")
     ap.add_argument("--soak-rate", type=float, default=4000.0)
     ap.add_argument("--json", default=str(REPO / "out" / "bench_realtime.json"))
-    ap.add_argument("--figure", default=str(REPO / "docs" / "figures" / "realtime_rss.png"))
+    ap.add_argument("--figure", default=str(REPO / "out" / "figures" / "realtime_rss.png"))
     ap.add_argument("--jitter-ns", type=int, default=0,
                     help="stamp jitter of the publisher, +-ns (a host-clock stamped sensor)")
-    ap.add_argument("--rates-figure", default=str(REPO / "docs" / "figures" / "realtime_rates.png"))
+    ap.add_argument("--rates-figure", default=str(REPO / "out" / "figures" / "realtime_rates.png"))
     ap.add_argument("--replot", default="", help="only redraw the figure(s) from a saved --json")
     ap.add_argument("--work", default="")
     ap.add_argument("--repeat", type=int, default=1,
