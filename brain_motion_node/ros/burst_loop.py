@@ -11,9 +11,12 @@ through its pipeline and publishes once. Everything else of the node (parameter 
 lifecycle services, the diagnostics timer, the managed node's transitions) stays with
 the EventsExecutor, spun with timeout 0 at most every ``executor_period_s`` while samples
 flow and whenever the wait set times out (``idle_wait_s``), so a service waits at most
-about that long for its answer. With ``state_batch_period_s`` > 0 a sensor's batch states
-are held for up to that long and published together: the wait then ends when the oldest
-held batch is due, and a due batch is published after the wait. With
+about that long for its answer. ``executor_period_s`` is 50 ms: a spin that finds nothing
+costs about 70 us of the main thread, 1.9-2.3 us per sample at 4 kHz with a spin every
+10 ms (``bench/insitu``, round 9), and a parameter or lifecycle service answered within
+50 ms while samples flow is still prompt. With ``state_batch_period_s`` > 0 a sensor's
+batch states are held for up to that long and published together: the wait then ends when
+the oldest held batch is due, and a due batch is published after the wait. With
 ``receive_period_s`` > 0 the loop wakes at most once per that period while samples flow:
 after a wake-up that took samples it sleeps out the rest of the period, then takes
 everything that arrived meanwhile as one burst (one wake-up, one pass of the kernel, one
@@ -35,7 +38,7 @@ class BurstLoop:
     """Waits on the IMU subscriptions of ``node.channels`` and serves ``executor``."""
 
     def __init__(self, node, executor, *, idle_wait_s: float = 0.01,
-                 executor_period_s: float = 0.01, receive_period_s: float = 0.0):
+                 executor_period_s: float = 0.05, receive_period_s: float = 0.0):
         self.node = node
         self.receive_period_s = receive_period_s
         self._took_at = None  # when the last wake-up that took samples began (monotonic s)

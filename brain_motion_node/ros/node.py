@@ -815,8 +815,11 @@ def run_node(make_node, program: str, args=None, done=lambda node: False,
         node.receive_in_loop = True
         executor = EventsExecutor()
         executor.add_node(node)
+        # the executor (services, lifecycle, the diagnostics timer) is served at least as
+        # often as /diagnostics is due, and at most every 50 ms while samples flow
         loop = BurstLoop(node, executor, receive_period_s=float(
-            node.get_parameter("receive_period_s").value))
+            node.get_parameter("receive_period_s").value), executor_period_s=min(
+            0.05, float(node.get_parameter("diagnostics_period_s").value)))
         # everything made so far lives as long as the process: keep it out of the
         # collector's walks (a full collection of it stalls the callback for tens of ms)
         gc.collect()
