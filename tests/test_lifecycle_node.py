@@ -55,7 +55,8 @@ class Peer:
         self.states, self.risks, self.diags = [], [], []
         qos = QoSProfile(reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST,
                          depth=5000)
-        self.n.create_subscription(BrainState, TOPICS[STATE_TOPIC], self.states.append, qos)
+        self.state_sub = self.n.create_subscription(BrainState, TOPICS[STATE_TOPIC],
+                                                    self.states.append, qos)
         self.n.create_subscription(InjuryRisk, TOPICS[RISK_TOPIC], self.risks.append, qos)
         self.n.create_subscription(DiagnosticArray, TOPICS[DIAGNOSTICS_TOPIC], self.diags.append, 10)
         self.pub = self.n.create_publisher(Imu, TOPICS["/head/imu"], QoSProfile(
@@ -78,6 +79,13 @@ class Peer:
 
     def transition(self, tid) -> bool:
         return self.call(self.change, ChangeState.Request(transition=Transition(id=tid))).success
+
+    def outputs_matched(self, timeout=10.0) -> bool:
+        """The node's IMU subscription matched our publisher and its state publisher our
+        reader (a writer made again by configure after cleanup is matched anew: states sent
+        before that are not delivered to this volatile reader)."""
+        return wait_until(lambda: (self.spin(0.05), self.pub.get_subscription_count() > 0
+                                   and self.state_sub.get_publisher_count() > 0)[1], timeout)
 
     def send(self, k):
         """Publish the next k samples at 1 kHz; returns their count."""
@@ -145,7 +153,7 @@ def test_lifecycle_transitions_over_dds(node_and_peer):
 
     assert p.transition(Transition.TRANSITION_ACTIVATE)
     assert p.state() == State.PRIMARY_STATE_ACTIVE
-    assert wait_until(lambda: (p.spin(0.05), p.pub.get_subscription_count() > 0)[1], 10)
+    assert p.outputs_matched()
     time.sleep(0.3)
     first = p.sent
     n1 = p.send(800)
@@ -180,10 +188,10 @@ def test_lifecycle_transitions_over_dds(node_and_peer):
     assert p.state() == State.PRIMARY_STATE_UNCONFIGURED
     assert p.transition(Transition.TRANSITION_CONFIGURE)
     assert p.transition(Transition.TRANSITION_ACTIVATE)
-    assert wait_until(lambda: (p.spin(0.05), p.pub.get_subscription_count() > 0)[1], 10)
+    assert p.outputs_matched()
     time.sleep(0.3)
     n3 = p.send(len(p.msgs) - p.sent)  # holds the impact (at 2.2 s of the stream)
-    assert p.settle(n1 + n2 + n3)
+    assert p.settle(n1 + n2 + n3), f"{len(p.states)} of {n1 + n2 + n3} states"
     # shutdown from active: the open impact is closed and published, the process ends
     assert p.transition(Transition.TRANSITION_ACTIVE_SHUTDOWN)
     assert wait_until(lambda: (p.spin(0.05), node.poll() is not None)[1], 10)
