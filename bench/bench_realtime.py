@@ -200,6 +200,8 @@ def run_one(kind: str, schedule: str, work: Path, monitor_period: float = 0.25,
     the node's output only (FASTRTPS_DEFAULT_PROFILES_FILE; default: Fast DDS' own)."""
     d = fresh_domain()
     env = ros_env(d)
+    recv_env = dict(env, FASTRTPS_DEFAULT_PROFILES_FILE=subscriber_profile) \
+        if subscriber_profile else env
     tag = f"{kind}_{schedule.replace(':', '-').replace(',', '_')}"
     py = sys.executable
     procs = []
@@ -215,8 +217,7 @@ def run_one(kind: str, schedule: str, work: Path, monitor_period: float = 0.25,
             files.append(f)
             recv, f = _start([py, ROLES, "sink", "--topic", "/relay/imu", "--reliable", "--idle", "2",
                               "--out", str(work / f"{tag}_recv.json")],
-                             dict(env, FASTRTPS_DEFAULT_PROFILES_FILE=subscriber_profile)
-                             if subscriber_profile else env, work / f"{tag}_recv.log")
+                             recv_env, work / f"{tag}_recv.log")
             files.append(f)
         elif kind == "floor":
             # brain_motion_node's receive loop and batch publish without its pipeline, on the
@@ -228,8 +229,7 @@ def run_one(kind: str, schedule: str, work: Path, monitor_period: float = 0.25,
             recv, f = _start([py, ROLES, "sink", "--topic", "/brain/state_batch", "--type", "batch",
                               "--reliable", "--idle", "2", "--npz", str(work / f"{tag}_recv.npz"),
                               "--out", str(work / f"{tag}_recv.json")],
-                             dict(env, FASTRTPS_DEFAULT_PROFILES_FILE=subscriber_profile)
-                             if subscriber_profile else env, work / f"{tag}_recv.log")
+                             recv_env, work / f"{tag}_recv.log")
             files.append(f)
         elif kind_parts(kind)[0] == "node_nostate":
             rx_ms = kind_parts(kind)[2]
@@ -253,8 +253,7 @@ def run_one(kind: str, schedule: str, work: Path, monitor_period: float = 0.25,
                               "--type", "batch" if batch else "state",
                               "--reliable", "--idle", "2", "--diagnostics", "--npz", str(work / f"{tag}_recv.npz"),
                               "--out", str(work / f"{tag}_recv.json")],
-                             dict(env, FASTRTPS_DEFAULT_PROFILES_FILE=subscriber_profile)
-                             if subscriber_profile else env, work / f"{tag}_recv.log")
+                             recv_env, work / f"{tag}_recv.log")
             files.append(f)
         procs = [p for p in (dut, recv) if p is not None]
         if recv is not None and not _wait_line(work / f"{tag}_recv.log", "ready", 30, recv):
@@ -485,7 +484,6 @@ def plot_soak(res: dict, path: Path, load: list | None = None) -> None:
     ax.grid(alpha=0.3)
     fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
-    Path(path).parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=110)
     plt.close(fig)
 
@@ -561,7 +559,6 @@ def plot_repeats(results: list[dict], path: Path) -> None:
                  f"{min(loads):.1f}-{max(loads):.1f} on 2 CPUs", fontsize=9)
     fig.tight_layout(rect=(0, 0.14, 1, 1))
     path.parent.mkdir(parents=True, exist_ok=True)
-    Path(path).parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=110)
     plt.close(fig)
 
@@ -603,7 +600,6 @@ def plot_rates(results: list[dict], path: Path) -> None:
                  f"{min(loads):.1f}-{max(loads):.1f} on 2 CPUs", fontsize=9)
     fig.tight_layout(rect=(0, 0.12, 1, 1))
     path.parent.mkdir(parents=True, exist_ok=True)
-    Path(path).parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=110)
     plt.close(fig)
 
@@ -642,6 +638,8 @@ def main(argv=None) -> int:
     ap.add_argument("--profile", action="store_true",
                     help="py-spy the process under test (perturbs the CPU numbers; a separate run)")
     a = ap.parse_args(argv)
+    if a.subscriber_profile and not Path(a.subscriber_profile).is_file():
+        ap.error(f"--subscriber-profile: no such file: {a.subscriber_profile}")
     if a.replot:
         saved = json.loads(Path(a.replot).read_text())["results"]
         if "rss_series" in saved[0]:
@@ -684,7 +682,8 @@ def main(argv=None) -> int:
             wdir.mkdir(parents=True, exist_ok=True)
             r = run_one(kind, f"{rate:g}:{a.duration:g}", wdir, profile=a.profile,
                          jitter_ns=a.jitter_ns, node_args=tuple(a.node_args.split()),
-                         subscriber_profile=a.subscriber_profile)
+                         subscriber_profile=str(Path(a.subscriber_profile).resolve())
+                         if a.subscriber_profile else "")
             r["round"] = rnd
             results.append(r)
             print(f"  {kind:5s} {rate:6.0f} Hz: sent {r['sent']}, out {r['received_out']}, "

@@ -139,19 +139,26 @@ def internal_state(p: Pipeline):
         p.flag.at_risk, p.flag.peak_theta_combined_rad))
 
 
+def _count_kernel(p: Pipeline, kern) -> list:
+    """Run ``p``'s fast path through the kernel ``kern``; returns a one-item list that counts
+    the samples it takes."""
+    taken = [0]
+
+    def counting(*args):
+        k, new = kern(*args)
+        taken[0] += k
+        return k, new
+    p._fast_kernel = counting
+    return taken
+
+
 def run(cols, config, mode, piece, period_s=0.25, snap=True):
     """mode: "process" (per sample), "fast" (the kernel in use), "fast-python" (the Python
     build of the kernel). Returns everything evaluate writes and the state after each piece."""
     p = Pipeline(config, record_series=True, fast=mode != "process")
     taken = [0]
     if mode != "process":
-        kern = kernels.quiet_run if mode == "fast" else kernels.PURE["quiet_run"]
-
-        def counting(*args):
-            k, new = kern(*args)
-            taken[0] += k
-            return k, new
-        p._fast_kernel = counting
+        taken = _count_kernel(p, kernels.quiet_run if mode == "fast" else kernels.PURE["quiet_run"])
     diag = ev._offline_diagnostics(p, config, period_s)
     states, risks, dl, snaps = [], [], [], []
     every = max(1, len(cols) // piece // 40)  # about 40 snapshots of the internal state
@@ -364,14 +371,7 @@ def test_flat_runs_in_bursts_give_the_per_sample_states(stress_bag, build):
         if c[0][i] is not None:
             want += ref.process(*(col[i] for col in c))[0]
     p = Pipeline(PipelineConfig(), fast=True)
-    taken = [0]
-    kern = kernels.quiet_run if build == "compiled" else kernels.PURE["quiet_run"]
-
-    def counting(*args):
-        k, new = kern(*args)
-        taken[0] += k
-        return k, new
-    p._fast_kernel = counting
+    taken = _count_kernel(p, kernels.quiet_run if build == "compiled" else kernels.PURE["quiet_run"])
     got = []
     for i0 in range(0, n, 4):
         i1 = min(i0 + 4, n)

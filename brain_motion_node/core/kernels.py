@@ -1380,6 +1380,15 @@ def _rd_f64(p: cython.p_char, off: cython.Py_ssize_t) -> cython.double:
 
 @cython.cfunc
 @cython.inline
+def _rd_9f64(p: cython.p_char, off: cython.Py_ssize_t) -> tuple:
+    """The 9 doubles at ``off`` (a row-major 3x3 covariance) as a tuple of floats."""
+    return (_rd_f64(p, off), _rd_f64(p, off + 8), _rd_f64(p, off + 16), _rd_f64(p, off + 24),
+            _rd_f64(p, off + 32), _rd_f64(p, off + 40), _rd_f64(p, off + 48),
+            _rd_f64(p, off + 56), _rd_f64(p, off + 64))
+
+
+@cython.cfunc
+@cython.inline
 def _wr_f64(p: cython.p_char, off: cython.Py_ssize_t, x: cython.double) -> cython.void:
     memcpy(p + off, cython.address(x), 8)
 
@@ -1481,18 +1490,14 @@ def imu_burst_columns(datas: list, frames_cache: dict, cols: list, now_ns: cytho
         frames.append(frame_id)
         gyros.append((_rd_f64(p, dbl + 104), _rd_f64(p, dbl + 112), _rd_f64(p, dbl + 120)))
         if gq == cython.NULL or memcmp(gq, p + dbl + 128, 72) != 0:
-            gco = (_rd_f64(p, dbl + 128), _rd_f64(p, dbl + 136), _rd_f64(p, dbl + 144),
-                   _rd_f64(p, dbl + 152), _rd_f64(p, dbl + 160), _rd_f64(p, dbl + 168),
-                   _rd_f64(p, dbl + 176), _rd_f64(p, dbl + 184), _rd_f64(p, dbl + 192))
+            gco = _rd_9f64(p, dbl + 128)
             if has_cache:
                 gb = data[dbl + 128:dbl + 200]
                 gq = gb
         gcovs.append(gco)
         accels.append((_rd_f64(p, dbl + 200), _rd_f64(p, dbl + 208), _rd_f64(p, dbl + 216)))
         if aq == cython.NULL or memcmp(aq, p + dbl + 224, 72) != 0:
-            aco = (_rd_f64(p, dbl + 224), _rd_f64(p, dbl + 232), _rd_f64(p, dbl + 240),
-                   _rd_f64(p, dbl + 248), _rd_f64(p, dbl + 256), _rd_f64(p, dbl + 264),
-                   _rd_f64(p, dbl + 272), _rd_f64(p, dbl + 280), _rd_f64(p, dbl + 288))
+            aco = _rd_9f64(p, dbl + 224)
             if has_cache:
                 ab = data[dbl + 224:dbl + 296]
                 aq = ab

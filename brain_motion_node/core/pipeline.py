@@ -786,8 +786,9 @@ class Pipeline:
         """:meth:`process` of the samples ``start``, ``start + 1``, ... of columns (lists,
         one entry per sample, as ``process`` takes them) while they are the common case,
         in the compiled kernel ``kernels.quiet_run``; ``(state,)`` per sample is appended to
-        ``out`` (``flat``: the state itself, for a caller that wants the states only). Returns the index of the first sample not processed (``stop`` if all
-        were): the caller hands that one to :meth:`process` (an impact starting, a reject,
+        ``out`` (``flat``: the state itself, for a caller that wants the states only).
+        Returns the index of the first sample not processed (``stop`` if all were): the
+        caller hands that one to :meth:`process` (an impact starting, a reject,
         a stamp gap, a saturated channel, ...), then asks again (:meth:`fast_ready`).
 
         The common case: a valid sample after the last one by at most 4 of its intervals,

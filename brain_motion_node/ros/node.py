@@ -76,8 +76,9 @@ def raw_publish(pub):
     handle's ``publish_raw`` itself, without ``Publisher.publish``'s type checks and
     handle context (the handle's use count, which guards against a destruction from
     another thread: the node's publishers are made, used and destroyed on its one
-    thread). That is about 8 % of a burst's CPU (bench/bench_node_burst.py, round 9). A
-    lifecycle publisher keeps its ``publish``, which drops messages while inactive."""
+    thread). That was 7-8 % of a burst's CPU after a 0.8 ms sleep, without DDS
+    (docs/realtime.md, round 9). A lifecycle publisher keeps its ``publish``, which drops
+    messages while inactive."""
     if type(pub) is Publisher:
         return pub.handle.publish_raw
     return pub.publish
