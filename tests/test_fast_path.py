@@ -122,6 +122,7 @@ def _pieces(cols, size):
 
 def internal_state(p: Pipeline):
     """Everything the per-sample classes carry from one sample to the next."""
+    p.sync_state()
     est, flt, pl, dm, sg = p.estimator, p.estimator.filter, p.planes, p.damage, p.segmenter
     clips = est.clips
     return bits((
@@ -139,16 +140,20 @@ def internal_state(p: Pipeline):
         p.flag.at_risk, p.flag.peak_theta_combined_rad))
 
 
-def _count_kernel(p: Pipeline, kern) -> list:
-    """Run ``p``'s fast path through the kernel ``kern``; returns a one-item list that counts
-    the samples it takes."""
+def _count_kernel(p: Pipeline, build: str) -> list:
+    """Run ``p``'s fast path through the kernel of ``build`` ("compiled": the one in use,
+    "python": its Python build); returns a one-item list that counts the samples it takes."""
     taken = [0]
+    if build == "compiled":
+        kern, state = kernels.quiet_run, kernels.QuietState
+    else:
+        kern, state = kernels.PURE["quiet_run"], kernels.PURE["QuietState"]
 
     def counting(*args):
-        k, new = kern(*args)
+        k = kern(*args)
         taken[0] += k
-        return k, new
-    p._fast_kernel = counting
+        return k
+    p._use_kernel(counting, state)
     return taken
 
 
@@ -158,7 +163,7 @@ def run(cols, config, mode, piece, period_s=0.25, snap=True):
     p = Pipeline(config, record_series=True, fast=mode != "process")
     taken = [0]
     if mode != "process":
-        taken = _count_kernel(p, kernels.quiet_run if mode == "fast" else kernels.PURE["quiet_run"])
+        taken = _count_kernel(p, "compiled" if mode == "fast" else "python")
     diag = ev._offline_diagnostics(p, config, period_s)
     states, risks, dl, snaps = [], [], [], []
     every = max(1, len(cols) // piece // 40)  # about 40 snapshots of the internal state
@@ -371,7 +376,7 @@ def test_flat_runs_in_bursts_give_the_per_sample_states(stress_bag, build):
         if c[0][i] is not None:
             want += ref.process(*(col[i] for col in c))[0]
     p = Pipeline(PipelineConfig(), fast=True)
-    taken = _count_kernel(p, kernels.quiet_run if build == "compiled" else kernels.PURE["quiet_run"])
+    taken = _count_kernel(p, build)
     got = []
     for i0 in range(0, n, 4):
         i1 = min(i0 + 4, n)

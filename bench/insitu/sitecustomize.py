@@ -12,10 +12,16 @@ receive loop's ``BurstLoop.run_once``, ``SensorChannel.take_burst``, and inside 
 the subscription's take and the batch publish, and adds up each one's main-thread CPU
 (``time.thread_time_ns``); at exit one line on stderr gives each per sample taken. The
 wrappers cost a little themselves (about 0.1-0.4 us a call), so compare runs made with it.
+
+With ``INSITU_DETAIL=1`` the rest of ``take_burst`` is split further (round 10): the burst's
+decode (``kernels.imu_burst_columns``), the pipeline (``Pipeline.process_common``, the compiled
+kernel and its set-up), the sequence numbers, the stamp gaps and the batch's CDR encode, each
+one's main-thread CPU per sample on a second line.
 """
 
 import atexit
 import builtins
+import os
 import sys
 import time
 
@@ -40,7 +46,32 @@ if "brain_motion_node" in (sys.argv[0] if sys.argv else ""):
                 _acc["publish"] += _tt() - t
             c._send_batch = timed_send
 
+    _detail = {}
+
+    def _timed(owner, name, key):
+        raw = getattr(owner, name)
+        _detail[key] = 0
+
+        def timed(*a, **kw):
+            t = _tt()
+            r = raw(*a, **kw)
+            _detail[key] += _tt() - t
+            return r
+        setattr(owner, name, timed)
+
+    def _patch_detail(node_mod) -> None:
+        from brain_motion_node.core import diagnostics, kernels, pipeline
+        from brain_motion_node.ros import sensors
+        _timed(kernels, "imu_burst_columns", "decode")
+        _timed(kernels, "brain_state_batch_cdr", "encode")
+        _timed(pipeline.Pipeline, "process_common", "pipeline")
+        _timed(sensors.SequenceLossCounter, "seen_all", "sequence")
+        _timed(diagnostics.TransportGaps, "add_run", "gaps")
+        _timed(node_mod.SensorChannel, "_load", "load")
+
     def _patch(node_mod, loop_mod) -> None:
+        if os.environ.get("INSITU_DETAIL") == "1":
+            _patch_detail(node_mod)
         take_burst = node_mod.SensorChannel.take_burst
         run_once = loop_mod.BurstLoop.run_once
 
@@ -72,6 +103,9 @@ if "brain_motion_node" in (sys.argv[0] if sys.argv else ""):
                 f"burst): receive loop {us['loop']:.1f} us, of it take_burst {us['burst']:.1f} us "
                 f"= takes {us['take']:.1f} + batch publish {us['publish']:.1f} + the rest "
                 f"{us['burst'] - us['take'] - us['publish']:.1f}\n")
+            if _detail:
+                parts = ", ".join(f"{k} {v / s * 1e-3:.1f}" for k, v in _detail.items())
+                sys.stderr.write(f"insitu detail, us per sample: {parts}\n")
         atexit.register(report)
 
     _import = builtins.__import__

@@ -63,14 +63,19 @@ except ImportError:  # no Cython here: the Python build needs nothing from it
         def cfunc(f):
             return f
 
-        inline = cfunc
+        inline = cclass = cfunc
+        double = longlong = bint = None  # the C types of QuietState's fields
+
+        @staticmethod
+        def declare(*_args, **_kwargs):
+            return None
 from math import ceil, cos, exp, log, sin, sqrt
 c_round = round  # the compiled build has libm's round (halves away from 0): see _round_even
 # END python-imports
 
 __all__ = ["brain_rk4_foh", "brain_rk4_foh3", "kalman_shared_update", "kalman_axis_step", "sdof_foh_coefficients",
            "damage_foh_coefficients", "damage_modal_input", "damage_modal_step",
-           "hic_best_start", "iir2_run", "quiet_run", "gaps_steady_run",
+           "hic_best_start", "iir2_run", "QuietState", "quiet_load", "quiet_store", "quiet_run", "gaps_steady_run",
            "imu_burst_columns", "brain_state_batch_cdr", "sequence_run"]
 
 
@@ -587,12 +592,221 @@ def _fin(x: cython.double) -> cython.bint:
     return x - x == 0.0
 
 
+
+@cython.cclass
+class QuietState:
+    """The state of :func:`quiet_run` between its calls: the pipeline's common-case state
+    (``Pipeline._fast_args``'s ``st`` and the kernel's result) as C numbers in the compiled
+    build, so a run of a few samples (the node's bursts) neither gathers ~20 attributes nor
+    makes ~60 floats and a dozen tuples per call. :func:`quiet_load` fills it from the
+    per-sample classes, :func:`quiet_store` gives back what they hold; between the two the
+    pipeline keeps its classes and this in step (``Pipeline._sync``)."""
+
+    last = cython.declare(cython.longlong, visibility="public")
+    hold = cython.declare(cython.longlong, visibility="public")
+    has_clips = cython.declare(cython.bint, visibility="public")
+    d_new = cython.declare(cython.bint, visibility="public")
+    vm_ok = cython.declare(cython.bint, visibility="public")
+    d_c = cython.declare(object, visibility="public")
+    q_c = cython.declare(object, visibility="public")
+    memo = cython.declare(object, visibility="public")
+    seg_t = cython.declare(cython.double, visibility="public")
+    gb0 = cython.declare(cython.double, visibility="public")
+    gb1 = cython.declare(cython.double, visibility="public")
+    gb2 = cython.declare(cython.double, visibility="public")
+    b0 = cython.declare(cython.double, visibility="public")
+    b1 = cython.declare(cython.double, visibility="public")
+    b2 = cython.declare(cython.double, visibility="public")
+    wx = cython.declare(cython.double, visibility="public")
+    wy = cython.declare(cython.double, visibility="public")
+    wz = cython.declare(cython.double, visibility="public")
+    ax = cython.declare(cython.double, visibility="public")
+    ay = cython.declare(cython.double, visibility="public")
+    az = cython.declare(cython.double, visibility="public")
+    P00x = cython.declare(cython.double, visibility="public")
+    P00y = cython.declare(cython.double, visibility="public")
+    P00z = cython.declare(cython.double, visibility="public")
+    P01x = cython.declare(cython.double, visibility="public")
+    P01y = cython.declare(cython.double, visibility="public")
+    P01z = cython.declare(cython.double, visibility="public")
+    P11x = cython.declare(cython.double, visibility="public")
+    P11y = cython.declare(cython.double, visibility="public")
+    P11z = cython.declare(cython.double, visibility="public")
+    i0x = cython.declare(cython.double, visibility="public")
+    i0y = cython.declare(cython.double, visibility="public")
+    i0z = cython.declare(cython.double, visibility="public")
+    th0 = cython.declare(cython.double, visibility="public")
+    om0 = cython.declare(cython.double, visibility="public")
+    th1 = cython.declare(cython.double, visibility="public")
+    om1 = cython.declare(cython.double, visibility="public")
+    th2 = cython.declare(cython.double, visibility="public")
+    om2 = cython.declare(cython.double, visibility="public")
+    pu0 = cython.declare(cython.double, visibility="public")
+    pu1 = cython.declare(cython.double, visibility="public")
+    pu2 = cython.declare(cython.double, visibility="public")
+    pu3 = cython.declare(cython.double, visibility="public")
+    pu4 = cython.declare(cython.double, visibility="public")
+    pu5 = cython.declare(cython.double, visibility="public")
+    pu6 = cython.declare(cython.double, visibility="public")
+    pu7 = cython.declare(cython.double, visibility="public")
+    pu8 = cython.declare(cython.double, visibility="public")
+    pu9 = cython.declare(cython.double, visibility="public")
+    pu10 = cython.declare(cython.double, visibility="public")
+    pu11 = cython.declare(cython.double, visibility="public")
+    q1 = cython.declare(cython.double, visibility="public")
+    r1 = cython.declare(cython.double, visibility="public")
+    q2 = cython.declare(cython.double, visibility="public")
+    r2 = cython.declare(cython.double, visibility="public")
+    q3 = cython.declare(cython.double, visibility="public")
+    r3 = cython.declare(cython.double, visibility="public")
+    mu1 = cython.declare(cython.double, visibility="public")
+    mu2 = cython.declare(cython.double, visibility="public")
+    mu3 = cython.declare(cython.double, visibility="public")
+    d2 = cython.declare(cython.double, visibility="public")
+    pk2 = cython.declare(cython.double, visibility="public")
+    dd_dt = cython.declare(cython.double, visibility="public")
+    a11 = cython.declare(cython.double, visibility="public")
+    a12 = cython.declare(cython.double, visibility="public")
+    a21 = cython.declare(cython.double, visibility="public")
+    a22 = cython.declare(cython.double, visibility="public")
+    a0a = cython.declare(cython.double, visibility="public")
+    a0b = cython.declare(cython.double, visibility="public")
+    a1a = cython.declare(cython.double, visibility="public")
+    a1b = cython.declare(cython.double, visibility="public")
+    e11 = cython.declare(cython.double, visibility="public")
+    e12 = cython.declare(cython.double, visibility="public")
+    e21 = cython.declare(cython.double, visibility="public")
+    e22 = cython.declare(cython.double, visibility="public")
+    e0a = cython.declare(cython.double, visibility="public")
+    e0b = cython.declare(cython.double, visibility="public")
+    e1a = cython.declare(cython.double, visibility="public")
+    e1b = cython.declare(cython.double, visibility="public")
+    c11 = cython.declare(cython.double, visibility="public")
+    c12 = cython.declare(cython.double, visibility="public")
+    c21 = cython.declare(cython.double, visibility="public")
+    c22 = cython.declare(cython.double, visibility="public")
+    c0a = cython.declare(cython.double, visibility="public")
+    c0b = cython.declare(cython.double, visibility="public")
+    c1a = cython.declare(cython.double, visibility="public")
+    c1b = cython.declare(cython.double, visibility="public")
+    qq_dt = cython.declare(cython.double, visibility="public")
+    q00 = cython.declare(cython.double, visibility="public")
+    q01 = cython.declare(cython.double, visibility="public")
+    q11 = cython.declare(cython.double, visibility="public")
+    vm_dt = cython.declare(cython.double, visibility="public")
+    vm_r0 = cython.declare(cython.double, visibility="public")
+    vm_r1 = cython.declare(cython.double, visibility="public")
+    vm_r2 = cython.declare(cython.double, visibility="public")
+    ra = cython.declare(cython.double, visibility="public")
+    ra_c = cython.declare(cython.double, visibility="public")
+    ra_a = cython.declare(cython.double, visibility="public")
+    pv = cython.declare(cython.double, visibility="public")
+    pv_c = cython.declare(cython.double, visibility="public")
+    pv_a = cython.declare(cython.double, visibility="public")
+    hw0 = cython.declare(cython.double, visibility="public")
+    hw1 = cython.declare(cython.double, visibility="public")
+    hw2 = cython.declare(cython.double, visibility="public")
+    la0 = cython.declare(cython.double, visibility="public")
+    la1 = cython.declare(cython.double, visibility="public")
+    la2 = cython.declare(cython.double, visibility="public")
+    et = cython.declare(cython.double, visibility="public")
+
+    def __init__(self):
+        self.last = 0
+        self.hold = 0
+        self.has_clips = False
+        self.d_new = False
+        self.vm_ok = False
+        self.d_c = None
+        self.q_c = None
+        self.memo = None
+        self.seg_t = self.gb0 = self.gb1 = self.gb2 = self.b0 = self.b1 = self.b2 = self.wx = 0.0
+        self.wy = self.wz = self.ax = self.ay = self.az = self.P00x = self.P00y = self.P00z = 0.0
+        self.P01x = self.P01y = self.P01z = self.P11x = self.P11y = self.P11z = self.i0x = self.i0y = 0.0
+        self.i0z = self.th0 = self.om0 = self.th1 = self.om1 = self.th2 = self.om2 = self.pu0 = 0.0
+        self.pu1 = self.pu2 = self.pu3 = self.pu4 = self.pu5 = self.pu6 = self.pu7 = self.pu8 = 0.0
+        self.pu9 = self.pu10 = self.pu11 = self.q1 = self.r1 = self.q2 = self.r2 = self.q3 = 0.0
+        self.r3 = self.mu1 = self.mu2 = self.mu3 = self.d2 = self.pk2 = self.dd_dt = self.a11 = 0.0
+        self.a12 = self.a21 = self.a22 = self.a0a = self.a0b = self.a1a = self.a1b = self.e11 = 0.0
+        self.e12 = self.e21 = self.e22 = self.e0a = self.e0b = self.e1a = self.e1b = self.c11 = 0.0
+        self.c12 = self.c21 = self.c22 = self.c0a = self.c0b = self.c1a = self.c1b = self.qq_dt = 0.0
+        self.q00 = self.q01 = self.q11 = self.vm_dt = self.vm_r0 = self.vm_r1 = self.vm_r2 = self.ra = 0.0
+        self.ra_c = self.ra_a = self.pv = self.pv_c = self.pv_a = self.hw0 = self.hw1 = self.hw2 = 0.0
+        self.la0 = self.la1 = self.la2 = self.et = 0.0
+
+
+def quiet_load(qs: QuietState, st: tuple) -> None:
+    """Fill ``qs`` from the per-sample classes' state ``st`` = ``(last, hold, seg_t, gbias,
+    base, x, p, s, prev, q, u0, peak2, d_dt, d_c, q_dt, q_c, memo, clip_t)`` (as
+    ``Pipeline._run_ready`` gathers it)."""
+    (last, hold, seg_t, gbias, base, x, p, s, prev, q, u0, peak2, d_dt, d_c, q_dt, q_c, memo,
+     clip_t) = st
+    qs.last = last
+    qs.hold = hold
+    qs.seg_t = seg_t
+    qs.gb0, qs.gb1, qs.gb2 = gbias
+    qs.b0, qs.b1, qs.b2 = base
+    qs.wx, qs.wy, qs.wz, qs.ax, qs.ay, qs.az = x
+    qs.P00x, qs.P00y, qs.P00z, qs.P01x, qs.P01y, qs.P01z, qs.P11x, qs.P11y, qs.P11z = p
+    qs.th0, qs.om0, qs.th1, qs.om1, qs.th2, qs.om2 = s
+    (qs.pu0, qs.pu1, qs.pu2, qs.pu3, qs.pu4, qs.pu5, qs.pu6, qs.pu7, qs.pu8, qs.pu9, qs.pu10,
+     qs.pu11) = prev
+    qs.q1, qs.r1, qs.q2, qs.r2, qs.q3, qs.r3 = q
+    qs.mu1, qs.mu2, qs.mu3 = u0
+    qs.pk2 = peak2
+    qs.d_c = d_c
+    qs.d_new = False
+    if d_dt is None:
+        qs.dd_dt = -1.0
+    else:
+        qs.dd_dt = d_dt
+        (qs.a11, qs.a12, qs.a21, qs.a22, qs.a0a, qs.a0b, qs.a1a, qs.a1b, qs.e11, qs.e12,
+         qs.e21, qs.e22, qs.e0a, qs.e0b, qs.e1a, qs.e1b, qs.c11, qs.c12, qs.c21, qs.c22,
+         qs.c0a, qs.c0b, qs.c1a, qs.c1b) = d_c
+    qs.q_c = q_c
+    if q_dt is None:
+        qs.qq_dt = -1.0
+    else:
+        qs.qq_dt = q_dt
+        qs.q00, qs.q01, qs.q11 = q_c
+    qs.memo = memo
+    qs.vm_ok = memo is not None
+    if memo is not None:
+        qs.vm_dt, qs.vm_r0, qs.vm_r1, qs.vm_r2, rr = memo
+        qs.ra, qs.ra_c, qs.ra_a = rr
+    qs.has_clips = clip_t is not None
+    qs.et = clip_t if clip_t is not None else 0.0
+
+
+def quiet_store(qs: QuietState) -> tuple:
+    """The per-sample classes' state after the runs since :func:`quiet_load`: ``(last, hold,
+    seg_t, x, p, innov, s, prev, q, u0, displacement_norm2, peak2, d_dt, d_c, memo, p00s,
+    gyro_head, last_accel, et, q_dt, q_c)`` (``Pipeline._sync`` puts each back)."""
+    if qs.d_new:
+        qs.d_c = (qs.a11, qs.a12, qs.a21, qs.a22, qs.a0a, qs.a0b, qs.a1a, qs.a1b, qs.e11,
+                  qs.e12, qs.e21, qs.e22, qs.e0a, qs.e0b, qs.e1a, qs.e1b, qs.c11, qs.c12,
+                  qs.c21, qs.c22, qs.c0a, qs.c0b, qs.c1a, qs.c1b)
+        qs.d_new = False
+    if qs.qq_dt >= 0.0:
+        qs.q_c = (qs.q00, qs.q01, qs.q11)
+    return (qs.last, qs.hold, qs.seg_t, (qs.wx, qs.wy, qs.wz, qs.ax, qs.ay, qs.az),
+            (qs.P00x, qs.P00y, qs.P00z, qs.P01x, qs.P01y, qs.P01z, qs.P11x, qs.P11y, qs.P11z),
+            (qs.i0x, qs.i0y, qs.i0z), (qs.th0, qs.om0, qs.th1, qs.om1, qs.th2, qs.om2),
+            (qs.pu0, qs.pu1, qs.pu2, qs.pu3, qs.pu4, qs.pu5, qs.pu6, qs.pu7, qs.pu8, qs.pu9,
+             qs.pu10, qs.pu11),
+            (qs.q1, qs.r1, qs.q2, qs.r2, qs.q3, qs.r3), (qs.mu1, qs.mu2, qs.mu3), qs.d2, qs.pk2,
+            qs.dd_dt if qs.dd_dt >= 0.0 else None, qs.d_c, qs.memo, (qs.pv, qs.pv_c, qs.pv_a),
+            (qs.hw0, qs.hw1, qs.hw2), (qs.la0, qs.la1, qs.la2), qs.et,
+            qs.qq_dt if qs.qq_dt >= 0.0 else None, qs.q_c)
+
+
 @cython.boundscheck(False)
 @cython.wraparound(False)
 def quiet_run(stamps: list, frames: list, gyros: list, accels: list, gcovs: list,
-              i0: cython.Py_ssize_t, i1: cython.Py_ssize_t, out: list, cfg: tuple, st: tuple,
-              pay: cython.double[:, :], calls: tuple, lts: object,
-              next_log: cython.longlong, direct: object, flat: cython.bint = False) -> tuple:
+              i0: cython.Py_ssize_t, i1: cython.Py_ssize_t, out: list, cfg: tuple,
+              qs: QuietState, frame: object, alien_at: object, pay: cython.double[:, :],
+              calls: tuple, lts: object, next_log: cython.longlong, direct: object,
+              flat: cython.bint = False) -> cython.Py_ssize_t:
     """The pipeline's common case over the samples ``i0 .. i1 - 1`` of a piece of columns:
     valid, on the locked timeline with steady stamps, gyro and accelerometer within full
     scale, covariance absent or usable, filters running, gravity baseline ready, no impact
@@ -606,7 +820,9 @@ def quiet_run(stamps: list, frames: list, gyros: list, accels: list, gcovs: list
     (theta_ratios, new_tuple, StateRecord)``: the theta variance's ratios for a new
     (dt, R) bin (its caches stay its own) and how the state records are made.
 
-    ``cfg``, ``st``: constants and state as ``Pipeline._fast_args`` packs them. Appends
+    ``cfg``: constants as ``Pipeline._fast_constants`` packs them; ``qs``: the state
+    (:class:`QuietState`, updated in place when samples are run); ``frame``: the locked
+    frame id, ``alien_at``: the last stamp of a second clock or None. Appends
     ``(StateRecord,)`` per sample to ``out`` (with ``flat``: the StateRecord itself); writes each sample's segmenter payload and
     offline-series values into the rows of ``pay`` (16 columns; 20 with the clip tracker's
     history: its clock and the raw gyro). ``lts``: the log times
@@ -616,7 +832,7 @@ def quiet_run(stamps: list, frames: list, gyros: list, accels: list, gcovs: list
     the segmenter's pre-trigger buffer ``buf``, the offline series (or None) and the clip
     tracker's history (or None) get each sample's entry here, as the per-sample code
     appends and trims them, instead of the rows of ``pay``.
-    Returns ``(k, state)``: the number of samples run and the state after the last.
+    Returns the number of samples run.
     """
     # constants
     lg: cython.double
@@ -687,17 +903,20 @@ def quiet_run(stamps: list, frames: list, gyros: list, accels: list, gcovs: list
     b0: cython.double
     b1: cython.double
     b2: cython.double
-    (frame, alien_at, last, hold, seg_t, gbias, base, x, p, s, prev, q, u0, peak2, d_dt, d_c,
-     q_dt, q_c, memo, clip_t) = st
-    has_clips: cython.bint = clip_t is not None
-    et: cython.double = 0.0  # the estimator's clock since its reset (the clip tracker's)
-    if has_clips:
-        et = clip_t
+    last = qs.last
+    hold = qs.hold
+    seg_t = qs.seg_t
+    has_clips: cython.bint = qs.has_clips
+    et: cython.double = qs.et  # the estimator's clock since its reset (the clip tracker's)
     has_alien = alien_at is not None
     if has_alien:
         alien = alien_at
-    gb0, gb1, gb2 = gbias
-    b0, b1, b2 = base
+    gb0 = qs.gb0
+    gb1 = qs.gb1
+    gb2 = qs.gb2
+    b0 = qs.b0
+    b1 = qs.b1
+    b2 = qs.b2
     # Kalman state
     wx: cython.double
     wy: cython.double
@@ -705,7 +924,12 @@ def quiet_run(stamps: list, frames: list, gyros: list, accels: list, gcovs: list
     ax: cython.double
     ay: cython.double
     az: cython.double
-    wx, wy, wz, ax, ay, az = x
+    wx = qs.wx
+    wy = qs.wy
+    wz = qs.wz
+    ax = qs.ax
+    ay = qs.ay
+    az = qs.az
     P00x: cython.double
     P00y: cython.double
     P00z: cython.double
@@ -715,7 +939,15 @@ def quiet_run(stamps: list, frames: list, gyros: list, accels: list, gcovs: list
     P11x: cython.double
     P11y: cython.double
     P11z: cython.double
-    P00x, P00y, P00z, P01x, P01y, P01z, P11x, P11y, P11z = p
+    P00x = qs.P00x
+    P00y = qs.P00y
+    P00z = qs.P00z
+    P01x = qs.P01x
+    P01y = qs.P01y
+    P01z = qs.P01z
+    P11x = qs.P11x
+    P11y = qs.P11y
+    P11z = qs.P11z
     i0x: cython.double = 0.0
     i0y: cython.double = 0.0
     i0z: cython.double = 0.0
@@ -726,7 +958,12 @@ def quiet_run(stamps: list, frames: list, gyros: list, accels: list, gcovs: list
     om1: cython.double
     th2: cython.double
     om2: cython.double
-    th0, om0, th1, om1, th2, om2 = s
+    th0 = qs.th0
+    om0 = qs.om0
+    th1 = qs.th1
+    om1 = qs.om1
+    th2 = qs.th2
+    om2 = qs.om2
     pu0: cython.double
     pu1: cython.double
     pu2: cython.double
@@ -739,7 +976,18 @@ def quiet_run(stamps: list, frames: list, gyros: list, accels: list, gcovs: list
     pu9: cython.double
     pu10: cython.double
     pu11: cython.double
-    pu0, pu1, pu2, pu3, pu4, pu5, pu6, pu7, pu8, pu9, pu10, pu11 = prev
+    pu0 = qs.pu0
+    pu1 = qs.pu1
+    pu2 = qs.pu2
+    pu3 = qs.pu3
+    pu4 = qs.pu4
+    pu5 = qs.pu5
+    pu6 = qs.pu6
+    pu7 = qs.pu7
+    pu8 = qs.pu8
+    pu9 = qs.pu9
+    pu10 = qs.pu10
+    pu11 = qs.pu11
     # DAMAGE
     q1: cython.double
     r1: cython.double
@@ -747,11 +995,18 @@ def quiet_run(stamps: list, frames: list, gyros: list, accels: list, gcovs: list
     r2: cython.double
     q3: cython.double
     r3: cython.double
-    q1, r1, q2, r2, q3, r3 = q
+    q1 = qs.q1
+    r1 = qs.r1
+    q2 = qs.q2
+    r2 = qs.r2
+    q3 = qs.q3
+    r3 = qs.r3
     mu1: cython.double
     mu2: cython.double
     mu3: cython.double
-    mu1, mu2, mu3 = u0
+    mu1 = qs.mu1
+    mu2 = qs.mu2
+    mu3 = qs.mu3
     v00: cython.double
     v01: cython.double
     v02: cython.double
@@ -762,58 +1017,49 @@ def quiet_run(stamps: list, frames: list, gyros: list, accels: list, gcovs: list
     v21: cython.double
     v22: cython.double
     v00, v01, v02, v10, v11, v12, v20, v21, v22 = Vflat
-    dd_dt: cython.double = -1.0  # dt of the coefficients below (-1: none yet)
-    a11: cython.double = 0.0
-    a12: cython.double = 0.0
-    a21: cython.double = 0.0
-    a22: cython.double = 0.0
-    a0a: cython.double = 0.0
-    a0b: cython.double = 0.0
-    a1a: cython.double = 0.0
-    a1b: cython.double = 0.0
-    e11: cython.double = 0.0
-    e12: cython.double = 0.0
-    e21: cython.double = 0.0
-    e22: cython.double = 0.0
-    e0a: cython.double = 0.0
-    e0b: cython.double = 0.0
-    e1a: cython.double = 0.0
-    e1b: cython.double = 0.0
-    c11: cython.double = 0.0
-    c12: cython.double = 0.0
-    c21: cython.double = 0.0
-    c22: cython.double = 0.0
-    c0a: cython.double = 0.0
-    c0b: cython.double = 0.0
-    c1a: cython.double = 0.0
-    c1b: cython.double = 0.0
-    if d_dt is not None:
-        dd_dt = d_dt
-        (a11, a12, a21, a22, a0a, a0b, a1a, a1b, e11, e12, e21, e22, e0a, e0b, e1a, e1b,
-         c11, c12, c21, c22, c0a, c0b, c1a, c1b) = d_c
+    dd_dt: cython.double = qs.dd_dt  # dt of the coefficients below (-1: none yet)
+    a11: cython.double = qs.a11
+    a12: cython.double = qs.a12
+    a21: cython.double = qs.a21
+    a22: cython.double = qs.a22
+    a0a: cython.double = qs.a0a
+    a0b: cython.double = qs.a0b
+    a1a: cython.double = qs.a1a
+    a1b: cython.double = qs.a1b
+    e11: cython.double = qs.e11
+    e12: cython.double = qs.e12
+    e21: cython.double = qs.e21
+    e22: cython.double = qs.e22
+    e0a: cython.double = qs.e0a
+    e0b: cython.double = qs.e0b
+    e1a: cython.double = qs.e1a
+    e1b: cython.double = qs.e1b
+    c11: cython.double = qs.c11
+    c12: cython.double = qs.c12
+    c21: cython.double = qs.c21
+    c22: cython.double = qs.c22
+    c0a: cython.double = qs.c0a
+    c0b: cython.double = qs.c0b
+    c1a: cython.double = qs.c1a
+    c1b: cython.double = qs.c1b
     d2: cython.double = 0.0
-    pk2: cython.double = peak2
-    d_new: cython.bint = False  # coefficients of a new dt (the tuple is made at the end)
+    pk2: cython.double = qs.pk2
+    d_new: cython.bint = False  # coefficients of a new dt (quiet_store makes their tuple)
     # process noise of the last dt (the filter's own memo)
-    qq_dt: cython.double = -1.0
-    q00: cython.double = 0.0
-    q01: cython.double = 0.0
-    q11: cython.double = 0.0
-    if q_dt is not None:
-        qq_dt = q_dt
-        q00, q01, q11 = q_c
+    qq_dt: cython.double = qs.qq_dt
+    q00: cython.double = qs.q00
+    q01: cython.double = qs.q01
+    q11: cython.double = qs.q11
     # the pipeline's memo of the theta variance ratios
-    vm_ok: cython.bint = memo is not None
-    vm_dt: cython.double = 0.0
-    vm_r0: cython.double = 0.0
-    vm_r1: cython.double = 0.0
-    vm_r2: cython.double = 0.0
-    ra: cython.double = 0.0
-    ra_c: cython.double = 0.0
-    ra_a: cython.double = 0.0
-    if vm_ok:
-        vm_dt, vm_r0, vm_r1, vm_r2, rr = memo
-        ra, ra_c, ra_a = rr
+    memo = qs.memo
+    vm_ok: cython.bint = qs.vm_ok
+    vm_dt: cython.double = qs.vm_dt
+    vm_r0: cython.double = qs.vm_r0
+    vm_r1: cython.double = qs.vm_r1
+    vm_r2: cython.double = qs.vm_r2
+    ra: cython.double = qs.ra
+    ra_c: cython.double = qs.ra_c
+    ra_a: cython.double = qs.ra_a
     vb_ok: cython.bint = False  # the (dt, R) bin of the last ratios call
     vb_kd: cython.double = 0.0
     vb_kr: cython.double = 0.0
@@ -1319,17 +1565,108 @@ def quiet_run(stamps: list, frames: list, gyros: list, accels: list, gcovs: list
         out.append(rec if flat else (rec,))
         k += 1
     if k == 0:
-        return 0, None
-    return k, (last, hold, seg_t, (wx, wy, wz, ax, ay, az),
-               (P00x, P00y, P00z, P01x, P01y, P01z, P11x, P11y, P11z), (i0x, i0y, i0z),
-               (th0, om0, th1, om1, th2, om2),
-               (pu0, pu1, pu2, pu3, pu4, pu5, pu6, pu7, pu8, pu9, pu10, pu11),
-               (q1, r1, q2, r2, q3, r3), (mu1, mu2, mu3), d2, pk2,
-               dd_dt if dd_dt >= 0.0 else None,
-               (a11, a12, a21, a22, a0a, a0b, a1a, a1b, e11, e12, e21, e22, e0a, e0b, e1a,
-                e1b, c11, c12, c21, c22, c0a, c0b, c1a, c1b) if d_new else d_c,
-               memo, (pv, pv_c, pv_a), (hw0, hw1, hw2), (la0, la1, la2), et,
-               qq_dt if qq_dt >= 0.0 else None, (q00, q01, q11) if qq_dt >= 0.0 else q_c)
+        return 0
+    qs.last = last
+    qs.hold = hold
+    qs.seg_t = seg_t
+    qs.wx = wx
+    qs.wy = wy
+    qs.wz = wz
+    qs.ax = ax
+    qs.ay = ay
+    qs.az = az
+    qs.P00x = P00x
+    qs.P00y = P00y
+    qs.P00z = P00z
+    qs.P01x = P01x
+    qs.P01y = P01y
+    qs.P01z = P01z
+    qs.P11x = P11x
+    qs.P11y = P11y
+    qs.P11z = P11z
+    qs.i0x = i0x
+    qs.i0y = i0y
+    qs.i0z = i0z
+    qs.th0 = th0
+    qs.om0 = om0
+    qs.th1 = th1
+    qs.om1 = om1
+    qs.th2 = th2
+    qs.om2 = om2
+    qs.pu0 = pu0
+    qs.pu1 = pu1
+    qs.pu2 = pu2
+    qs.pu3 = pu3
+    qs.pu4 = pu4
+    qs.pu5 = pu5
+    qs.pu6 = pu6
+    qs.pu7 = pu7
+    qs.pu8 = pu8
+    qs.pu9 = pu9
+    qs.pu10 = pu10
+    qs.pu11 = pu11
+    qs.q1 = q1
+    qs.r1 = r1
+    qs.q2 = q2
+    qs.r2 = r2
+    qs.q3 = q3
+    qs.r3 = r3
+    qs.mu1 = mu1
+    qs.mu2 = mu2
+    qs.mu3 = mu3
+    qs.d2 = d2
+    qs.pk2 = pk2
+    qs.dd_dt = dd_dt
+    qs.a11 = a11
+    qs.a12 = a12
+    qs.a21 = a21
+    qs.a22 = a22
+    qs.a0a = a0a
+    qs.a0b = a0b
+    qs.a1a = a1a
+    qs.a1b = a1b
+    qs.e11 = e11
+    qs.e12 = e12
+    qs.e21 = e21
+    qs.e22 = e22
+    qs.e0a = e0a
+    qs.e0b = e0b
+    qs.e1a = e1a
+    qs.e1b = e1b
+    qs.c11 = c11
+    qs.c12 = c12
+    qs.c21 = c21
+    qs.c22 = c22
+    qs.c0a = c0a
+    qs.c0b = c0b
+    qs.c1a = c1a
+    qs.c1b = c1b
+    qs.qq_dt = qq_dt
+    qs.q00 = q00
+    qs.q01 = q01
+    qs.q11 = q11
+    qs.memo = memo
+    qs.vm_ok = vm_ok
+    qs.vm_dt = vm_dt
+    qs.vm_r0 = vm_r0
+    qs.vm_r1 = vm_r1
+    qs.vm_r2 = vm_r2
+    qs.ra = ra
+    qs.ra_c = ra_c
+    qs.ra_a = ra_a
+    qs.pv = pv
+    qs.pv_c = pv_c
+    qs.pv_a = pv_a
+    qs.hw0 = hw0
+    qs.hw1 = hw1
+    qs.hw2 = hw2
+    qs.la0 = la0
+    qs.la1 = la1
+    qs.la2 = la2
+    qs.et = et
+    if d_new:
+        qs.d_new = True
+    return k
 
 
 @cython.boundscheck(False)

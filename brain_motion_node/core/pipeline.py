@@ -412,11 +412,60 @@ class Pipeline:
         self.fast = bool(fast)
         self._fast_const = self._fast_constants() if self.fast else None
         self._fast_pay = None
-        self._fast_kernel = kernels.quiet_run
+        self._use_kernel(kernels.quiet_run, kernels.QuietState)
         self._fast_calls = (self._theta_var.ratios, _new_tuple, StateRecord)
         # process_common: offers to decline after a kernel call that took nothing
         self._fast_skip = 0
         self._fast_backoff = 1
+
+    def _use_kernel(self, kernel, state_class) -> None:
+        """The common case runs in ``kernel`` (``kernels.quiet_run`` of one build) on a
+        ``state_class`` (``kernels.QuietState`` of the same build)."""
+        self._sync()
+        self._fast_kernel = kernel
+        self._fast_state = state_class()
+        self._fast_load = kernels.quiet_load if state_class is kernels.QuietState \
+            else kernels.PURE["quiet_load"]
+        self._fast_store = kernels.quiet_store if state_class is kernels.QuietState \
+            else kernels.PURE["quiet_store"]
+        #: 0: the per-sample classes hold the state and the kernel's copy is stale; 1: both
+        #: hold the same; 2: the kernel's copy is newer (after runs of the common case)
+        self._fast_live = 0
+
+    def _sync(self) -> None:
+        """Bring the per-sample classes up to date with the kernel's state (after runs of the
+        node's bursts, which leave it in ``kernels.QuietState``): every method that reads
+        them calls this first."""
+        if getattr(self, "_fast_live", 0) != 2:
+            return
+        self._fast_live = 1
+        est = self.estimator
+        flt = est.filter
+        planes = self.planes
+        dmg = self.damage
+        seg = self.segmenter
+        (self._last_ns, self._hold_ns, seg._last_t, flt._x, flt._p, flt._innov, planes._s,
+         planes._prev, dmg._q, dmg._u0, dmg.displacement_norm2, dmg._peak2, dmg._last_dt,
+         dmg._last_c, self._var_memo, p00s, est.gyro_head, est._last_accel, est_t,
+         flt._q_last_dt, flt._q_last) = self._fast_store(self._fast_state)
+        self._p00, self._p00_c, self._p00_a = p00s
+        est._missing = None
+        est._accel_flag = False
+        seg.impact_id = 0
+        if self._clips is not None:
+            est._t = est_t
+
+    def sync_state(self) -> None:
+        """Make the per-sample classes (``estimator``, ``planes``, ``damage``,
+        ``segmenter``) hold the pipeline's current state, for a caller that reads them
+        directly; the pipeline's own methods do it themselves."""
+        self._sync()
+
+    def _touch(self) -> None:
+        """:meth:`_sync`, before the per-sample classes change (the kernel's copy goes stale)."""
+        if self._fast_live == 2:
+            self._sync()
+        self._fast_live = 0
 
     def _fast_constants(self):
         """The constants of ``kernels.quiet_run`` (None: no fast path for this config)."""
@@ -457,6 +506,7 @@ class Pipeline:
 
     def counters(self) -> dict:
         """Accounting: samples_in, processed, rejected by reason, and event counts."""
+        self._sync()
         out = {"samples_in": self.samples_in, "processed": self.processed,
                "rejected": dict(self.rejected), "pending": 0 if self._pending is None else 1,
                "events": dict(self.events)}
@@ -508,6 +558,8 @@ class Pipeline:
         then it is held (``pending`` in the accounting). An unconfirmed forward jump is
         rejected as ``stamp_jump``, an unconfirmed jump back as ``out_of_order``.
         """
+        if self._fast_live:
+            self._touch()
         self.samples_in += 1
         gx, gy, gz = gyro
         fx, fy, fz = accel
@@ -819,37 +871,34 @@ class Pipeline:
         pay = self._fast_pay
         if pay is None or pay.shape[0] < n:
             pay = self._fast_pay = np.empty((max(n, 256), 20))
-        st = (self._frame or self._locked_frame, self._alien_last, self._last_ns, self._hold_ns,
-              seg._last_t, est._gyro_bias, est._baseline, flt._x, flt._p, planes._s,
-              planes._prev, dmg._q, dmg._u0, dmg._peak2, dmg._last_dt, dmg._last_c,
-              flt._q_last_dt, flt._q_last, self._var_memo,
-              None if clips is None else est._t)
-        # a short run (the node's bursts) appends to the buffers as it goes; a long one
-        # leaves its rows in `pay` and only the last entries are made below
+        qs = self._fast_state
+        if not self._fast_live:  # the per-sample classes changed since the last run
+            self._fast_load(qs, (self._last_ns, self._hold_ns, seg._last_t, est._gyro_bias,
+                                 est._baseline, flt._x, flt._p, planes._s, planes._prev,
+                                 dmg._q, dmg._u0, dmg._peak2, dmg._last_dt, dmg._last_c,
+                                 flt._q_last_dt, flt._q_last, self._var_memo,
+                                 None if clips is None else est._t))
+            self._fast_live = 1
+        # a short run (the node's bursts) appends to the buffers as it goes and leaves the
+        # state in `qs` (synchronised when the per-sample classes are next needed); a long
+        # one leaves its rows in `pay` and only the last entries are made below
         direct = None
         if n <= self._FAST_DIRECT:
             direct = (seg._buf, self._series, None if clips is None else clips._hist,
                       seg.pre_trigger_s, self._series_keep_s)
-        k, new = self._fast_kernel(stamps, frames, gyros, accels, gcovs, start, start + n, out,
-                                   self._fast_const, st, pay, self._fast_calls, log_times,
-                                   0 if next_log_ns is None else next_log_ns, direct, flat)
+        k = self._fast_kernel(stamps, frames, gyros, accels, gcovs, start, start + n, out,
+                              self._fast_const, qs, self._frame or self._locked_frame,
+                              self._alien_last, pay, self._fast_calls, log_times,
+                              0 if next_log_ns is None else next_log_ns, direct, flat)
         if k == 0:
             return start
-        (self._last_ns, self._hold_ns, t_last, flt._x, flt._p, flt._innov, planes._s,
-         planes._prev, dmg._q, dmg._u0, dmg.displacement_norm2, dmg._peak2, dmg._last_dt,
-         dmg._last_c, self._var_memo, p00s, est.gyro_head, est._last_accel, est_t,
-         flt._q_last_dt, flt._q_last) = new
-        self._p00, self._p00_c, self._p00_a = p00s
+        self._fast_live = 2
         self.samples_in += k
         self.processed += k
-        est._missing = None
-        est._accel_flag = False
-        seg._last_t = t_last
-        seg.impact_id = 0
         if direct is not None:
-            if clips is not None:
-                est._t = est_t
             return start + k
+        self._sync()
+        t_last = seg._last_t
         # the pre-trigger buffer, the offline series and the clip tracker's history: only
         # their last entries can outlive the run, so only those are made
         rows = pay[:k]
@@ -860,7 +909,6 @@ class Pipeline:
             _extend_tail(series, rows, t_last - self._series_keep_s,
                          lambda r: (r[0], r[10], r[11], r[12], r[13], r[14], r[15]))
         if clips is not None:
-            est._t = est_t
             hist = clips._hist
             m = hist.maxlen if hist.maxlen is not None else k
             hist.extend(tuple(r) for r in rows[max(k - m, 0):, 16:20].tolist())
@@ -989,6 +1037,7 @@ class Pipeline:
     # -- restart -----------------------------------------------------------------
     def snapshot(self) -> dict:
         """What a restarted node needs: the last impact id and the open impact (if any)."""
+        self._sync()
         imp = self._impact
         open_impact = None
         if imp is not None:
@@ -1000,6 +1049,7 @@ class Pipeline:
         """Continue after a restart: impact ids go on after the snapshot's, and an impact
         that was open when the previous process died is closed as incomplete (reason
         ``restart``). Returns the RiskRecords to publish (the closed impact, if any)."""
+        self._touch()
         last_id = int(snapshot.get("last_impact_id") or 0)
         self.segmenter.restart(last_id)
         o = snapshot.get("open_impact")
@@ -1019,6 +1069,7 @@ class Pipeline:
     def finish(self, reason: str = "end_of_stream"):
         """End of stream: release a held sample (nothing contradicts it), close an open
         impact (marked incomplete). Returns ``(states, risks)`` like :meth:`process`."""
+        self._touch()
         states, risks = (), ()
         if self._pending is not None:
             pend, self._pending = self._pending, None
