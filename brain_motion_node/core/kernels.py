@@ -76,7 +76,7 @@ c_round = round  # the compiled build has libm's round (halves away from 0): see
 __all__ = ["brain_rk4_foh", "brain_rk4_foh3", "kalman_shared_update", "kalman_axis_step", "sdof_foh_coefficients",
            "damage_foh_coefficients", "damage_modal_input", "damage_modal_step",
            "hic_best_start", "iir2_run", "QuietState", "quiet_load", "quiet_store", "quiet_run", "gaps_steady_run",
-           "imu_burst_columns", "brain_state_batch_cdr", "sequence_run"]
+           "imu_burst_columns", "brain_state_batch_cdr", "sequence_run", "take_queued", "rows_view", "node_burst"]
 
 
 @cython.cfunc
@@ -1849,6 +1849,93 @@ def imu_burst_columns(datas: list, frames_cache: dict, cols: list, now_ns: cytho
         cov_cache[2] = ab
         cov_cache[3] = aco
     return k, lag0
+
+
+def rows_view(a: cython.double[:, :]) -> object:
+    """``a`` (a 2-D float64 array) as the compiled build's own view of it: passed to
+    :func:`quiet_run` as ``pay`` it needs no buffer request per call (numpy formats the
+    buffer's type string each time). The Python build returns ``a``."""
+    if not cython.compiled:
+        return a
+    return a
+
+
+def node_burst(take: object, msg_type: object, datas: list, seqs: list,
+               limit: cython.Py_ssize_t, common: cython.bint, seqc: object,
+               frames_cache: dict, clock: object, lag0: cython.longlong,
+               cov_cache: list, p: object, out: list, gaps: object, send: object,
+               frame_id: str, model: str) -> tuple:
+    """The node's burst in its common case in one call (``ros/node.py``
+    ``SensorChannel._burst_columns``, whose Python steps these are, in the same order): the
+    rest of the burst taken (:func:`take_queued`), its sequence numbers counted (``seqc``:
+    ``SequenceLossCounter``), decoded (:func:`imu_burst_columns`), run through the pipeline
+    ``p``'s kernel on the arguments of its last short run (``Pipeline._burst_args``) with
+    the StateRecords appended to ``out``, the stamps counted in ``gaps``
+    (``TransportGaps``) and, with ``send``, the batch's CDR published (``send(bytes)``).
+
+    ``common``: the caller's load guard lets every sample through (no shedding possible).
+    ``clock``: ``time.time_ns``, read once after the takes (the lags of the burst).
+    Returns ``(status, j, lag0, cols)``; the caller goes on from where this stopped:
+
+    - 0: a burst of one (nothing counted yet);
+    - 1: taken and counted, not decoded here (not ``common``, or a message that is not of
+      the common kind): decode each message;
+    - 2: decoded into ``cols`` (``lag0`` is the new lag), ``j`` samples taken by the kernel
+      (-1: not offered; offer them to ``Pipeline.process_common``);
+    - 3: every sample processed and its gaps counted: publish ``out``;
+    - 4: as 3, and the batch published.
+    """
+    take_queued(take, msg_type, datas, seqs, limit)
+    n: cython.Py_ssize_t = len(datas)
+    if n == 1:
+        return 0, 0, lag0, None
+    if seqc.between == 0 and sequence_run(seqs, seqc.last):
+        seqc.known += n
+        seqc.last += n
+    else:
+        seqc.seen_all(seqs)
+    if not common:
+        return 1, -1, lag0, None
+    cols = [[], [], [], [], [], []]
+    k, lag1 = imu_burst_columns(datas, frames_cache, cols, clock(), lag0, cov_cache)
+    if k != n:
+        return 1, -1, lag0, None
+    args = p._burst_args
+    if p._fast_live != 2 or p._fast_skip != 0 or n > p._FAST_DIRECT or args is None:
+        return 2, -1, lag1, cols
+    stamps = cols[0]
+    j: cython.Py_ssize_t = args[0](stamps, cols[1], cols[2], cols[3], cols[4], 0, n, out,
+                                   args[1], args[2], args[3], args[4], args[5], args[6], None,
+                                   0, args[7], True)
+    if j == 0:
+        return 2, -1, lag1, cols
+    p.samples_in += j
+    p.processed += j
+    p._fast_backoff = 1
+    if j < n:
+        return 2, j, lag1, cols
+    gaps.add_run(stamps, 0, n)
+    if send is None:
+        return 3, n, lag1, None
+    send(brain_state_batch_cdr(out[n - 1][0], frame_id, out, model))
+    return 4, n, lag1, None
+
+
+def take_queued(take: object, msg_type: object, datas: list, seqs: list,
+                limit: cython.Py_ssize_t) -> cython.Py_ssize_t:
+    """What the subscription has queued, taken until ``take(msg_type, True)`` (rclpy's
+    ``take_message``, raw) gives None or ``datas`` holds ``limit`` messages: each one's
+    bytes appended to ``datas``, its DDS publication sequence number (or None) to
+    ``seqs``. Returns the number taken (the node's burst loop, without a Python loop)."""
+    n: cython.Py_ssize_t = 0
+    while len(datas) < limit:
+        got = take(msg_type, True)
+        if got is None:
+            break
+        datas.append(got[0])
+        seqs.append(got[1].get("publication_sequence_number"))
+        n += 1
+    return n
 
 
 @cython.boundscheck(False)

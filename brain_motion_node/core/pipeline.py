@@ -424,6 +424,7 @@ class Pipeline:
         self._sync()
         self._fast_kernel = kernel
         self._fast_state = state_class()
+        self._burst_args = None  # the short runs' arguments (_run_ready)
         self._fast_load = kernels.quiet_load if state_class is kernels.QuietState \
             else kernels.PURE["quiet_load"]
         self._fast_store = kernels.quiet_store if state_class is kernels.QuietState \
@@ -822,7 +823,8 @@ class Pipeline:
         if self._fast_skip:
             self._fast_skip -= 1
             return start
-        if not (eligible and self.fast_ready()):
+        # after a run of the kernel nothing has changed what fast_ready found before it
+        if not eligible or (self._fast_live != 2 and not self.fast_ready()):
             return start
         j = self._run_ready(stamps, frames, gyros, accels, gcovs, start, stop, out, log_times,
                             next_log_ns, flat) if start < stop else start
@@ -871,6 +873,8 @@ class Pipeline:
         pay = self._fast_pay
         if pay is None or pay.shape[0] < n:
             pay = self._fast_pay = np.empty((max(n, 256), 20))
+            self._fast_rows = kernels.rows_view(pay)
+            self._burst_args = None
         qs = self._fast_state
         if not self._fast_live:  # the per-sample classes changed since the last run
             self._fast_load(qs, (self._last_ns, self._hold_ns, seg._last_t, est._gyro_bias,
@@ -879,16 +883,25 @@ class Pipeline:
                                  flt._q_last_dt, flt._q_last, self._var_memo,
                                  None if clips is None else est._t))
             self._fast_live = 1
+            self._burst_args = None
         # a short run (the node's bursts) appends to the buffers as it goes and leaves the
         # state in `qs` (synchronised when the per-sample classes are next needed); a long
         # one leaves its rows in `pay` and only the last entries are made below
         direct = None
         if n <= self._FAST_DIRECT:
-            direct = (seg._buf, self._series, None if clips is None else clips._hist,
-                      seg.pre_trigger_s, self._series_keep_s)
+            args = self._burst_args
+            if args is None:
+                # what the short runs share until the per-sample classes next change
+                # (kernels.node_burst takes them from here too)
+                args = self._burst_args = (
+                    self._fast_kernel, self._fast_const, qs, self._frame or self._locked_frame,
+                    self._alien_last, self._fast_rows, self._fast_calls,
+                    (seg._buf, self._series, None if clips is None else clips._hist,
+                     seg.pre_trigger_s, self._series_keep_s))
+            direct = args[7]
         k = self._fast_kernel(stamps, frames, gyros, accels, gcovs, start, start + n, out,
                               self._fast_const, qs, self._frame or self._locked_frame,
-                              self._alien_last, pay, self._fast_calls, log_times,
+                              self._alien_last, self._fast_rows, self._fast_calls, log_times,
                               0 if next_log_ns is None else next_log_ns, direct, flat)
         if k == 0:
             return start

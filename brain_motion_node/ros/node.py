@@ -137,6 +137,9 @@ class SensorChannel:
         self._hold = BatchHold(batch_hold_s, self.MAX_DRAIN)
         #: this sensor's batch states are held (the receive loop must wake for them)
         self.holds_batches = self.pub_batch is not None and batch_hold_s > 0.0
+        # the states go out as one batch per burst and nowhere else (the common output)
+        self._batch_only = self._send_batch is not None and self._send_state is None \
+            and not self.holds_batches
         self._depth = depth
         self.sub = None
         self._take = None
@@ -242,6 +245,9 @@ class SensorChannel:
         take = self._take
         if self.pipeline.fast:
             n = self._burst_columns(data, seq, states, risks)
+            if n < 0:  # taken, processed and published in one compiled call
+                self._load(now)
+                return -n
         else:
             sample = self._sample
             sample(data, seq, states, risks)
@@ -262,30 +268,32 @@ class SensorChannel:
         with the pipeline's common case in its compiled kernel
         (``Pipeline.process_run``: the same numbers): the burst is taken and decoded first,
         each run of decoded samples is then processed in order, a malformed or shed sample
-        counted where it is. Returns the number of samples."""
+        counted where it is. Returns the number of samples (negative: their states are
+        published too). The common case is ``kernels.node_burst``'s, in one call."""
         take = self._take
-        got = take(Imu, True) if take is not None else None
-        if got is None:  # a burst of one: the per-sample path costs less
+        if take is None:
             self._sample(data, seq, states, risks)
             return 1
         datas = [data]
         seqs = [seq]
-        limit = self.MAX_DRAIN
-        while got is not None:  # the rest of the burst, if it is already queued
-            datas.append(got[0])
-            seqs.append(got[1].get("publication_sequence_number"))
-            got = take(Imu, True) if len(datas) < limit else None
-        self.seq.seen_all(seqs)
-        if not self._shedding and self._busy <= 0.25:
-            # the common case: shedding starts only when saturated, so no sample of this
-            # burst can be shed; decoded in one call (the lags of one clock reading)
-            cols = [[], [], [], [], [], []]
-            k, lag0 = kernels.imu_burst_columns(datas, cdr.FRAME_IDS, cols, time.time_ns(),
-                                                self._lag0, self._cov_cache)
-            if k == len(datas):
-                self._lag0 = lag0
-                self._run_decoded(*cols, states, risks)
-                return k
+        # no sample of the burst can be shed unless saturated (shedding starts only then)
+        status, j, lag0, cols = kernels.node_burst(
+            take, Imu, datas, seqs, self.MAX_DRAIN, not self._shedding and self._busy <= 0.25,
+            self.seq, cdr.FRAME_IDS, time.time_ns, self._lag0, self._cov_cache, self.pipeline,
+            states, self.gaps,
+            self._send_batch if self._batch_only and not self._pending_resume else None,
+            self.out_frame, self.model_name)
+        if status == 0:  # a burst of one: the per-sample path costs less
+            self._sample(data, seq, states, risks)
+            return 1
+        k = len(datas)
+        if status >= 2:
+            self._lag0 = lag0
+            if status == 4:
+                return -k
+            if status == 2:
+                self._run_decoded(*cols, states, risks, start=None if j < 0 else j)
+            return k
         stamps, frames, gyros, accels, gcovs, acovs = [], [], [], [], [], []
         decode = cdr.decode_imu_fields
         for data in datas:
@@ -312,16 +320,20 @@ class SensorChannel:
         return len(datas)
 
     def _run_decoded(self, stamps, frames, gyros, accels, gcovs, acovs, states: list,
-                     risks: list) -> None:
+                     risks: list, start: int | None = None) -> None:
         """Decoded samples in order through the pipeline: runs of the common case in the
         kernel, every other sample through ``process``; stamp gaps counted as in
-        :meth:`_sample`."""
+        :meth:`_sample`. ``start``: the caller already offered the kernel the samples and
+        it took those before ``start`` (their gaps are counted here)."""
         p = self.pipeline
         n = len(stamps)
         i = 0
         while i < n:
-            j = p.process_common(stamps, frames, gyros, accels, gcovs, i, n, states,
-                                 eligible=n - i >= self.FAST_MIN_RUN, flat=True)
+            if start is None:
+                j = p.process_common(stamps, frames, gyros, accels, gcovs, i, n, states,
+                                     eligible=n - i >= self.FAST_MIN_RUN, flat=True)
+            else:
+                j, start = start, None
             if j > i:
                 self.gaps.add_run(stamps, i, j)
                 i = j
@@ -411,6 +423,11 @@ class SensorChannel:
     def _publish(self, states, risks) -> None:
         """``states``: StateRecords in order; ``risks``: (number of states before it,
         RiskRecords) in order."""
+        if self._batch_only and not risks and not self._pending_resume:
+            if states:  # the common case: the burst's states in one batch, nothing else
+                self._send_batch(kernels.brain_state_batch_cdr(
+                    states[-1][0], self.out_frame, states, self.model_name))
+            return
         if self._pending_resume:
             # published once the outputs exist and a first sample proves someone listens
             pend, self._pending_resume = self._pending_resume, ()
