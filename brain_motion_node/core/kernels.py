@@ -1914,7 +1914,12 @@ def node_burst(take: object, msg_type: object, datas: list, seqs: list,
     p._fast_backoff = 1
     if j < n:
         return 2, j, lag1, cols
-    gaps.add_run(stamps, 0, n)
+    # TransportGaps.add_run: the steady steps in gaps_steady_run, the rest in its add
+    i: cython.Py_ssize_t = 0
+    if gaps.last is not None and gaps.period is not None:
+        i, gaps.last, gaps.period = gaps_steady_run(stamps, 0, n, gaps.last, gaps.period)
+    if i < n:
+        gaps.add_run(stamps, i, n)
     if send is None:
         return 3, n, lag1, None
     send(brain_state_batch_cdr(out[n - 1][0], frame_id, out, model))

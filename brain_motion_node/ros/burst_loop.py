@@ -45,58 +45,71 @@ class BurstLoop:
         self.executor = executor
         self.idle_wait_ns = int(idle_wait_s * 1e9)
         self.executor_period_s = executor_period_s
-        self._key = None
+        self._seen = None  # (node.channels, node.inputs_epoch) the wait set was made for
+        self._chans = ()
         self._ws = None
-        self._ready_chans = ()  # (subscription handle, pointer, channel) of the wait set
+        self._handles = ()  # the subscriptions' handles, in the wait set's order
+        self._ready_chans = ()  # (pointer, channel) of the wait set
+        self._single = None  # the channel, when the wait set has just one
         self._holding = False  # some sensor holds its batch's states (state_batch_period_s)
         self._last_spin = 0.0
         self.wakeups = 0  # wait-set returns with at least one burst taken
 
-    def _rebuild(self, chans) -> None:
-        self._ws = _rclpy.WaitSet(len(chans), 0, 0, 0, 0, 0, self.node.context.handle)
-        self._ready_chans = tuple((c.sub.handle, c.sub.handle.pointer, c) for c in chans)
+    def _rebuild(self) -> None:
+        node = self.node
+        self._seen = (node.channels, node.inputs_epoch)
+        chans = self._chans = tuple(c for c in node.channels if c.sub is not None)
+        if not chans:
+            self._ws = None
+            return
+        self._ws = _rclpy.WaitSet(len(chans), 0, 0, 0, 0, 0, node.context.handle)
+        self._handles = tuple(c.sub.handle for c in chans)
+        self._ready_chans = tuple((c.sub.handle.pointer, c) for c in chans)
+        self._single = chans[0] if len(chans) == 1 else None
         self._holding = any(c.holds_batches for c in chans)
 
     def run_once(self) -> None:
         """One wait (or one executor spin when no input is subscribed)."""
-        chans = [c for c in self.node.channels if c.sub is not None]
-        if not chans:  # a managed node not active: only its services and transitions
-            self._key = None
+        node = self.node
+        seen = self._seen
+        if seen is None or seen[0] is not node.channels or seen[1] != node.inputs_epoch:
+            self._rebuild()  # subscribed or unsubscribed (lifecycle): a new wait set
+        ws = self._ws
+        if ws is None:  # a managed node not active: only its services and transitions
             self.executor.spin_once(timeout_sec=self.idle_wait_ns * 1e-9)
             return
-        key = tuple(id(c.sub) for c in chans)
-        if key != self._key:  # subscribed or unsubscribed (lifecycle): a new wait set
-            self._rebuild(chans)
-            self._key = key
         if self._took_at is not None:  # receive_period_s: wake at most once per period
             rest = self._took_at + self.receive_period_s - time.monotonic()
             if rest > 0.0:
                 time.sleep(rest)
-        ws = self._ws
-        ws.clear_entities()
-        for handle, _ptr, _c in self._ready_chans:
-            ws.add_subscription(handle)
         timeout = self.idle_wait_ns
         if self._holding:  # a held batch (state_batch_period_s) wakes the loop when it is due
             now = time.monotonic()
-            due = min(c.batch_due_in(now) for c in chans)
+            due = min(c.batch_due_in(now) for c in self._chans)
             if due < self.idle_wait_ns * 1e-9:
                 timeout = max(int(due * 1e9), 0)
+        ws.clear_entities()
+        for handle in self._handles:
+            ws.add_subscription(handle)
         ws.wait(timeout)
         ready = ws.get_ready_entities("subscription")
-        took = False
         if ready:
             woke = time.monotonic() if self.receive_period_s > 0.0 else None
-            for _h, ptr, c in self._ready_chans:
-                if ptr in ready and c.take_burst():
-                    took = True
+            one = self._single
+            if one is not None:  # the only subscription is the one that is ready
+                took = one.take_burst() > 0
+            else:
+                took = False
+                for ptr, c in self._ready_chans:
+                    if ptr in ready and c.take_burst():
+                        took = True
             self.wakeups += took
             self._took_at = woke if took else None
         else:
             self._took_at = None
         now = time.monotonic()
         if self._holding:
-            for c in chans:
+            for c in self._chans:
                 if c.batch_due_in(now) <= 0.0:
                     c.flush_batch()
         if not ready or now - self._last_spin >= self.executor_period_s:

@@ -172,6 +172,7 @@ class SensorChannel:
         self.sub = self.node.create_subscription(Imu, self.topics.imu, self._on_imu, in_qos,
                                                  raw=True)
         self._take = self.sub.handle.take_message
+        self.node.inputs_epoch += 1
 
     def stop_input(self) -> None:
         self.flush_batch()
@@ -179,6 +180,7 @@ class SensorChannel:
             self.node.destroy_subscription(self.sub)
             self.sub = None
             self._take = None
+            self.node.inputs_epoch += 1
 
     @property
     def lost_in_transport(self) -> int:
@@ -607,6 +609,8 @@ class BrainMotionShell:
     #: set by ``run_node`` before the executor sees the node: the IMU subscriptions are
     #: then waited on by ``burst_loop.BurstLoop``, not dispatched by the executor
     receive_in_loop = False
+    #: changes whenever a channel subscribes or unsubscribes (the receive loop's wait set)
+    inputs_epoch = 0
 
     @property
     def subscriptions(self):
