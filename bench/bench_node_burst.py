@@ -34,6 +34,8 @@ def measure(node, msgs, burst: int, sleep_s: float, warmup: int) -> dict:
     c = node.channels[0]
     q = collections.deque()
     c._take = lambda _t, _raw: q.popleft() if q else None
+    if c._burst_ctx is not None:  # kernels.node_burst takes through its context
+        c._burst_ctx = (c._take,) + c._burst_ctx[1:]
     tt = time.thread_time_ns
     cpu = []
     for k in range(len(msgs) // burst):

@@ -192,11 +192,13 @@ def kind_parts(kind: str) -> tuple[str, float, float]:
 
 def run_one(kind: str, schedule: str, work: Path, monitor_period: float = 0.25,
             node_args=(), rss_out: list | None = None, profile: bool = False,
-            jitter_ns: int = 0, subscriber_profile: str = "") -> dict:
+            jitter_ns: int = 0, subscriber_profile: str = "", settle_s: float = 1.0) -> dict:
     """One measurement: kind in null / relay / node / node_nostate (the node with
     ``publish_state:=false``, no receiver) / node_batch (the batch topic only) /
     node_batch@MS (the same with ``state_batch_period_s`` MS milliseconds); schedule as
-    for rt_roles publish. ``subscriber_profile``: a Fast DDS XML profile for the receiver of
+    for rt_roles publish; ``settle_s``: the publisher's wait between its first matched
+    subscriber and the stream (rt_roles publish --settle). ``subscriber_profile``: a Fast
+    DDS XML profile for the receiver of
     the node's output only (FASTRTPS_DEFAULT_PROFILES_FILE; default: Fast DDS' own)."""
     d = fresh_domain()
     env = ros_env(d)
@@ -259,7 +261,8 @@ def run_one(kind: str, schedule: str, work: Path, monitor_period: float = 0.25,
         if recv is not None and not _wait_line(work / f"{tag}_recv.log", "ready", 30, recv):
             raise RuntimeError(f"{tag}: the receiver found no publisher")
         pub, f = _start([py, ROLES, "publish", "--schedule", schedule, "--jitter-ns", str(jitter_ns),
-                         "--out", str(work / f"{tag}_pub.json")], env, work / f"{tag}_pub.log")
+                         "--settle", str(settle_s), "--out", str(work / f"{tag}_pub.json")], env,
+                        work / f"{tag}_pub.log")
         files.append(f)
         procs.append(pub)
         mon = Monitor(dut.pid)
@@ -632,6 +635,9 @@ def main(argv=None) -> int:
     ap.add_argument("--repeat", type=int, default=1,
                     help="rounds of every kind, interleaved (each ratio against its own round's "
                          "null); a summary over the rounds is printed last")
+    ap.add_argument("--settle", type=float, default=1.0,
+                    help="seconds the publisher waits after its subscriber matched before the stream "
+                         "(5: discovery's one-time stalls, docs/realtime.md round 10, are over by then)")
     ap.add_argument("--subscriber-profile", default="",
                     help="a Fast DDS XML profile for the receiver of the node's output only "
                          "(e.g. bench/fastdds_subscriber_shm60.xml: docs/realtime.md round 9)")
@@ -683,8 +689,9 @@ def main(argv=None) -> int:
             r = run_one(kind, f"{rate:g}:{a.duration:g}", wdir, profile=a.profile,
                          jitter_ns=a.jitter_ns, node_args=tuple(a.node_args.split()),
                          subscriber_profile=str(Path(a.subscriber_profile).resolve())
-                         if a.subscriber_profile else "")
+                         if a.subscriber_profile else "", settle_s=a.settle)
             r["round"] = rnd
+            r["settle_s"] = a.settle
             results.append(r)
             print(f"  {kind:5s} {rate:6.0f} Hz: sent {r['sent']}, out {r['received_out']}, "
                   f"CPU {r['cpu_us_per_msg']:.1f} us/msg, p99 {_fmt(r['lat_p99_ms'], '{:.2f}')} ms",

@@ -38,6 +38,8 @@ if "brain_motion_node" in (sys.argv[0] if sys.argv else ""):
             _acc["take"] += _tt() - t
             return r
         c._take = take
+        if getattr(c, "_burst_ctx", None) is not None:  # kernels.node_burst's takes
+            c._burst_ctx = (take,) + c._burst_ctx[1:]
         send = getattr(c, "_send_batch", None)
         if send is not None:
             def timed_send(b):
@@ -87,10 +89,22 @@ if "brain_motion_node" in (sys.argv[0] if sys.argv else ""):
                 _acc["samples"] += k
             return k
 
+        _mono = time.monotonic_ns
+        _gap = {"last": 0, "max": 0, "at": 0, "first": 0, "spans": []}
+
         def timed_run_once(self):
             t = _tt()
+            w = _mono()
             run_once(self)
             _acc["loop"] += _tt() - t
+            # the longest time the main thread spent in one pass (a wait, a take, a spin)
+            d = _mono() - w
+            if not _gap["first"]:
+                _gap["first"] = w
+            if d > 20_000_000:
+                _gap["spans"].append((round((w - _gap["first"]) * 1e-9, 3), round(d * 1e-6, 1)))
+            if d > _gap["max"]:
+                _gap["max"], _gap["at"] = d, w - _gap["first"]
         node_mod.SensorChannel.take_burst = timed_take_burst
         loop_mod.BurstLoop.run_once = timed_run_once
 
@@ -103,6 +117,8 @@ if "brain_motion_node" in (sys.argv[0] if sys.argv else ""):
                 f"burst): receive loop {us['loop']:.1f} us, of it take_burst {us['burst']:.1f} us "
                 f"= takes {us['take']:.1f} + batch publish {us['publish']:.1f} + the rest "
                 f"{us['burst'] - us['take'] - us['publish']:.1f}\n")
+            sys.stderr.write(f"insitu: longest pass of the receive loop {_gap['max'] * 1e-6:.1f} ms at "
+                             f"{_gap['at'] * 1e-9:.2f} s; passes over 20 ms (s, ms): {_gap['spans'][:8]}\n")
             if _detail:
                 parts = ", ".join(f"{k} {v / s * 1e-3:.1f}" for k, v in _detail.items())
                 sys.stderr.write(f"insitu detail, us per sample: {parts}\n")

@@ -76,7 +76,7 @@ c_round = round  # the compiled build has libm's round (halves away from 0): see
 __all__ = ["brain_rk4_foh", "brain_rk4_foh3", "kalman_shared_update", "kalman_axis_step", "sdof_foh_coefficients",
            "damage_foh_coefficients", "damage_modal_input", "damage_modal_step",
            "hic_best_start", "iir2_run", "QuietState", "quiet_load", "quiet_store", "quiet_run", "gaps_steady_run",
-           "imu_burst_columns", "brain_state_batch_cdr", "sequence_run", "take_queued", "rows_view", "node_burst"]
+           "imu_burst_columns", "brain_state_batch_cdr", "sequence_run", "take_queued", "rows_view", "node_burst", "channel_burst", "wait_burst"]
 
 
 @cython.cfunc
@@ -1860,45 +1860,71 @@ def rows_view(a: cython.double[:, :]) -> object:
     return a
 
 
-def node_burst(take: object, msg_type: object, datas: list, seqs: list,
-               limit: cython.Py_ssize_t, common: cython.bint, seqc: object,
-               frames_cache: dict, clock: object, lag0: cython.longlong,
-               cov_cache: list, p: object, out: list, gaps: object, send: object,
-               frame_id: str, model: str) -> tuple:
-    """The node's burst in its common case in one call (``ros/node.py``
-    ``SensorChannel._burst_columns``, whose Python steps these are, in the same order): the
-    rest of the burst taken (:func:`take_queued`), its sequence numbers counted (``seqc``:
-    ``SequenceLossCounter``), decoded (:func:`imu_burst_columns`), run through the pipeline
-    ``p``'s kernel on the arguments of its last short run (``Pipeline._burst_args``) with
-    the StateRecords appended to ``out``, the stamps counted in ``gaps``
-    (``TransportGaps``) and, with ``send``, the batch's CDR published (``send(bytes)``).
+def _max_behind(stamps: list, now_ns: cython.longlong, lag0: cython.longlong) -> cython.longlong:
+    """The most any of ``stamps`` (int ns) is behind the sensor at ``now_ns``: its lag over
+    the lag floor as ``SensorChannel._overloaded`` follows it sample by sample (from
+    ``lag0``)."""
+    worst: cython.longlong = 0
+    restart: cython.longlong = LAG_RESTART_NS
+    lag: cython.longlong
+    i: cython.Py_ssize_t
+    for i in range(len(stamps)):
+        lag = now_ns - stamps[i]
+        if lag < lag0 or (lag - lag0 if lag > lag0 else lag0 - lag) > restart:
+            lag0 = lag
+        if lag - lag0 > worst:
+            worst = lag - lag0
+    return worst
 
-    ``common``: the caller's load guard lets every sample through (no shedding possible).
-    ``clock``: ``time.time_ns``, read once after the takes (the lags of the burst).
+
+def node_burst(ctx: tuple, datas: list, seqs: list, shedding: cython.bint,
+               shed_limit_ns: cython.longlong, lag0: cython.longlong, send: object,
+               out: list) -> tuple:
+    """The node's burst in its common case in one call (``ros/node.py``
+    ``SensorChannel._burst_fast``, whose Python steps these are, in the same order): the
+    burst taken (:func:`take_queued`; ``datas``, ``seqs``: what was taken already, if any),
+    its sequence numbers counted, decoded (:func:`imu_burst_columns`), run through the
+    pipeline's kernel on the arguments of its last short run (``Pipeline._burst_args``)
+    with the StateRecords appended to ``out``, the stamps counted in the channel's
+    ``TransportGaps`` and, with ``send``, the batch's CDR published (``send(bytes)``).
+
+    ``ctx = (take, msg_type, limit, seqc, frames_cache, clock, cov_cache, p, gaps,
+    frame_id, model)``: the subscription's ``take_message``, the message type, the most
+    messages in a burst, the channel's ``SequenceLossCounter``, decode caches, the clock
+    (``time.time_ns``, read once after the takes: the lags of the burst), the pipeline,
+    its ``TransportGaps``, and the output frame and model name. ``shedding``: the
+    channel's load guard is shedding samples (each is judged in Python);
+    ``shed_limit_ns``: below 0 the guard cannot start shedding in this burst (not
+    saturated), else it starts for a sample more than this far behind the sensor (the
+    lag over the smallest lag seen): a burst with one such sample is judged in Python.
     Returns ``(status, j, lag0, cols)``; the caller goes on from where this stopped:
 
-    - 0: a burst of one (nothing counted yet);
-    - 1: taken and counted, not decoded here (not ``common``, or a message that is not of
-      the common kind): decode each message;
+    - -1: nothing was queued (nothing taken);
+    - 1: taken and counted, not decoded here (shedding, a sample that may start it, or a
+      message that is not of the common kind): decode each message;
     - 2: decoded into ``cols`` (``lag0`` is the new lag), ``j`` samples taken by the kernel
       (-1: not offered; offer them to ``Pipeline.process_common``);
     - 3: every sample processed and its gaps counted: publish ``out``;
     - 4: as 3, and the batch published.
     """
+    take, msg_type, limit, seqc, frames_cache, clock, cov_cache, p, gaps, frame_id, model = ctx
     take_queued(take, msg_type, datas, seqs, limit)
     n: cython.Py_ssize_t = len(datas)
-    if n == 1:
-        return 0, 0, lag0, None
+    if n == 0:
+        return -1, 0, lag0, None
     if seqc.between == 0 and sequence_run(seqs, seqc.last):
         seqc.known += n
         seqc.last += n
     else:
         seqc.seen_all(seqs)
-    if not common:
+    if shedding:
         return 1, -1, lag0, None
     cols = [[], [], [], [], [], []]
-    k, lag1 = imu_burst_columns(datas, frames_cache, cols, clock(), lag0, cov_cache)
+    now_ns: cython.longlong = clock()
+    k, lag1 = imu_burst_columns(datas, frames_cache, cols, now_ns, lag0, cov_cache)
     if k != n:
+        return 1, -1, lag0, None
+    if shed_limit_ns >= 0 and _max_behind(cols[0], now_ns, lag0) > shed_limit_ns:
         return 1, -1, lag0, None
     args = p._burst_args
     if p._fast_live != 2 or p._fast_skip != 0 or n > p._FAST_DIRECT or args is None:
@@ -1924,6 +1950,52 @@ def node_burst(take: object, msg_type: object, datas: list, seqs: list,
         return 3, n, lag1, None
     send(brain_state_batch_cdr(out[n - 1][0], frame_id, out, model))
     return 4, n, lag1, None
+
+
+def channel_burst(ch: object, datas: list, seqs: list, now: object) -> cython.Py_ssize_t:
+    """``SensorChannel._burst_fast`` (``ros/node.py``): the channel ``ch``'s burst through
+    :func:`node_burst` (``datas``, ``seqs``: the messages taken already, if any; ``now``:
+    the wake-up's ``time.monotonic()``), its bookkeeping done here when the burst was the
+    common case, the rest handed to ``ch._burst_rest``. Returns the number of samples (0:
+    none was queued)."""
+    states = []
+    send = ch._send_batch if ch._batch_only and not ch._pending_resume else None
+    # shedding starts only when saturated (busy) and behind: unsaturated, no sample can
+    # start it; saturated, only one further behind than the limit
+    shedding = ch._shedding
+    limit_ns: cython.longlong = -1
+    if not shedding and ch._busy > 0.25:
+        limit_ns = int(ch._shed_limit_s() * 1e9)
+    taken = node_burst(ch._burst_ctx, datas, seqs, shedding, limit_ns, ch._lag0, send,
+                       states)
+    status = taken[0]
+    if status == 4:
+        ch.last_rx = now
+        ch.bursts += 1
+        ch._lag0 = taken[2]
+        ch._load(now)
+        return len(datas)
+    if status < 0:
+        return 0
+    return ch._burst_rest(taken, datas, seqs, states, now)
+
+
+def wait_burst(ws: object, handles: tuple, timeout_ns: object, ch: object,
+               clock: object) -> cython.Py_ssize_t:
+    """One wait of the node's receive loop on its one subscription (``burst_loop.BurstLoop``
+    with a single sensor): the rcl wait set ``ws`` made anew with ``handles`` and waited on
+    up to ``timeout_ns``; when it is ready, ``ch``'s burst (:func:`channel_burst`, or
+    ``ch.take_burst()`` off the compiled path; ``clock``: ``time.monotonic``). Returns -1
+    when nothing was ready, else the number of samples taken (0: none was queued)."""
+    ws.clear_entities()
+    for h in handles:
+        ws.add_subscription(h)
+    ws.wait(timeout_ns)
+    if not ws.get_ready_entities("subscription"):
+        return -1
+    if ch._burst_ctx is not None and ch.pipeline.fast:
+        return channel_burst(ch, [], [], clock())
+    return ch.take_burst()
 
 
 def take_queued(take: object, msg_type: object, datas: list, seqs: list,

@@ -33,6 +33,8 @@ import time
 
 from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 
+from ..core import kernels
+
 
 class BurstLoop:
     """Waits on the IMU subscriptions of ``node.channels`` and serves ``executor``."""
@@ -88,6 +90,26 @@ class BurstLoop:
             due = min(c.batch_due_in(now) for c in self._chans)
             if due < self.idle_wait_ns * 1e-9:
                 timeout = max(int(due * 1e9), 0)
+        one = self._single
+        if one is not None and self.receive_period_s <= 0.0:
+            # one sensor, no period: the wait and its burst in one compiled call
+            n = kernels.wait_burst(ws, self._handles, timeout, one, time.monotonic)
+            ready = n >= 0
+            self.wakeups += n > 0
+        else:
+            ready = self._wait_and_take(ws, timeout)
+        now = time.monotonic()
+        if self._holding:
+            for c in self._chans:
+                if c.batch_due_in(now) <= 0.0:
+                    c.flush_batch()
+        if not ready or now - self._last_spin >= self.executor_period_s:
+            self._last_spin = now
+            self.executor.spin_once(timeout_sec=0.0)
+
+    def _wait_and_take(self, ws, timeout: int) -> bool:
+        """One wait on every subscription, each ready sensor's burst taken (the receive
+        period's clock kept). Returns whether any was ready."""
         ws.clear_entities()
         for handle in self._handles:
             ws.add_subscription(handle)
@@ -107,11 +129,4 @@ class BurstLoop:
             self._took_at = woke if took else None
         else:
             self._took_at = None
-        now = time.monotonic()
-        if self._holding:
-            for c in self._chans:
-                if c.batch_due_in(now) <= 0.0:
-                    c.flush_batch()
-        if not ready or now - self._last_spin >= self.executor_period_s:
-            self._last_spin = now
-            self.executor.spin_once(timeout_sec=0.0)
+        return bool(ready)

@@ -143,6 +143,7 @@ class SensorChannel:
         self._depth = depth
         self.sub = None
         self._take = None
+        self._burst_ctx = None
         self._pending_resume = ()
         self._state_warned = False
         self._max_lag = max_lag_s
@@ -172,6 +173,10 @@ class SensorChannel:
         self.sub = self.node.create_subscription(Imu, self.topics.imu, self._on_imu, in_qos,
                                                  raw=True)
         self._take = self.sub.handle.take_message
+        # what kernels.node_burst needs of this channel, every burst
+        self._burst_ctx = (self._take, Imu, self.MAX_DRAIN, self.seq, cdr.FRAME_IDS, time.time_ns,
+                           self._cov_cache, self.pipeline, self.gaps, self.out_frame,
+                           self.model_name)
         self.node.inputs_epoch += 1
 
     def stop_input(self) -> None:
@@ -180,6 +185,7 @@ class SensorChannel:
             self.node.destroy_subscription(self.sub)
             self.sub = None
             self._take = None
+            self._burst_ctx = None
             self.node.inputs_epoch += 1
 
     @property
@@ -229,6 +235,8 @@ class SensorChannel:
         """The node's own receive loop (``burst_loop.BurstLoop``): take what is queued (at
         most ``MAX_DRAIN``, every sample with its sequence number), process it, publish it
         once. Returns the number of samples taken (0: nothing was queued)."""
+        if self._burst_ctx is not None and self.pipeline.fast:
+            return self._burst_fast([], [], time.monotonic())
         take = self._take
         got = take(Imu, True) if take is not None else None
         if got is None:
@@ -240,62 +248,59 @@ class SensorChannel:
         is already queued behind it, up to ``MAX_DRAIN`` in all; its states published
         together. Returns the number of samples."""
         now = time.monotonic()
+        if self._burst_ctx is not None and self.pipeline.fast:
+            return self._burst_fast([data], [seq], now)
         self.last_rx = now
         self.bursts += 1
         states = []
         risks = []
         take = self._take
-        if self.pipeline.fast:
-            n = self._burst_columns(data, seq, states, risks)
-            if n < 0:  # taken, processed and published in one compiled call
-                self._load(now)
-                return -n
-        else:
-            sample = self._sample
-            sample(data, seq, states, risks)
-            n = 1
-            if take is not None:
-                while n < self.MAX_DRAIN:
-                    got = take(Imu, True)  # the rest of the burst, if it is already queued
-                    if got is None:
-                        break
-                    sample(got[0], got[1].get("publication_sequence_number"), states, risks)
-                    n += 1
+        sample = self._sample
+        sample(data, seq, states, risks)
+        n = 1
+        if take is not None:
+            while n < self.MAX_DRAIN:
+                got = take(Imu, True)  # the rest of the burst, if it is already queued
+                if got is None:
+                    break
+                sample(got[0], got[1].get("publication_sequence_number"), states, risks)
+                n += 1
         self._publish(states, risks)
         self._load(now)
         return n
 
-    def _burst_columns(self, data, seq, states: list, risks: list) -> int:
-        """:meth:`_sample` of the burst's samples (``data`` and what is queued behind it)
-        with the pipeline's common case in its compiled kernel
-        (``Pipeline.process_run``: the same numbers): the burst is taken and decoded first,
-        each run of decoded samples is then processed in order, a malformed or shed sample
-        counted where it is. Returns the number of samples (negative: their states are
-        published too). The common case is ``kernels.node_burst``'s, in one call."""
-        take = self._take
-        if take is None:
-            self._sample(data, seq, states, risks)
-            return 1
-        datas = [data]
-        seqs = [seq]
-        # no sample of the burst can be shed unless saturated (shedding starts only then)
-        status, j, lag0, cols = kernels.node_burst(
-            take, Imu, datas, seqs, self.MAX_DRAIN, not self._shedding and self._busy <= 0.25,
-            self.seq, cdr.FRAME_IDS, time.time_ns, self._lag0, self._cov_cache, self.pipeline,
-            states, self.gaps,
-            self._send_batch if self._batch_only and not self._pending_resume else None,
-            self.out_frame, self.model_name)
-        if status == 0:  # a burst of one: the per-sample path costs less
-            self._sample(data, seq, states, risks)
-            return 1
-        k = len(datas)
+    def _burst_fast(self, datas: list, seqs: list, now: float) -> int:
+        """:meth:`_sample` of a burst's samples (``datas``, ``seqs``: the messages taken
+        already, if any, and their sequence numbers; then what is queued behind them) with
+        the pipeline's common case in its compiled kernel (``Pipeline.process_run``: the
+        same numbers): the burst is taken and decoded first, each run of decoded samples is
+        then processed in order, a malformed or shed sample counted where it is. The
+        common case, a whole burst in the kernel and its batch published, is
+        ``kernels.node_burst``'s in one call. Returns the number of samples (0: none was
+        queued)."""
+        return kernels.channel_burst(self, datas, seqs, now)
+
+    def _burst_rest(self, taken: tuple, datas: list, seqs: list, states: list, now: float) -> int:
+        """The rest of a burst that ``kernels.node_burst`` did not finish (``taken``: what it
+        returned, ``states``: the states it made), in Python. Returns the number of
+        samples."""
+        status, j, lag0, cols = taken
+        self.last_rx = now
+        self.bursts += 1
+        risks = []
         if status >= 2:
             self._lag0 = lag0
-            if status == 4:
-                return -k
             if status == 2:
                 self._run_decoded(*cols, states, risks, start=None if j < 0 else j)
-            return k
+        else:  # shedding, or a sample that may start it, or a message not of the common kind
+            self._decode_each(datas, states, risks)
+        self._publish(states, risks)
+        self._load(now)
+        return len(datas)
+
+    def _decode_each(self, datas: list, states: list, risks: list) -> None:
+        """The burst's messages decoded one by one, each malformed or shed sample counted
+        where it is, the others run through the pipeline in order."""
         stamps, frames, gyros, accels, gcovs, acovs = [], [], [], [], [], []
         decode = cdr.decode_imu_fields
         for data in datas:
@@ -319,7 +324,6 @@ class SensorChannel:
                 acovs.append(accel_cov)
         if stamps:
             self._run_decoded(stamps, frames, gyros, accels, gcovs, acovs, states, risks)
-        return len(datas)
 
     def _run_decoded(self, stamps, frames, gyros, accels, gcovs, acovs, states: list,
                      risks: list, start: int | None = None) -> None:
@@ -396,6 +400,15 @@ class SensorChannel:
             u = (end - start) / interval
             self._busy += 0.02 * ((u if u < 1.0 else 1.0) - self._busy)
 
+    def _shed_limit_s(self) -> float:
+        """How far behind the sensor [s] a saturated node starts shedding: ``max_lag_s``,
+        capped at half of what the input queue holds at the stream's rate."""
+        limit = self._max_lag
+        p = self.gaps.period
+        if p is not None:
+            limit = min(limit, 0.5 * self._depth * p * 1e-9)
+        return limit
+
     def _overloaded(self, stamp_ns: int) -> bool:
         """Load shedding: lag = wall clock - stamp, relative to the smallest lag seen (the
         clock offset and transport delay); shed while saturated and behind (hysteresis).
@@ -405,10 +418,7 @@ class SensorChannel:
         if lag < self._lag0 or abs(lag - self._lag0) > kernels.LAG_RESTART_NS:
             self._lag0 = lag  # first sample, faster clock, or a new timeline
         behind = (lag - self._lag0) * 1e-9
-        limit = self._max_lag
-        p = self.gaps.period
-        if p is not None:
-            limit = min(limit, 0.5 * self._depth * p * 1e-9)
+        limit = self._shed_limit_s()
         who = f"{self.topics.imu}: " if self.topics.ns else ""
         if self._shedding:
             if behind < 0.5 * limit:
