@@ -183,8 +183,11 @@ def _stop(p: subprocess.Popen, timeout: float = 20.0) -> None:
 
 def kind_parts(kind: str) -> tuple[str, float, float]:
     """``node_batch@4~1`` -> ("node_batch", 4.0, 1.0): the base kind, its
-    ``state_batch_period_s`` (after @) and its ``receive_period_s`` (after ~), in ms."""
-    m = re.fullmatch(r"([a-z_]+)(?:@([0-9.]+))?(?:~([0-9.]+))?", kind)
+    ``state_batch_period_s`` (after @) and its ``receive_period_s`` (after ~), in ms. A
+    trailing ``+old`` runs the node from the source tree named by ``BENCH_OLD_TREE`` (an
+    A/B against another commit, interleaved in one run: ``git worktree add`` and
+    ``python setup.py build_ext --inplace`` there)."""
+    m = re.fullmatch(r"([a-z_]+)(?:@([0-9.]+))?(?:~([0-9.]+))?(?:\+old)?", kind)
     if m is None:
         raise ValueError(f"unknown kind {kind!r}")
     return m[1], float(m[2] or 0), float(m[3] or 0)
@@ -248,8 +251,11 @@ def run_one(kind: str, schedule: str, work: Path, monitor_period: float = 0.25,
             if rx_ms:
                 extra += ["-p", f"receive_period_s:={rx_ms * 1e-3}"]
             batch = bool(extra)
-            dut, f = _start([str(BIN / "brain_motion_node"), "--ros-args", *extra, *node_args], env,
-                            work / f"{tag}_dut.log")
+            dut_env = env
+            if kind.endswith("+old"):
+                dut_env = dict(env, PYTHONPATH=os.environ["BENCH_OLD_TREE"])
+            dut, f = _start([str(BIN / "brain_motion_node"), "--ros-args", *extra, *node_args],
+                            dut_env, work / f"{tag}_dut.log")
             files.append(f)
             recv, f = _start([py, ROLES, "sink", "--topic", "/brain/state_batch" if batch else "/brain/state",
                               "--type", "batch" if batch else "state",

@@ -1,0 +1,182 @@
+"""The node's compiled burst path (``kernels.node_burst``, ``channel_burst``, the pipeline's
+state kept in ``kernels.QuietState`` between bursts) against the per-sample code, with
+both builds of the kernels (issue 14, round 10).
+
+A real ``BrainMotionNode`` (on a domain of its own, nobody listening) takes the stress
+stream of ``test_fast_path`` (impacts, a clipping gyro, NaN, duplicated, out-of-order and
+jumping stamps, a second frame and clock, covariances of every kind) plus malformed
+messages, in bursts of 1 to 8 messages with DDS sequence numbers (some lost), through
+``SensorChannel.take_burst`` with its subscription's take served from a queue. The
+states it publishes (every batch decoded), its risk records and its counters must equal
+those of a ``Pipeline(fast=False)`` fed the same messages one by one, bit for bit.
+"""
+
+from __future__ import annotations
+
+import collections
+import contextlib
+import struct
+
+import numpy as np
+import pytest
+
+rclpy = pytest.importorskip("rclpy")
+
+from brain_motion_node.core import kernels  # noqa: E402
+from brain_motion_node.core.pipeline import Pipeline  # noqa: E402
+from brain_motion_node.io import cdr  # noqa: E402
+from rosenv import fresh_domain  # noqa: E402
+from test_fast_path import stress_samples  # noqa: E402
+
+
+@contextlib.contextmanager
+def kernels_of(build: str):
+    """Every kernel of ``build`` ("compiled": the ones in use, "python": their Python
+    build), also where one kernel calls another (the module's own globals)."""
+    if build == "compiled":
+        if not kernels.COMPILED:
+            pytest.skip(kernels.describe())
+        yield
+        return
+    saved = {name: getattr(kernels, name) for name in kernels.__all__}
+    saved["COMPILED"] = kernels.COMPILED
+    for name in kernels.__all__:
+        setattr(kernels, name, kernels.PURE[name])
+    kernels.COMPILED = True  # the node's pipeline takes its fast path (Pipeline(fast=None))
+    try:
+        yield
+    finally:
+        for name, f in saved.items():
+            setattr(kernels, name, f)
+
+
+def _messages(n: int = 9000) -> list:
+    out = []
+    for k, (_log, stamp, frame, g, a, gc, ac) in enumerate(stress_samples()[:n]):
+        data = cdr.encode_imu(stamp, frame, g, a, (0.0,) * 9 if gc is None else gc, ac)
+        if k % 997 == 500:
+            data = data[:23]  # truncated: malformed
+        out.append(data)
+    return out
+
+
+def _bits(x):
+    if isinstance(x, float):
+        return struct.pack("<d", x)
+    if isinstance(x, dict):
+        return {k: _bits(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_bits(v) for v in x]
+    return x
+
+
+class _Sink:
+    def __init__(self):
+        self.sent = []
+
+    def publish(self, data):
+        self.sent.append(bytes(data))
+
+
+def _run_node(msgs: list, build: str, busy: float, tmp_path, fast: bool = True) -> dict:
+    from brain_motion_node.ros.node import BrainMotionNode
+    rclpy.init(domain_id=fresh_domain())
+    try:
+        with kernels_of(build):
+            node = BrainMotionNode(parameter_overrides=[
+                rclpy.parameter.Parameter("publish_state", value=False),
+                rclpy.parameter.Parameter("state_batch", value=True),
+                rclpy.parameter.Parameter("state_file", value=str(tmp_path / f"{build}.json"))])
+            node.receive_in_loop = True
+            try:
+                c = node.channels[0]
+                c.pipeline.fast = fast  # False: every sample through _sample (per sample)
+                q = collections.deque()
+                c._take = lambda _t, _raw: q.popleft() if q else None
+                c._burst_ctx = (c._take,) + c._burst_ctx[1:]
+                batches = []
+                c._send_batch = batches.append
+                risks = _Sink()
+                c.pub_risk = risks
+                rng = np.random.default_rng(3)
+                seq, i, taken = 0, 0, 0
+                while i < len(msgs):
+                    b = int(rng.integers(1, 9))
+                    for data in msgs[i:i + b]:
+                        seq += 1 + (rng.random() < 0.01)  # now and then one lost before us
+                        q.append((data, {"publication_sequence_number": seq}))
+                    c._busy = busy  # the load guard's reading (back to back it saturates)
+                    taken += c.take_burst()
+                    assert not q
+                    i += b
+                assert taken == len(msgs)
+                states = [_bits(s) for b in batches for s in cdr.decode_brain_state_batch(b)[2]]
+                return {"states": states, "risks": [_bits(cdr.decode_injury_risk(r))
+                                                    for r in risks.sent],
+                        "counters": _bits(c.pipeline.counters()), "lost": c.seq.lost,
+                        "gaps": (c.gaps.last, _bits(c.gaps.period), c.gaps.lost)}
+            finally:
+                node.destroy_node()
+    finally:
+        rclpy.shutdown()
+
+
+def _reference(msgs: list, config) -> dict:
+    p = Pipeline(config, fast=False)
+    states, risks = [], []
+    out_frame = config.output_frame_id
+    for data in msgs:
+        try:
+            fields = cdr.decode_imu_fields(data)
+        except cdr.CdrError:
+            p.reject("malformed")
+            continue
+        st, rk = p.process(*fields)
+        for s in st:
+            b = cdr.encode_brain_state_batch(s[0], out_frame, [s], p.model_name)
+            states += [_bits(x) for x in cdr.decode_brain_state_batch(b)[2]]
+        risks += [_bits(cdr.decode_injury_risk(cdr.encode_injury_risk(r.stamp_ns, out_frame, *r[1:])))
+                  for r in rk]
+    return {"states": states, "risks": risks, "counters": _bits(p.counters())}
+
+
+@pytest.mark.parametrize("build", ["compiled", "python"])
+def test_node_bursts_equal_the_per_sample_pipeline(build, tmp_path):
+    """Load guard not saturated: every burst the compiled path can take goes through it in
+    one call; what it publishes and counts is what the per-sample pipeline gives."""
+    from brain_motion_node.ros.node import BrainMotionNode  # noqa: F401  (the import works)
+    msgs = _messages()
+    got = _run_node(msgs, build, 0.0, tmp_path)
+    rclpy.init(domain_id=fresh_domain())
+    try:
+        from brain_motion_node.ros.node import BrainMotionNode as N
+        node = N(parameter_overrides=[rclpy.parameter.Parameter(
+            "state_file", value=str(tmp_path / "ref.json"))])
+        config = node.channels[0].config
+        node.destroy_node()
+    finally:
+        rclpy.shutdown()
+    want = _reference(msgs, config)
+    assert len(got["states"]) > 8000
+    assert got["states"] == want["states"]
+    assert got["risks"] == want["risks"] and len(want["risks"]) >= 3
+    assert got["counters"] == want["counters"]
+    assert got["lost"] > 0  # the numbers skipped above were counted as lost
+
+
+@pytest.mark.parametrize("build", ["compiled", "python"])
+def test_saturated_bursts_are_judged_as_sample_by_sample(build, tmp_path):
+    """Load guard saturated (busy 0.5 before every burst): a burst goes through the compiled
+    path unless one of its samples is further behind the sensor than the shedding limit
+    (the stream's stamp jumps), then each sample is judged (shed or processed) in Python.
+    The node gives the same states, risks and counters as the node without its compiled
+    path (every sample through ``_sample`` and its load guard), and every sample is
+    accounted for."""
+    msgs = _messages()
+    got = _run_node(msgs, build, 0.5, tmp_path)
+    want = _run_node(msgs, "python", 0.5, tmp_path, fast=False)
+    assert got == want
+    c = got["counters"]
+    assert c["rejected"]["overload"] > 0  # shedding started (the stream's forward glitch)
+    assert c["samples_in"] == len(msgs)
+    assert c["processed"] + sum(c["rejected"].values()) + c["pending"] == len(msgs)
