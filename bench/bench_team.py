@@ -45,6 +45,7 @@ import bench_realtime as rt  # noqa: E402
 
 
 NODE_CMD: list = []  # --node-cmd: the node's command (a wrapper) instead of brain_motion_node
+SETTLE_S: list = [1.0]  # --settle: the publisher's wait before its stream (rt_roles publish)
 
 
 def run(kind: str, n: int, rate: float, duration: float, work: Path, node_args=(),
@@ -74,7 +75,8 @@ def run(kind: str, n: int, rate: float, duration: float, work: Path, node_args=(
         if recv is not None and not rt._wait_line(work / f"{tag}_recv.log", "ready", 60, recv):
             raise RuntimeError(f"{tag}: the receiver found no publisher")
         pub, f = rt._start([py, rt.ROLES, "publish", "--topic", imu, "--schedule", f"{rate:g}:{duration:g}",
-                            "--wait", "60", "--out", str(work / f"{tag}_pub.json")], env, work / f"{tag}_pub.log")
+                            "--wait", "60", "--settle", str(SETTLE_S[0]), "--out", str(work / f"{tag}_pub.json")],
+                           env, work / f"{tag}_pub.log")
         files.append(f)
         procs.append(pub)
         mon = rt.Monitor(dut.pid)
@@ -127,6 +129,9 @@ def main(argv=None) -> int:
     ap.add_argument("--rate", type=float, default=1000.0)
     ap.add_argument("--duration", type=float, default=10.0)
     ap.add_argument("--node-args", default="")
+    ap.add_argument("--settle", type=float, default=1.0,
+                    help="seconds the publisher waits after its subscriber matched before the stream "
+                         "(5: Fast DDS discovery's one-time stalls are over by then, docs/realtime.md round 10)")
     ap.add_argument("--node-cmd", default="",
                     help="command that runs the node (e.g. a wrapper script), default brain_motion_node")
     ap.add_argument("--soak", type=float, default=0.0, help="the node alone for SOAK s: RSS over time")
@@ -134,6 +139,7 @@ def main(argv=None) -> int:
     ap.add_argument("--json", default=str(rt.REPO / "out" / "bench_team.json"))
     a = ap.parse_args(argv)
     NODE_CMD[:] = a.node_cmd.split()
+    SETTLE_S[0] = a.settle
     work = Path(tempfile.mkdtemp(prefix="bm_bench_team_"))
     print(f"work dir {work}; load average {Path('/proc/loadavg').read_text().strip()}", flush=True)
     if a.soak > 0:
