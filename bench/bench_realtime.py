@@ -507,7 +507,8 @@ def _labels(kinds) -> dict:
     for k in kinds:
         base, hold_ms, rx_ms = kind_parts(k)
         out[k] = label[base] + (f", held {hold_ms:g} ms" if hold_ms else "") \
-            + (f", wake {rx_ms:g} ms" if rx_ms else "")
+            + (f", wake {rx_ms:g} ms" if rx_ms else "") \
+            + (" (BENCH_OLD_TREE)" if k.endswith("+old") else "")
     return out
 
 
@@ -524,7 +525,7 @@ def plot_repeats(results: list[dict], path: Path) -> None:
     import numpy as np
     base, _ = _baselines(results)
     kinds = sorted({r["kind"] for r in results},
-                   key=lambda k: (_ORDER.index(kind_parts(k)[0]), *kind_parts(k)[1:]))
+                   key=lambda k: (_ORDER.index(kind_parts(k)[0]), *kind_parts(k)[1:], k.endswith("+old")))
     rates = sorted({r["phases"][0]["rate_hz"] for r in results})
     label = _labels(kinds)
     fig, axes = plt.subplots(1, 2, figsize=(11, 4.8))
@@ -578,7 +579,7 @@ def plot_rates(results: list[dict], path: Path) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
     kinds = sorted({r["kind"] for r in results},
-                   key=lambda k: (_ORDER.index(kind_parts(k)[0]), *kind_parts(k)[1:]))
+                   key=lambda k: (_ORDER.index(kind_parts(k)[0]), *kind_parts(k)[1:], k.endswith("+old")))
     rates = sorted({r["phases"][0]["rate_hz"] for r in results})
     label = _labels(kinds)
     fig, axes = plt.subplots(1, 2, figsize=(10, 4.6))

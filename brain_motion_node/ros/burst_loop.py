@@ -21,6 +21,10 @@ the oldest held batch is due, and a due batch is published after the wait. With
 after a wake-up that took samples it sleeps out the rest of the period, then takes
 everything that arrived meanwhile as one burst (one wake-up, one pass of the kernel, one
 publish for several samples; a stream that pauses is still served at its next sample).
+With one sensor and no receive period, the wait and the burst that follows it are one
+compiled call (``kernels.wait_burst``: the Python of a wake-up cost more than its kernels,
+docs/realtime.md round 10); the wait set is made anew only when a channel subscribes or
+unsubscribes (``node.inputs_epoch``).
 
 The node hides its IMU subscriptions from the executor while this loop runs
 (``BrainMotionShell.subscriptions``); any other executor spinning the node gets them as
