@@ -17,6 +17,11 @@ With ``INSITU_DETAIL=1`` the rest of ``take_burst`` is split further (round 10):
 decode (``kernels.imu_burst_columns``), the pipeline (``Pipeline.process_common``, the compiled
 kernel and its set-up), the sequence numbers, the stamp gaps and the batch's CDR encode, each
 one's main-thread CPU per sample on a second line.
+
+Since ``kernels.node_burst`` and ``kernels.wait_burst`` (round 10) a common burst makes those
+calls from compiled code, where these wrappers do not see them, and a single sensor's bursts
+no longer pass through ``take_burst``: the split then shows only the bursts that fall back to
+Python, and ``take_burst`` only several sensors' bursts or those of a receive period.
 """
 
 import atexit

@@ -1854,9 +1854,8 @@ def imu_burst_columns(datas: list, frames_cache: dict, cols: list, now_ns: cytho
 def rows_view(a: cython.double[:, :]) -> object:
     """``a`` (a 2-D float64 array) as the compiled build's own view of it: passed to
     :func:`quiet_run` as ``pay`` it needs no buffer request per call (numpy formats the
-    buffer's type string each time). The Python build returns ``a``."""
-    if not cython.compiled:
-        return a
+    buffer's type string each time): the typed argument is that view. The Python build
+    returns ``a`` itself."""
     return a
 
 
@@ -1912,11 +1911,7 @@ def node_burst(ctx: tuple, datas: list, seqs: list, shedding: cython.bint,
     n: cython.Py_ssize_t = len(datas)
     if n == 0:
         return -1, 0, lag0, None
-    if seqc.between == 0 and sequence_run(seqs, seqc.last):
-        seqc.known += n
-        seqc.last += n
-    else:
-        seqc.seen_all(seqs)
+    seqc.seen_all(seqs)
     if shedding:
         return 1, -1, lag0, None
     cols = [[], [], [], [], [], []]
@@ -1940,12 +1935,7 @@ def node_burst(ctx: tuple, datas: list, seqs: list, shedding: cython.bint,
     p._fast_backoff = 1
     if j < n:
         return 2, j, lag1, cols
-    # TransportGaps.add_run: the steady steps in gaps_steady_run, the rest in its add
-    i: cython.Py_ssize_t = 0
-    if gaps.last is not None and gaps.period is not None:
-        i, gaps.last, gaps.period = gaps_steady_run(stamps, 0, n, gaps.last, gaps.period)
-    if i < n:
-        gaps.add_run(stamps, i, n)
+    gaps.add_run(stamps, 0, n)
     if send is None:
         return 3, n, lag1, None
     send(brain_state_batch_cdr(out[n - 1][0], frame_id, out, model))

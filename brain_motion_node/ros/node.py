@@ -435,11 +435,6 @@ class SensorChannel:
     def _publish(self, states, risks) -> None:
         """``states``: StateRecords in order; ``risks``: (number of states before it,
         RiskRecords) in order."""
-        if self._batch_only and not risks and not self._pending_resume:
-            if states:  # the common case: the burst's states in one batch, nothing else
-                self._send_batch(kernels.brain_state_batch_cdr(
-                    states[-1][0], self.out_frame, states, self.model_name))
-            return
         if self._pending_resume:
             # published once the outputs exist and a first sample proves someone listens
             pend, self._pending_resume = self._pending_resume, ()
