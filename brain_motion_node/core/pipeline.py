@@ -60,6 +60,7 @@ from __future__ import annotations
 import math
 import os
 from collections import deque
+from copy import deepcopy
 from dataclasses import asdict, dataclass, field, fields
 from typing import NamedTuple
 
@@ -275,6 +276,9 @@ class ImpactSummary:
     offline_damage: float | None = None
     offline_hic15: float | None = None
     offline_filter_classes: dict = field(default_factory=dict)
+
+
+_SUMMARY_FIELDS = tuple(f.name for f in fields(ImpactSummary))
 
 
 class _Impact:
@@ -1055,7 +1059,11 @@ class Pipeline:
         open_impact = None
         if imp is not None:
             self._fill_summary(imp)
-            open_impact = {**asdict(imp.summary), "last_stamp_ns": self._last_ns}
+            # asdict's recursive copy cost 40 us per risk update; only the lists need a copy
+            s = imp.summary
+            open_impact = {n: (deepcopy(v) if type(v) in (list, dict) else v)
+                           for n in _SUMMARY_FIELDS for v in (getattr(s, n),)}
+            open_impact["last_stamp_ns"] = self._last_ns
         return {"last_impact_id": self.segmenter._last_id, "open_impact": open_impact}
 
     def resume(self, snapshot: dict) -> tuple:

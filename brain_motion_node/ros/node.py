@@ -47,6 +47,7 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from sensor_msgs.msg import Imu
 
 from ..io import cdr
+from ..io.atomic import LatestTextWriter
 from ..core import kernels
 from . import param_check
 from ..io.bags import DIAGNOSTICS_TOPIC
@@ -161,6 +162,7 @@ class SensorChannel:
         self._warned_publishers = False
         self._warned_source = ""
         self.state_path = state_path
+        self._state_writer = LatestTextWriter(state_path)
         self._resume()
 
     def publishers(self) -> list:
@@ -215,16 +217,17 @@ class SensorChannel:
             self.log.warn(f"{who}impact {r.impact_id} was open when the previous run stopped: "
                           "closed as incomplete")
 
-    def save_state(self) -> None:
-        try:
-            self.state_path.parent.mkdir(parents=True, exist_ok=True)
-            tmp = self.state_path.with_name(self.state_path.name + ".partial")
-            tmp.write_text(json.dumps(self.pipeline.snapshot(), default=float))
-            os.replace(tmp, self.state_path)
-        except OSError as exc:
-            if not self._state_warned:
-                self._state_warned = True
-                self.log.warn(f"cannot write state file {self.state_path}: {exc}")
+    def save_state(self, wait: bool = False) -> None:
+        """Hand the restart state to the state file's writer thread (the receive loop does
+        not wait for the disk); ``wait``: return once it is on disk (end of stream,
+        clean-up)."""
+        w = self._state_writer
+        w.write(json.dumps(self.pipeline.snapshot(), default=float))
+        if wait and not w.flush():
+            self.log.warn(f"state file {self.state_path}: still not written after 10 s")
+        if w.error is not None and not self._state_warned:
+            self._state_warned = True
+            self.log.warn(f"cannot write state file {self.state_path}: {w.error}")
 
     # -- per burst / per sample -----------------------------------------------------
     def _on_imu(self, data: bytes) -> None:
@@ -571,7 +574,7 @@ class SensorChannel:
         states, risks = self.pipeline.finish()
         self._publish(list(states), [(len(states), risks)] if risks else [])
         self.flush_batch()
-        self.save_state()
+        self.save_state(wait=True)
 
 
 class BrainMotionShell:
@@ -704,7 +707,7 @@ class BrainMotionShell:
 
     def _save_state(self) -> None:
         for c in self.channels:
-            c.save_state()
+            c.save_state(wait=True)
 
     def _refuse_changes(self, params):
         names = ", ".join(p.name for p in params)
