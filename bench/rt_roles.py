@@ -8,7 +8,8 @@ Run as ``.venv/bin/python bench/rt_roles.py ROLE ...``:
              samples that are due. ``header.stamp`` is the sample's wall-clock time
              (start + i / rate), so ``receive time - stamp`` is the age of the sample.
              ``--schedule 20000:2,1000:2`` runs phases back to back, stamps continuing.
-             Writes a JSON summary (sent per phase, first/last stamps, lateness).
+             Writes a JSON summary (sent per phase, first/last stamps, lateness) and, with
+             ``--npz``, each sample's stamp and the wall time right after its publish.
 ``sink``     a do-nothing subscriber (raw bytes, rclpy EventsExecutor with spin_once, or
              with ``--waitset`` one rcl wait per burst and takes until empty): it
              only counts and keeps ``time.time_ns() - stamp`` of every message (the stamp is
@@ -19,6 +20,13 @@ Run as ``.venv/bin/python bench/rt_roles.py ROLE ...``:
              Writes a JSON summary and, with ``--npz``, the stamps and latencies.
              ``--type batch``: brain_motion_msgs/BrainStateBatch, counted and timed per
              state inside.
+
+``parts``    a receiver that keeps, per sample (per state of a ``--type batch``), its stamp,
+             the DDS message info's ``source_timestamp`` (the writer's clock when it was
+             published) and ``received_timestamp`` (when the reader got it), and the time it
+             was taken (``time.time_ns()``): one rcl wait per burst, takes until empty
+             (``bench_latency_parts.py``: where the stamp-to-subscriber latency goes). Writes
+             ``--npz``; ends like ``sink``.
 
 Data: the publisher cycles through a seeded simulated stream (``brain_motion_node.evaluation.synth``)
 with one impact every ``--cycle`` seconds, so the node does its real per-sample work,
@@ -98,6 +106,10 @@ def publish(a) -> int:
     if a.jitter_ns:
         import numpy as np
         jit = np.random.default_rng(3).integers(-a.jitter_ns, a.jitter_ns + 1, 1 << 16).tolist()
+    w_app = s_app = None
+    if a.npz:  # each sample's stamp and the wall time right after its publish
+        stamps_out, written = array("q"), array("q")
+        s_app, w_app = stamps_out.append, written.append
     cpu0 = time.process_time()
     for rate, dur in schedule:
         cyc = cycles[rate]
@@ -126,6 +138,9 @@ def publish(a) -> int:
                 b = bytes(b)
                 for pub in pubs:  # one sensor per topic (a team: the same data on each)
                     pub.publish(b)
+                if w_app is not None:
+                    s_app(stamp)
+                    w_app(time.time_ns())
                 if first is None:
                     first = stamp
                 last = stamp
@@ -144,6 +159,10 @@ def publish(a) -> int:
     cpu = time.process_time() - cpu0
     time.sleep(a.linger)  # let the best-effort queue drain before the writer goes away
     out = {"sent": sent_total, "phases": phases, "cpu_s": cpu, "tick_s": a.tick}
+    if a.npz:
+        import numpy as np
+        np.savez(a.npz, stamp_ns=np.frombuffer(stamps_out, dtype=np.int64),
+                 written_ns=np.frombuffer(written, dtype=np.int64))
     Path(a.out).write_text(json.dumps(out))
     node.destroy_node()
     rclpy.shutdown()
@@ -323,6 +342,63 @@ def sink(a) -> int:
     return 0
 
 
+def parts(a) -> int:
+    import numpy as np
+    import rclpy
+    from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
+    from rclpy.signals import SignalHandlerOptions
+    from sensor_msgs.msg import Imu
+    from brain_motion_msgs.msg import BrainStateBatch
+    stop = {"flag": False}
+    signal.signal(signal.SIGINT, lambda *_: stop.__setitem__("flag", True))
+    signal.signal(signal.SIGTERM, lambda *_: stop.__setitem__("flag", True))
+    rclpy.init(signal_handler_options=SignalHandlerOptions.NO)
+    node = rclpy.create_node("rt_parts")
+    batch = a.type == "batch"
+    mtype = BrainStateBatch if batch else Imu
+    if batch:
+        from brain_motion_node.io.cdr import decode_brain_state_batch
+    sub = node.create_subscription(mtype, a.topic, lambda _m: None, _qos(a.reliable, a.depth), raw=True)
+    ws = _rclpy.WaitSet(1, 0, 0, 0, 0, 0, node.context.handle)
+    take = sub.handle.take_message
+    cols = {k: array("q") for k in ("stamp_ns", "source_ns", "received_ns", "taken_ns")}
+    st_app, src_app, rcv_app, tk_app = (cols[k].append for k in cols)
+    unpack = _STAMP.unpack_from
+    now_ns = time.time_ns
+    ready = False
+    last = None
+    while not stop["flag"] and rclpy.ok():
+        ws.clear_entities()
+        ws.add_subscription(sub.handle)
+        ws.wait(50_000_000)
+        got = take(mtype, True)
+        while got is not None:
+            t = now_ns()
+            data, info = got
+            if batch:
+                stamps = [d["stamp_ns"] for d in decode_brain_state_batch(data)[2]]
+            else:
+                sec, nsec = unpack(data, 4)
+                stamps = (sec * 1_000_000_000 + nsec,)
+            src, rcv = info["source_timestamp"], info["received_timestamp"]
+            for s in stamps:
+                st_app(s)
+                src_app(src)
+                rcv_app(rcv)
+                tk_app(t)
+            last = time.monotonic()
+            got = take(mtype, True)
+        if not ready and node.count_publishers(a.topic) > 0:
+            ready = True
+            print("ready", flush=True)
+        if last is not None and time.monotonic() - last > a.idle:
+            break
+    np.savez(a.npz, **{k: np.frombuffer(v, dtype=np.int64) for k, v in cols.items()})
+    node.destroy_node()
+    rclpy.try_shutdown()
+    return 0
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     sub = ap.add_subparsers(dest="role", required=True)
@@ -338,6 +414,8 @@ def main(argv=None) -> int:
     p.add_argument("--jitter-ns", type=int, default=0,
                    help="add a seeded uniform +-J ns to every stamp (a host-clock stamped sensor)")
     p.add_argument("--out", required=True)
+    p.add_argument("--npz", default="",
+                   help="keep each sample's stamp and the wall time just after its publish")
     s = sub.add_parser("sink")
     s.add_argument("--topic", default="/head/imu", help="topic, or several separated by commas")
     s.add_argument("--type", choices=("imu", "state", "batch"), default="imu")
@@ -356,8 +434,15 @@ def main(argv=None) -> int:
                         "pipeline: bench_realtime.py's kind floor)")
     s.add_argument("--batch-depth", type=int, default=100, help="its KEEP_LAST depth")
     s.add_argument("--out", default="")
+    q = sub.add_parser("parts")
+    q.add_argument("--topic", default="/head/imu")
+    q.add_argument("--type", choices=("imu", "batch"), default="imu")
+    q.add_argument("--reliable", action="store_true")
+    q.add_argument("--depth", type=int, default=1000)
+    q.add_argument("--idle", type=float, default=2.0)
+    q.add_argument("--npz", required=True)
     a = ap.parse_args(argv)
-    return publish(a) if a.role == "publish" else sink(a)
+    return {"publish": publish, "sink": sink, "parts": parts}[a.role](a)
 
 
 if __name__ == "__main__":

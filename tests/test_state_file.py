@@ -86,18 +86,16 @@ def test_an_unwritable_path_is_reported_not_raised(tmp_path):
     assert w.flush()
 
 
-def test_the_thread_ends_when_idle_and_starts_again(tmp_path):
+def test_close_writes_what_is_queued_and_ends_the_thread(tmp_path):
     path = tmp_path / "s.json"
-    w = LatestTextWriter(path, idle_s=0.05)
+    w = LatestTextWriter(path)
+    gate, log = _gated(w)
     w.write("a")
-    assert w.flush()
-    th = w._thread
-    assert th is not None
-    th.join(10)
-    assert not th.is_alive() and w._thread is None
     w.write("b")
-    assert w.flush()
-    assert path.read_text() == "b" and w._thread is not th
+    gate.set()
+    w.close()
+    assert not w._thread.is_alive()
+    assert path.read_text() == "b" and log[-1][1] == "b"
 
 
 def _impact_samples():

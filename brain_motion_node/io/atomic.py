@@ -12,6 +12,7 @@ often while the caller must not wait for the disk (the node's restart state).
 from __future__ import annotations
 
 import os
+import queue
 import threading
 from contextlib import contextmanager
 from pathlib import Path
@@ -49,43 +50,45 @@ class LatestTextWriter:
     disk: the node's state file, rewritten at every risk update of an impact, cost its
     receive loop 0.2-0.9 ms a write on this machine's disk (docs/realtime.md, round 11).
 
-    Texts that arrive while a write is under way are coalesced: only the newest is
-    written next (``superseded`` counts the others), so a slow disk delays the file, never
-    the caller, and memory holds at most one pending text. The file on disk is always one
-    whole text that was given, the previous or a newer one. The thread starts on demand and
-    ends after ``idle_s`` without work (nothing outlives its use); it is a daemon, so
-    call :meth:`flush` where the file must be current (end of stream, clean-up). The first
+    :meth:`write` only queues the text (a ``queue.SimpleQueue`` put: no lock, no thread
+    start on the caller's side). Texts that arrive while a write is under way are
+    coalesced: only the newest is written next (``superseded`` counts the others), so a
+    slow disk delays the file, never the caller. The file on disk is always one whole text
+    that was given, the previous or a newer one. The thread starts with the writer and
+    waits in the queue; :meth:`close` (or the end of the process: it is a daemon) ends it.
+    Call :meth:`flush` where the file must be current (end of stream, clean-up). The first
     ``OSError`` is kept in ``error`` (the caller reports it; writing goes on).
     """
 
-    def __init__(self, path, idle_s: float = 1.0):
+    def __init__(self, path):
         self.path = Path(path)
-        self.idle_s = float(idle_s)
         self.error: OSError | None = None
         self.written = 0
         self.superseded = 0
+        self._queue = queue.SimpleQueue()
+        self._given = 0       # texts queued (the caller's count)
+        self._done = 0        # of them, written, failed or superseded (the thread's)
         self._cond = threading.Condition()
-        self._pending: str | None = None
-        self._busy = False
-        self._thread: threading.Thread | None = None
         self._made_dir = False
+        self._thread = threading.Thread(target=self._run, name="state-file", daemon=True)
+        self._thread.start()
 
     def write(self, text: str) -> None:
         """Queue ``text`` to replace the file; returns at once."""
-        with self._cond:
-            if self._pending is not None:
-                self.superseded += 1
-            self._pending = text
-            if self._thread is None:
-                self._thread = threading.Thread(target=self._run, name="state-file", daemon=True)
-                self._thread.start()
-            else:
-                self._cond.notify()
+        self._given += 1
+        self._queue.put((self._given, text))
 
     def flush(self, timeout: float | None = 10.0) -> bool:
         """Wait until every text given so far is on disk (or failed); False on timeout."""
+        given = self._given
         with self._cond:
-            return self._cond.wait_for(lambda: self._pending is None and not self._busy, timeout)
+            return self._cond.wait_for(lambda: self._done >= given, timeout)
+
+    def close(self, timeout: float = 10.0) -> None:
+        """Write what is queued, then end the thread."""
+        if self._thread.is_alive():
+            self._queue.put(None)
+            self._thread.join(timeout)
 
     def _write_now(self, text: str) -> None:
         if not self._made_dir:
@@ -94,21 +97,30 @@ class LatestTextWriter:
         write_text_atomic(self.path, text)
 
     def _run(self) -> None:
-        cond = self._cond
+        q = self._queue
         while True:
-            with cond:
-                if not cond.wait_for(lambda: self._pending is not None, self.idle_s):
-                    self._thread = None  # idle: the next write starts a new thread
-                    return
-                text, self._pending = self._pending, None
-                self._busy = True
-            try:
-                self._write_now(text)
-                self.written += 1
-            except OSError as exc:
-                if self.error is None:
-                    self.error = exc
-            finally:
-                with cond:
-                    self._busy = False
-                    cond.notify_all()
+            item = q.get()
+            end = item is None
+            while not end:  # the newest of what is queued
+                try:
+                    nxt = q.get_nowait()
+                except queue.Empty:
+                    break
+                if nxt is None:
+                    end = True
+                else:
+                    self.superseded += 1
+                    item = nxt
+            if item is not None:
+                seq, text = item
+                try:
+                    self._write_now(text)
+                    self.written += 1
+                except OSError as exc:
+                    if self.error is None:
+                        self.error = exc
+                with self._cond:
+                    self._done = seq
+                    self._cond.notify_all()
+            if end:
+                return

@@ -78,6 +78,8 @@ class BrainMotionLifecycleNode(BrainMotionShell, LifecycleNode):
             self.destroy_lifecycle_publisher(pub)
         self._lifecycle_pubs = []
         self.pub_diag = None
+        for c in self.channels:
+            c.close()
         self.channels = []
 
     # -- transitions ----------------------------------------------------------------

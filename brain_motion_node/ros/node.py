@@ -37,6 +37,8 @@ import rclpy
 from rclpy.signals import SignalHandlerOptions
 from rclpy.exceptions import ParameterException
 from rclpy.executors import ExternalShutdownException
+from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
+from rclpy.logging import LoggingSeverity
 from rclpy.node import Node
 from rclpy.publisher import Publisher
 from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
@@ -87,6 +89,17 @@ def raw_publish(pub):
 
 def _descriptor(desc: str) -> ParameterDescriptor:
     return ParameterDescriptor(description=desc, read_only=True)
+
+
+def log_info_now(logger, message: str) -> None:
+    """``logger.info(message)`` without rclpy's look-up of its caller: that runs
+    ``inspect.getframeinfo`` and ``os.path.realpath`` on every call (0.2 ms warm, about 1 ms
+    in the receive loop at the end of an impact: docs/realtime.md, round 11). The same
+    rcutils call with this function's caller: the same line on the console and /rosout."""
+    if logger.is_enabled_for(LoggingSeverity.INFO):
+        f = sys._getframe(1)
+        _rclpy.rclpy_logging_rcutils_log(LoggingSeverity.INFO, logger.name, message,
+                                         f.f_code.co_name, f.f_code.co_filename, f.f_lineno)
 
 
 class SensorChannel:
@@ -501,8 +514,8 @@ class SensorChannel:
             s = self.pipeline.impacts[-1] if self.pipeline.impacts else None
             how = "incomplete" if r.impact_incomplete else "complete"
             who = f"{self.topics.imu}: " if self.topics.ns else ""
-            self.log.info(
-                f"{who}impact {r.impact_id} {how}: peak theta {r.peak_theta:.4f} rad, "
+            log_info_now(
+                self.log, f"{who}impact {r.impact_id} {how}: peak theta {r.peak_theta:.4f} rad, "
                 f"at_risk={r.at_risk}, risk {r.risk:.2f}, BrIC {r.bric:.3f}, "
                 f"DAMAGE {r.damage:.3f}, HIC15 {r.hic15:.1f}"
                 + (f" ({s.end_reason})" if s is not None else ""))
@@ -569,6 +582,10 @@ class SensorChannel:
             self._warned_source = note
         return publishers
 
+    def close(self) -> None:
+        """The channel is dropped: its state file's last text written, its thread ended."""
+        self._state_writer.close()
+
     def finish(self) -> None:
         """End of stream: close an open impact (incomplete), publish it, keep the state."""
         states, risks = self.pipeline.finish()
@@ -584,6 +601,11 @@ class BrainMotionShell:
 
     #: a bad parameter: refused at construction (plain node), or at configure (managed node)
     DEFER_PARAM_ERRORS = False
+
+    def destroy_node(self):
+        for c in getattr(self, "channels", ()):
+            c.close()
+        return super().destroy_node()
 
     def _declare_parameters(self) -> None:
         # one reader and validator for the node and evaluate (param_check): the values rcl
