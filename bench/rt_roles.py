@@ -74,6 +74,18 @@ def _cycle(rate_hz: float, cycle_s: float) -> list[bytes]:
     return [cdr.encode_imu(0, spec.frame_id, omega[i], f[i]) for i in range(len(omega))]
 
 
+def _clock_pair() -> tuple[float, int]:
+    """``(time.perf_counter(), time.time_ns())`` read together: the pair is read again
+    while the two reads were more than 20 us apart (the thread was interrupted)."""
+    for _ in range(100):
+        a = time.perf_counter()
+        wall = time.time_ns()
+        b = time.perf_counter()
+        if b - a < 20e-6:
+            break
+    return 0.5 * (a + b), wall
+
+
 def _parse_schedule(text: str) -> list[tuple[float, float]]:
     out = []
     for part in text.split(","):
@@ -100,7 +112,6 @@ def publish(a) -> int:
     time.sleep(a.settle)  # discovery of the other direction, as brain-motion play does
     print("start", flush=True)
     phases = []
-    wall = time.time_ns()
     sent_total = 0
     jit = None
     if a.jitter_ns:
@@ -111,12 +122,19 @@ def publish(a) -> int:
         stamps_out, written = array("q"), array("q")
         s_app, w_app = stamps_out.append, written.append
     cpu0 = time.process_time()
+    # one origin for the schedule and the stamps, both clocks read together. Until round 11
+    # the wall clock was read before the set-up above and the schedule's clock after it;
+    # just after the settle's sleep that set-up took 0.02-1.3 ms (time.process_time alone
+    # up to 0.9 ms), so every stamp of a run was that much older than its send time: a
+    # constant per run, in every latency measured (docs/realtime.md, round 11)
+    t_start, wall_start = _clock_pair()
+    wall = wall_start
     for rate, dur in schedule:
         cyc = cycles[rate]
         ncyc = len(cyc)
         n = int(round(rate * dur))
         period_ns = 1e9 / rate
-        t0 = time.perf_counter()
+        t0 = t_start + (wall - wall_start) * 1e-9  # this phase's first stamp, on the schedule
         wall0 = wall
         i = 0
         max_late = 0.0
