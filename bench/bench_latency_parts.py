@@ -29,7 +29,7 @@ Reported per round: p50 and p99 of each part and of the total, the p99 inside th
 after each impact's onset and outside them, and by the sample's place in its 1 ms burst.
 Results: a table on stdout, ``--json`` (default ``out/bench_latency_parts.json``) and a
 figure (``--figure``, default ``out/figures/latency_parts.png``: the distribution of each
-part). All clocks are the host's ``CLOCK_REALTIME``. The load average is printed beside.
+part; ``--replot FILE.json`` draws it again). All clocks are the host's ``CLOCK_REALTIME``. The load average is printed beside.
 """
 
 from __future__ import annotations
@@ -207,7 +207,14 @@ def main(argv=None) -> int:
     ap.add_argument("--work", default="")
     ap.add_argument("--json", default="out/bench_latency_parts.json")
     ap.add_argument("--figure", default="out/figures/latency_parts.png")
+    ap.add_argument("--replot", default="", help="redraw the figure and the table from this JSON")
     a = ap.parse_args(argv)
+    if a.replot:
+        results = json.loads(Path(a.replot).read_text())["results"]
+        print(table(results))
+        plot(results, Path(a.figure))
+        print(f"wrote {a.figure}")
+        return 0
     work = Path(a.work or tempfile.mkdtemp(prefix="bm_bench_parts_"))
     kinds = a.kinds.split(",")
     print(f"work dir {work}; load average {Path('/proc/loadavg').read_text().strip()}", flush=True)
