@@ -96,6 +96,9 @@ def test_close_writes_what_is_queued_and_ends_the_thread(tmp_path):
     w.close()
     assert not w._thread.is_alive()
     assert path.read_text() == "b" and log[-1][1] == "b"
+    w.write("c")        # after close: written at once, by the caller
+    assert w.flush(timeout=0) and path.read_text() == "c"
+    assert log[-1] == (threading.current_thread(), "c")
 
 
 def _impact_samples():

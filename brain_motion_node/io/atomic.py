@@ -70,12 +70,18 @@ class LatestTextWriter:
         self._done = 0        # of them, written, failed or superseded (the thread's)
         self._cond = threading.Condition()
         self._made_dir = False
+        self._closed = False
         self._thread = threading.Thread(target=self._run, name="state-file", daemon=True)
         self._thread.start()
 
     def write(self, text: str) -> None:
-        """Queue ``text`` to replace the file; returns at once."""
+        """Queue ``text`` to replace the file; returns at once (after :meth:`close`: writes
+        it here)."""
         self._given += 1
+        if self._closed:
+            self._write_counted(text)
+            self._done = self._given
+            return
         self._queue.put((self._given, text))
 
     def flush(self, timeout: float | None = 10.0) -> bool:
@@ -86,9 +92,18 @@ class LatestTextWriter:
 
     def close(self, timeout: float = 10.0) -> None:
         """Write what is queued, then end the thread."""
-        if self._thread.is_alive():
+        if not self._closed:
+            self._closed = True
             self._queue.put(None)
             self._thread.join(timeout)
+
+    def _write_counted(self, text: str) -> None:
+        try:
+            self._write_now(text)
+            self.written += 1
+        except OSError as exc:
+            if self.error is None:
+                self.error = exc
 
     def _write_now(self, text: str) -> None:
         if not self._made_dir:
@@ -113,12 +128,7 @@ class LatestTextWriter:
                     item = nxt
             if item is not None:
                 seq, text = item
-                try:
-                    self._write_now(text)
-                    self.written += 1
-                except OSError as exc:
-                    if self.error is None:
-                        self.error = exc
+                self._write_counted(text)
                 with self._cond:
                     self._done = seq
                     self._cond.notify_all()
