@@ -66,8 +66,8 @@ def run_one(kind: str, work: Path, seconds: float, settle_s: float) -> dict:
         out = work / f"{tag}_out.npz"
         written = work / f"{tag}_pub.npz"
         if kind == "direct":
-            start([py, rt.ROLES, "parts", "--topic", "/head/imu", "--npz", str(out)], "out")
-            waiting = [None]  # the publisher waits for it
+            # the publisher waits for it
+            recv = start([py, rt.ROLES, "parts", "--topic", "/head/imu", "--npz", str(out)], "out")
         else:
             nenv = dict(env, PYTHONPATH=os.environ["BENCH_OLD_TREE"]) if kind.endswith("+old") else env
             start([str(rt.BIN / "brain_motion_node"), "--ros-args", "-p", "publish_state:=false",
@@ -80,7 +80,7 @@ def run_one(kind: str, work: Path, seconds: float, settle_s: float) -> dict:
         pub = start([py, rt.ROLES, "publish", "--schedule", f"4000:{seconds:g}", "--settle", str(settle_s),
                      "--npz", str(written), "--out", str(work / f"{tag}_pub.json")], "pub")
         pub.wait(seconds + settle_s + 120)
-        procs[-2].wait(60)  # the receiver ends after 2 s without a message
+        recv.wait(60)  # the receiver ends after 2 s without a message
         load1 = rt.loadavg()
     finally:
         for p in reversed(procs):

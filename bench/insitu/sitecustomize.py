@@ -18,10 +18,10 @@ decode (``kernels.imu_burst_columns``), the pipeline (``Pipeline.process_common`
 kernel and its set-up), the sequence numbers, the stamp gaps and the batch's CDR encode, each
 one's main-thread CPU per sample on a second line.
 
-Since ``kernels.node_burst`` and ``kernels.wait_burst`` (round 10) a common burst makes those
-calls from compiled code, where these wrappers do not see them, and a single sensor's bursts
-no longer pass through ``take_burst``: the split then shows only the bursts that fall back to
-Python, and ``take_burst`` only several sensors' bursts or those of a receive period.
+Since ``kernels.node_burst`` (round 10) a common burst makes those calls from compiled code,
+where these wrappers do not see them: the split then shows only the bursts that fall back to
+Python. (In round 10 ``kernels.wait_burst`` also went around ``take_burst``; since round 11
+it calls it.)
 """
 
 import atexit

@@ -1970,21 +1970,18 @@ def channel_burst(ch: object, datas: list, seqs: list, now: object) -> cython.Py
     return ch._burst_rest(taken, datas, seqs, states, now)
 
 
-def wait_burst(ws: object, handles: tuple, timeout_ns: object, ch: object,
-               clock: object) -> cython.Py_ssize_t:
+def wait_burst(ws: object, handles: tuple, timeout_ns: object, ch: object) -> cython.Py_ssize_t:
     """One wait of the node's receive loop on its one subscription (``burst_loop.BurstLoop``
     with a single sensor): the rcl wait set ``ws`` made anew with ``handles`` and waited on
-    up to ``timeout_ns``; when it is ready, ``ch``'s burst (:func:`channel_burst`, or
-    ``ch.take_burst()`` off the compiled path; ``clock``: ``time.monotonic``). Returns -1
-    when nothing was ready, else the number of samples taken (0: none was queued)."""
+    up to ``timeout_ns``; when it is ready, ``ch.take_burst()`` (which goes on to
+    :func:`channel_burst` on the compiled path). Returns -1 when nothing was ready, else the
+    number of samples taken (0: none was queued)."""
     ws.clear_entities()
     for h in handles:
         ws.add_subscription(h)
     ws.wait(timeout_ns)
     if not ws.get_ready_entities("subscription"):
         return -1
-    if ch._burst_ctx is not None and ch.pipeline.fast:
-        return channel_burst(ch, [], [], clock())
     return ch.take_burst()
 
 

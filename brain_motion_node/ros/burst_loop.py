@@ -97,7 +97,7 @@ class BurstLoop:
         one = self._single
         if one is not None and self.receive_period_s <= 0.0:
             # one sensor, no period: the wait and its burst in one compiled call
-            n = kernels.wait_burst(ws, self._handles, timeout, one, time.monotonic)
+            n = kernels.wait_burst(ws, self._handles, timeout, one)
             ready = n >= 0
             self.wakeups += n > 0
         else:
@@ -121,14 +121,10 @@ class BurstLoop:
         ready = ws.get_ready_entities("subscription")
         if ready:
             woke = time.monotonic() if self.receive_period_s > 0.0 else None
-            one = self._single
-            if one is not None:  # the only subscription is the one that is ready
-                took = one.take_burst() > 0
-            else:
-                took = False
-                for ptr, c in self._ready_chans:
-                    if ptr in ready and c.take_burst():
-                        took = True
+            took = False
+            for ptr, c in self._ready_chans:
+                if ptr in ready and c.take_burst():
+                    took = True
             self.wakeups += took
             self._took_at = woke if took else None
         else:
