@@ -78,7 +78,11 @@ class _Sink:
         self.sent.append(bytes(data))
 
 
-def _run_node(msgs: list, build: str, busy: float, tmp_path, fast: bool = True) -> dict:
+def _run_node(msgs: list, build: str, busy: float, tmp_path, fast: bool = True,
+              split: bool = False) -> dict:
+    """The node's states, risks and counters for ``msgs`` in bursts of 1 to 8. With
+    ``split`` a burst of two or more arrives in two parts: the take finds nothing (None)
+    after the first part, as when the rest of a sensor's FIFO read is still on its way."""
     from brain_motion_node.ros.node import BrainMotionNode
     rclpy.init(domain_id=fresh_domain())
     try:
@@ -86,7 +90,8 @@ def _run_node(msgs: list, build: str, busy: float, tmp_path, fast: bool = True) 
             node = BrainMotionNode(parameter_overrides=[
                 rclpy.parameter.Parameter("publish_state", value=False),
                 rclpy.parameter.Parameter("state_batch", value=True),
-                rclpy.parameter.Parameter("state_file", value=str(tmp_path / f"{build}.json"))])
+                rclpy.parameter.Parameter(
+                    "state_file", value=str(tmp_path / f"{build}-{fast}-{split}-{busy}.json"))])
             node.receive_in_loop = True
             try:
                 c = node.channels[0]
@@ -99,22 +104,30 @@ def _run_node(msgs: list, build: str, busy: float, tmp_path, fast: bool = True) 
                 risks = _Sink()
                 c.pub_risk = risks
                 rng = np.random.default_rng(3)
-                seq, i, taken = 0, 0, 0
+                cuts = np.random.default_rng(5)  # apart: the bursts and losses stay the same
+                seq, i, taken, calls, bursts, splits = 0, 0, 0, 0, 0, 0
                 while i < len(msgs):
                     b = int(rng.integers(1, 9))
-                    for data in msgs[i:i + b]:
+                    cut = int(cuts.integers(1, b)) if split and b > 1 else -1
+                    for k, data in enumerate(msgs[i:i + b]):
+                        if k == cut:
+                            q.append(None)  # the take finds nothing here
+                            splits += 1
                         seq += 1 + (rng.random() < 0.01)  # now and then one lost before us
                         q.append((data, {"publication_sequence_number": seq}))
-                    c._busy = busy  # the load guard's reading (back to back it saturates)
-                    taken += c.take_burst()
-                    assert not q
+                    while q:  # the next wake-up takes what the last one left
+                        c._busy = busy  # the load guard's reading (back to back it saturates)
+                        taken += c.take_burst()
+                        calls += 1
                     i += b
+                    bursts += 1
                 assert taken == len(msgs)
                 states = [_bits(s) for b in batches for s in cdr.decode_brain_state_batch(b)[2]]
                 return {"states": states, "risks": [_bits(cdr.decode_injury_risk(r))
                                                     for r in risks.sent],
                         "counters": _bits(c.pipeline.counters()), "lost": c.seq.lost,
-                        "gaps": (c.gaps.last, _bits(c.gaps.period), c.gaps.lost)}
+                        "gaps": (c.gaps.last, _bits(c.gaps.period), c.gaps.lost),
+                        "calls": (calls, bursts, splits, len(batches))}
             finally:
                 node.destroy_node()
     finally:
@@ -175,8 +188,30 @@ def test_saturated_bursts_are_judged_as_sample_by_sample(build, tmp_path):
     msgs = _messages()
     got = _run_node(msgs, build, 0.5, tmp_path)
     want = _run_node(msgs, "python", 0.5, tmp_path, fast=False)
+    assert got.pop("calls") == want.pop("calls")
     assert got == want
     c = got["counters"]
     assert c["rejected"]["overload"] > 0  # shedding started (the stream's forward glitch)
     assert c["samples_in"] == len(msgs)
     assert c["processed"] + sum(c["rejected"].values()) + c["pending"] == len(msgs)
+
+
+@pytest.mark.parametrize("build", ["compiled", "python"])
+def test_the_rest_of_a_fifo_read_goes_into_the_same_batch(build, tmp_path):
+    """Bursts that arrive in two parts (the take finds nothing in between): the compiled
+    path takes the second part before it publishes, so most bursts need one wake-up and
+    one batch, not two; what it publishes and counts is what it gives unsplit and what the
+    per-sample node gives (which needs a wake-up per part)."""
+    msgs = _messages()
+    got = _run_node(msgs, build, 0.0, tmp_path, split=True)
+    whole = _run_node(msgs, build, 0.0, tmp_path)
+    per_sample = _run_node(msgs, "python", 0.0, tmp_path, fast=False, split=True)
+    calls, bursts, splits, batches = got.pop("calls")
+    whole.pop("calls")
+    p_calls, _, p_splits, _ = per_sample.pop("calls")
+    assert got == whole == per_sample
+    assert p_splits == splits > 0.8 * bursts and p_calls == bursts + splits
+    # the stress stream's impacts, gaps, rejects and second clock send a fifth of its
+    # bursts to the per-sample code, which stops at the gap: those take a second wake-up
+    assert calls - bursts < 0.3 * splits
+    assert batches <= calls

@@ -1876,41 +1876,14 @@ def _max_behind(stamps: list, now_ns: cython.longlong, lag0: cython.longlong) ->
     return worst
 
 
-def node_burst(ctx: tuple, datas: list, seqs: list, shedding: cython.bint,
-               shed_limit_ns: cython.longlong, lag0: cython.longlong, send: object,
-               out: list) -> tuple:
-    """The node's burst in its common case in one call (``ros/node.py``
-    ``SensorChannel._burst_fast``, whose Python steps these are, in the same order): the
-    burst taken (:func:`take_queued`; ``datas``, ``seqs``: what was taken already, if any),
-    its sequence numbers counted, decoded (:func:`imu_burst_columns`), run through the
-    pipeline's kernel on the arguments of its last short run (``Pipeline._burst_args``)
-    with the StateRecords appended to ``out``, the stamps counted in the channel's
-    ``TransportGaps`` and, with ``send``, the batch's CDR published (``send(bytes)``).
-
-    ``ctx = (take, msg_type, limit, seqc, frames_cache, clock, cov_cache, p, gaps,
-    frame_id, model)``: the subscription's ``take_message``, the message type, the most
-    messages in a burst, the channel's ``SequenceLossCounter``, decode caches, the clock
-    (``time.time_ns``, read once after the takes: the lags of the burst), the pipeline,
-    its ``TransportGaps``, and the output frame and model name. ``shedding``: the
-    channel's load guard is shedding samples (each is judged in Python);
-    ``shed_limit_ns``: below 0 the guard cannot start shedding in this burst (not
-    saturated), else it starts for a sample more than this far behind the sensor (the
-    lag over the smallest lag seen): a burst with one such sample is judged in Python.
-    Returns ``(status, j, lag0, cols)``; the caller goes on from where this stopped:
-
-    - -1: nothing was queued (nothing taken);
-    - 1: taken and counted, not decoded here (shedding, a sample that may start it, or a
-      message that is not of the common kind): decode each message;
-    - 2: decoded into ``cols`` (``lag0`` is the new lag), ``j`` samples taken by the kernel
-      (-1: not offered; offer them to ``Pipeline.process_common``);
-    - 3: every sample processed and its gaps counted: publish ``out``;
-    - 4: as 3, and the batch published.
-    """
+def _burst_part(ctx: tuple, datas: list, seqs: list, shedding: cython.bint,
+                shed_limit_ns: cython.longlong, lag0: cython.longlong, out: list) -> tuple:
+    """:func:`node_burst` between its take and its publish, on the messages taken into
+    ``datas`` (at least one) with their sequence numbers ``seqs``: ``(status, j, lag0,
+    cols)`` with status 1 or 2 as :func:`node_burst` gives them, or 3: every sample
+    processed and its gaps counted, the states appended to ``out``."""
     take, msg_type, limit, seqc, frames_cache, clock, cov_cache, p, gaps, frame_id, model = ctx
-    take_queued(take, msg_type, datas, seqs, limit)
     n: cython.Py_ssize_t = len(datas)
-    if n == 0:
-        return -1, 0, lag0, None
     seqc.seen_all(seqs)
     if shedding:
         return 1, -1, lag0, None
@@ -1936,10 +1909,71 @@ def node_burst(ctx: tuple, datas: list, seqs: list, shedding: cython.bint,
     if j < n:
         return 2, j, lag1, cols
     gaps.add_run(stamps, 0, n)
-    if send is None:
-        return 3, n, lag1, None
-    send(brain_state_batch_cdr(out[n - 1][0], frame_id, out, model))
-    return 4, n, lag1, None
+    return 3, n, lag1, None
+
+
+def node_burst(ctx: tuple, datas: list, seqs: list, shedding: cython.bint,
+               shed_limit_ns: cython.longlong, lag0: cython.longlong, send: object,
+               out: list) -> tuple:
+    """The node's burst in its common case in one call (``ros/node.py``
+    ``SensorChannel._burst_fast``, whose Python steps these are, in the same order): the
+    burst taken (:func:`take_queued`; ``datas``, ``seqs``: what was taken already, if any),
+    its sequence numbers counted, decoded (:func:`imu_burst_columns`), run through the
+    pipeline's kernel on the arguments of its last short run (``Pipeline._burst_args``)
+    with the StateRecords appended to ``out``, the stamps counted in the channel's
+    ``TransportGaps`` and, with ``send``, the batch's CDR published (``send(bytes)``).
+    Before that publish, what arrived while the burst was processed (the rest of a
+    sensor's FIFO read, published one message after the other) is taken and processed
+    the same way, into the same batch, while it is the common case and the burst holds
+    fewer than ``limit`` messages: one wake-up, one publish and one wake-up of each
+    subscriber instead of two or three per FIFO read (docs/realtime.md, round 12).
+
+    ``ctx = (take, msg_type, limit, seqc, frames_cache, clock, cov_cache, p, gaps,
+    frame_id, model)``: the subscription's ``take_message``, the message type, the most
+    messages in a burst, the channel's ``SequenceLossCounter``, decode caches, the clock
+    (``time.time_ns``, read once after the takes: the lags of the burst), the pipeline,
+    its ``TransportGaps``, and the output frame and model name. ``shedding``: the
+    channel's load guard is shedding samples (each is judged in Python);
+    ``shed_limit_ns``: below 0 the guard cannot start shedding in this burst (not
+    saturated), else it starts for a sample more than this far behind the sensor (the
+    lag over the smallest lag seen): a burst with one such sample is judged in Python.
+    Returns ``(status, j, lag0, cols)``; the caller goes on from where this stopped:
+
+    - -1: nothing was queued (nothing taken);
+    - 1: taken and counted, not decoded here (shedding, a sample that may start it, or a
+      message that is not of the common kind): decode each message;
+    - 2: decoded into ``cols`` (``lag0`` is the new lag), ``j`` samples taken by the kernel
+      (-1: not offered; offer them to ``Pipeline.process_common``);
+    - 3: every sample processed and its gaps counted: publish ``out``;
+    - 4: as 3, and the batch published;
+    - 5: ``(5, rest, lag0, (datas, seqs))``: the messages of ``datas`` (the lists given)
+      were processed as in 3, and more were taken after them: ``datas``, ``seqs`` of the
+      pair, with ``rest`` the status tuple (1 or 2, as above) of those, their states to
+      go after ``out``'s in the same publish.
+    """
+    take = ctx[0]
+    msg_type = ctx[1]
+    limit: cython.Py_ssize_t = ctx[2]
+    take_queued(take, msg_type, datas, seqs, limit)
+    if len(datas) == 0:
+        return -1, 0, lag0, None
+    part = _burst_part(ctx, datas, seqs, shedding, shed_limit_ns, lag0, out)
+    if part[0] != 3 or send is None:
+        return part
+    lag0 = part[2]
+    while len(datas) < limit:
+        more = []
+        more_seqs = []
+        if take_queued(take, msg_type, more, more_seqs, limit - len(datas)) == 0:
+            break
+        rest = _burst_part(ctx, more, more_seqs, shedding, shed_limit_ns, lag0, out)
+        if rest[0] != 3:
+            return 5, rest, lag0, (more, more_seqs)
+        datas.extend(more)
+        seqs.extend(more_seqs)
+        lag0 = rest[2]
+    send(brain_state_batch_cdr(out[len(out) - 1][0], ctx[9], out, ctx[10]))
+    return 4, len(datas), lag0, None
 
 
 def channel_burst(ch: object, datas: list, seqs: list, now: object) -> cython.Py_ssize_t:
@@ -1967,6 +2001,10 @@ def channel_burst(ch: object, datas: list, seqs: list, now: object) -> cython.Py
         return len(datas)
     if status < 0:
         return 0
+    if status == 5:  # the messages taken after the first ones: the rest in Python
+        ch._lag0 = taken[2]
+        more, more_seqs = taken[3]
+        return len(datas) + ch._burst_rest(taken[1], more, more_seqs, states, now)
     return ch._burst_rest(taken, datas, seqs, states, now)
 
 
