@@ -134,16 +134,41 @@ def test_online_hic_builds_agree_bit_for_bit(monkeypatch, rate_hz):
     a = 9.80665 * 80.0 * np.exp(-((t - t[n // 2]) / 0.004) ** 2) + rng.normal(0.0, 5.0, n)
     a[: n // 5] = -3.0  # negative stretches (dS < 0) too
 
-    def run(compiled):
+    def run(compiled, kernel=kernels.hic_update):
         monkeypatch.setattr(risk.hic_criterion, "_KERNELS_COMPILED", compiled)
+        monkeypatch.setattr(risk.hic_criterion, "_hic_update", kernel)
         h = risk.OnlineHic15()
         out = [bits(h.update(float(ti), float(ai))) for ti, ai in zip(t, a)]
         return out, bits(h.window_s)
 
     ref = run(True)
     assert run(False) == ref
+    assert run(True, kernels.PURE["hic_update"]) == ref  # the kernel's own Python build
     assert ref[0][-1] != bits(0.0)
     assert math.isclose(float.fromhex(ref[0][-1]), risk.hic(t, a), rel_tol=1e-12)
+
+
+@pytest.mark.parametrize("compiled", [True, False])
+def test_online_hic_refuses_bad_stamps_and_a_full_ring(monkeypatch, compiled):
+    """A stamp that does not increase raises and changes nothing; a window holding more
+    starts than the ring's capacity raises (both builds)."""
+    if compiled and not kernels.COMPILED:
+        pytest.skip(kernels.describe())
+    monkeypatch.setattr(risk.hic_criterion, "_KERNELS_COMPILED", compiled)
+    h = risk.OnlineHic15()
+    for k in range(40):
+        h.update(k * 1e-3, 500.0 * math.sin(0.2 * k) ** 2)
+    before = (h.value, h.window_s, h.update.__self__._buf.copy())
+    with pytest.raises(ValueError, match="stamps must increase"):
+        h.update(39e-3, 100.0)
+    assert (h.value, h.window_s) == before[:2] and (h._buf == before[2]).all()
+    assert h.update(40e-3, 900.0) >= before[0] > 0.0
+    small = risk.OnlineHic15(capacity=4)
+    with pytest.raises(ValueError, match="capacity"):
+        for k in range(10):
+            small.update(k * 1e-3, 10.0)
+    h.reset()
+    assert h.value == 0.0 and h.window_s == (0.0, 0.0) and h.update(1.0, 50.0) == 0.0
 
 
 @needs_compiled

@@ -32,7 +32,7 @@ Functions (units of the callers: rad, rad/s, rad/s^2, m/s^2, s):
   :func:`damage_modal_input`, :func:`damage_modal_step`: the modal input and one
   step of the three DAMAGE modes
   (:class:`~brain_motion_node.core.risk.OnlineDamage`).
-- :func:`hic_best_start`: the best window start for one window end over a ring buffer
+- :func:`hic_update`: one sample of the online HIC, its state in arrays; :func:`hic_best_start`: the best window start for one window end over a ring buffer
   (:class:`~brain_motion_node.core.risk.OnlineHic15`).
 - :func:`quiet_run`: the pipeline's common case (a valid sample on a steady timeline, no
   impact open or starting) over a run of samples, the state of the per-sample classes in
@@ -75,7 +75,7 @@ c_round = round  # the compiled build has libm's round (halves away from 0): see
 
 __all__ = ["brain_rk4_foh", "brain_rk4_foh3", "kalman_shared_update", "kalman_axis_step", "sdof_foh_coefficients",
            "damage_foh_coefficients", "damage_modal_input", "damage_modal_step",
-           "hic_best_start", "iir2_run", "QuietState", "quiet_load", "quiet_store", "quiet_run", "gaps_steady_run",
+           "hic_best_start", "hic_update", "iir2_run", "QuietState", "quiet_load", "quiet_store", "quiet_run", "gaps_steady_run",
            "imu_burst_columns", "brain_state_batch_cdr", "sequence_run", "take_queued", "rows_view", "node_burst", "channel_burst", "wait_burst"]
 
 
@@ -545,6 +545,79 @@ def hic_best_start(tb: cython.double[:], Sb: cython.double[:], s0: cython.Py_ssi
     if ibest < 0:
         return 0.0, -1
     return sqrt(best2), ibest
+
+
+@cython.boundscheck(False)
+@cython.wraparound(False)
+def hic_update(buf: cython.double[:], t_s: cython.double, a_g: cython.double) -> cython.int:
+    """One sample of ``OnlineHic15.update`` (``risk/hic_criterion.py``, whose numpy pass does
+    the same operations) on its state, all in the one array ``buf`` (one buffer to
+    acquire per call): ``buf[0:11] = [t_last, a_last, S, hic, t1, t2, window, samples
+    written, starts buffered (the last ones written), cap, has_last]`` (counts exact as
+    doubles), then the doubled rings of the window starts' stamps ``buf[11:11 + 2 cap]``
+    and cumulative integrals ``buf[11 + 2 cap:11 + 4 cap]``; the stamp ``t_s`` [s] and
+    resultant acceleration ``a_g`` [g]. Returns 0, 1 (``t_s`` not after the last stamp:
+    nothing changed) or 2 (more than ``cap`` starts in a window: nothing written to the
+    rings)."""
+    n: cython.Py_ssize_t = cython.cast(cython.Py_ssize_t, buf[7])
+    m: cython.Py_ssize_t = cython.cast(cython.Py_ssize_t, buf[8])
+    cap: cython.Py_ssize_t = cython.cast(cython.Py_ssize_t, buf[9])
+    T: cython.Py_ssize_t = 11  # the stamps' ring
+    A: cython.Py_ssize_t = 11 + 2 * cap  # the integrals' ring
+    S: cython.double = buf[2]
+    dt: cython.double
+    if buf[10] != 0.0:
+        dt = t_s - buf[0]
+        if not dt > 0.0:
+            return 1
+        S = S + 0.5 * (a_g + buf[1]) * dt
+    buf[0] = t_s
+    buf[1] = a_g
+    buf[2] = S
+    buf[10] = 1.0
+    t_min: cython.double = t_s - buf[6]
+    while m > 0 and buf[T + (n - m) % cap] < t_min:
+        m -= 1
+    best: cython.double = buf[3]
+    s0: cython.Py_ssize_t
+    j: cython.Py_ssize_t
+    ibest: cython.Py_ssize_t = -1
+    best2: cython.double = -1.0
+    dS: cython.double
+    w: cython.double
+    h2: cython.double
+    h: cython.double
+    if m > 0:
+        s0 = (n - m) % cap
+        for j in range(s0, s0 + m):
+            dS = S - buf[A + j]
+            if dS < 0.0:
+                dS = 0.0
+            w = t_s - buf[T + j]
+            h2 = dS * dS
+            h2 = h2 * h2
+            h2 = h2 * dS
+            h2 = h2 / (w * w * w)
+            if h2 > best2:
+                best2 = h2
+                ibest = j
+        if ibest >= 0:
+            h = sqrt(best2)
+            if h > best:
+                buf[3] = h
+                buf[4] = buf[T + ibest]
+                buf[5] = t_s
+    if m + 1 > cap:
+        buf[8] = m
+        return 2
+    p: cython.Py_ssize_t = n % cap
+    buf[T + p] = t_s
+    buf[T + p + cap] = t_s
+    buf[A + p] = S
+    buf[A + p + cap] = S
+    buf[7] = n + 1
+    buf[8] = m + 1
+    return 0
 
 
 @cython.boundscheck(False)

@@ -3,9 +3,8 @@
 from __future__ import annotations
 
 import math
-from collections import deque
 import numpy as np
-from ..kernels import hic_best_start as _hic_best_start
+from ..kernels import hic_update as _hic_update
 from ..kernels import COMPILED as _KERNELS_COMPILED
 from .bric_criterion import G0_M_S2
 
@@ -39,71 +38,82 @@ class OnlineHic15:
         self.max_window_s = float(max_window_s)
         self._win = self.max_window_s + 1e-9  # stamps carry rounding
         self._cap = int(capacity)
-        self._tb = np.zeros(2 * self._cap)
-        self._Sb = np.zeros(2 * self._cap)
+        # the state and the doubled rings of window starts in one array, as the compiled
+        # update (kernels.hic_update) takes it: [t_last, a_last, S, HIC, t1, t2, window,
+        # samples written, starts buffered (the last ones written), cap, has_last], the
+        # starts' stamps (2 cap), their cumulative integrals (2 cap)
+        self._buf = np.zeros(11 + 4 * self._cap)
+        self._tb = self._buf[11:11 + 2 * self._cap]
+        self._Sb = self._buf[11 + 2 * self._cap:]
         self.reset()
 
     def reset(self) -> None:
         """Forget all samples; HIC = 0."""
-        self._buf = deque()
-        self._n = 0          # samples written
-        self._t_last = None
-        self._a_last = 0.0
-        self._S = 0.0
-        self.value = 0.0
+        self._buf[:11] = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, self._win, 0.0, 0.0, self._cap, 0.0)
+
+    @property
+    def value(self) -> float:
         """Running HIC (g^2.5 s)."""
-        self.window_s = (0.0, 0.0)
+        return float(self._buf[3])
+
+    @property
+    def window_s(self) -> tuple:
         """(t1, t2) of the maximising window (s)."""
+        return float(self._buf[4]), float(self._buf[5])
 
     def update(self, t_s: float, a_resultant_m_s2: float) -> float:
         """Add a sample (time s, resultant acceleration m/s^2); return HIC so far."""
         a = a_resultant_m_s2 / G0_M_S2
-        if self._t_last is not None:
-            dt = t_s - self._t_last
-            if not dt > 0.0:
-                raise ValueError(f"stamps must increase (dt = {dt!r} s)")
-            self._S += 0.5 * (a + self._a_last) * dt
-        self._t_last = t_s
-        self._a_last = a
-        buf = self._buf
-        t_min = t_s - self._win
-        while buf and buf[0][0] < t_min:
-            buf.popleft()
-        S2 = self._S
-        best = self.value
-        best_t1 = None
-        m = len(buf)
-        if m:
-            # the buffered samples are the m written before this one
-            s0 = (self._n - m) % self._cap
-            if _KERNELS_COMPILED:
-                h, i = _hic_best_start(self._tb, self._Sb, s0, m, t_s, S2)
-            else:
-                # the same operations on arrays: HIC^2 = dS^5 / w^3 (no powers or roots),
-                # one sqrt for the best, so both builds agree bit for bit
-                dS = S2 - self._Sb[s0:s0 + m]
-                np.maximum(dS, 0.0, out=dS)
-                w = t_s - self._tb[s0:s0 + m]
-                h2 = dS * dS
-                h2 *= h2
-                h2 *= dS
-                h2 /= w * w * w
-                i = int(h2.argmax())
-                h = math.sqrt(float(h2[i]))
-            if h > best:
-                best = h
-                best_t1 = float(self._tb[s0 + i])
-        if best_t1 is not None:
-            self.value = best
-            self.window_s = (best_t1, t_s)
-        if m + 1 > self._cap:
+        r = _hic_update(self._buf, t_s, a) if _KERNELS_COMPILED else self._update_numpy(t_s, a)
+        if r == 1:
+            raise ValueError(f"stamps must increase (dt = {t_s - float(self._buf[0])!r} s)")
+        if r == 2:
             raise ValueError("HIC window exceeds the buffer capacity; raise `capacity`")
-        buf.append((t_s, S2))
-        p = self._n % self._cap
-        self._tb[p] = self._tb[p + self._cap] = t_s
-        self._Sb[p] = self._Sb[p + self._cap] = S2
-        self._n += 1
-        return self.value
+        return float(self._buf[3])
+
+    def _update_numpy(self, t_s: float, a: float) -> int:
+        """``kernels.hic_update`` with the window scan as one numpy pass (the Python build):
+        the same operations, HIC^2 = dS^5 / w^3 (no powers or roots) and one sqrt for the
+        best, so both builds agree bit for bit."""
+        st, tb, Sb = self._buf, self._tb, self._Sb
+        t_last, a_last, S, best, _t1, _t2, win, n, m, cap, has_last = st[:11].tolist()
+        n, m, cap = int(n), int(m), int(cap)
+        if has_last:
+            dt = t_s - t_last
+            if not dt > 0.0:
+                return 1
+            S = S + 0.5 * (a + a_last) * dt
+        st[0] = t_s
+        st[1] = a
+        st[2] = S
+        st[10] = 1.0
+        t_min = t_s - win
+        while m > 0 and float(tb[(n - m) % cap]) < t_min:
+            m -= 1
+        if m > 0:
+            s0 = (n - m) % cap
+            dS = S - Sb[s0:s0 + m]
+            np.maximum(dS, 0.0, out=dS)
+            w = t_s - tb[s0:s0 + m]
+            h2 = dS * dS
+            h2 *= h2
+            h2 *= dS
+            h2 /= w * w * w
+            i = int(h2.argmax())  # the first maximum, as the compiled scan keeps it
+            h = math.sqrt(float(h2[i]))
+            if h > best:
+                st[3] = h
+                st[4] = tb[s0 + i]
+                st[5] = t_s
+        if m + 1 > cap:
+            st[8] = m
+            return 2
+        p = n % cap
+        tb[p] = tb[p + cap] = t_s
+        Sb[p] = Sb[p + cap] = S
+        st[7] = n + 1
+        st[8] = m + 1
+        return 0
 
 
 def hic(t_s, a_res_m_s2, max_window_s: float = 0.015) -> float:
