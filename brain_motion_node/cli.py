@@ -17,8 +17,14 @@ ends with one line ``brain-motion <cmd>: error: ...`` on stderr and exit status 
 
 from __future__ import annotations
 
+import os
 import signal
 import sys
+
+# before numpy: the matrices are small and evaluate, fit and diagnose run their own worker
+# processes, so BLAS threads only compete with them (3x slower with two diagnosis
+# processes on 2 cores; docs/performance.md, round 12). Set it to override.
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 # Ctrl-C during start-up (the imports below take a while): remember it, and let main()
 # stop with its one line, rather than a traceback from inside some import
@@ -31,10 +37,7 @@ _EARLY_HANDLER = signal.getsignal(signal.SIGINT)
 import argparse
 import errno
 import json
-import os
-import signal
 import subprocess
-import sys
 import time
 from pathlib import Path
 

@@ -2,7 +2,12 @@
 
 import os
 
-import pytest
+# before numpy, as brain-motion and the node set it: with BLAS threads the two diagnosis
+# processes of test_identification_loop's real-pair halves took 166 s instead of 54 s
+# (scripts/run_tests.sh exports it too, in case a plugin imports numpy first)
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+
+import pytest  # noqa: E402
 
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 

@@ -32,8 +32,8 @@ Functions (units of the callers: rad, rad/s, rad/s^2, m/s^2, s):
   :func:`damage_modal_input`, :func:`damage_modal_step`: the modal input and one
   step of the three DAMAGE modes
   (:class:`~brain_motion_node.core.risk.OnlineDamage`).
-- :func:`hic_update`: one sample of the online HIC, its state in arrays; :func:`hic_best_start`: the best window start for one window end over a ring buffer
-  (:class:`~brain_motion_node.core.risk.OnlineHic15`).
+- :func:`hic_update`: one sample of the online HIC (its window scan over a ring buffer
+  of window starts), its state in one array (:class:`~brain_motion_node.core.risk.OnlineHic15`).
 - :func:`quiet_run`: the pipeline's common case (a valid sample on a steady timeline, no
   impact open or starting) over a run of samples, the state of the per-sample classes in
   C locals (:meth:`~brain_motion_node.core.pipeline.Pipeline.process_run`).
@@ -75,7 +75,7 @@ c_round = round  # the compiled build has libm's round (halves away from 0): see
 
 __all__ = ["brain_rk4_foh", "brain_rk4_foh3", "kalman_shared_update", "kalman_axis_step", "sdof_foh_coefficients",
            "damage_foh_coefficients", "damage_modal_input", "damage_modal_step",
-           "hic_best_start", "hic_update", "iir2_run", "QuietState", "quiet_load", "quiet_store", "quiet_run", "gaps_steady_run",
+           "hic_update", "iir2_run", "QuietState", "quiet_load", "quiet_store", "quiet_run", "gaps_steady_run",
            "imu_burst_columns", "brain_state_batch_cdr", "sequence_run", "take_queued", "rows_view", "node_burst", "channel_burst", "wait_burst"]
 
 
@@ -511,40 +511,6 @@ def damage_modal_step(coef: tuple, q: tuple, u0: tuple, V: tuple, alpha_x: cytho
     n3 = c11 * q3 + c12 * r3 + c0a * u3 + c1a * m3
     r3 = c21 * q3 + c22 * r3 + c0b * u3 + c1b * m3
     return (n1, r1, n2, r2, n3, r3), (m1, m2, m3), n1 * n1 + n2 * n2 + n3 * n3
-
-
-@cython.boundscheck(False)
-@cython.wraparound(False)
-def hic_best_start(tb: cython.double[:], Sb: cython.double[:], s0: cython.Py_ssize_t,
-                   m: cython.Py_ssize_t, t2: cython.double, S2: cython.double) -> tuple:
-    """Best HIC window start for the window end ``(t2 [s], S2 [g s])``.
-
-    ``tb[s0:s0 + m]``, ``Sb[s0:s0 + m]``: stamps and cumulative integrals of a [g s] of
-    the buffered window starts (caller guarantees the bounds). HIC of a window is
-    ``dS^2.5 / w^1.5 = sqrt(dS^5 / w^3)`` with ``dS = max(S2 - S1, 0)``, ``w = t2 - t1``.
-    Returns ``(hic [g^2.5 s], index)`` of the first maximum (``(0.0, -1)`` if m == 0).
-    """
-    best2: cython.double = -1.0
-    ibest: cython.Py_ssize_t = -1
-    j: cython.Py_ssize_t
-    dS: cython.double
-    w: cython.double
-    h2: cython.double
-    for j in range(s0, s0 + m):
-        dS = S2 - Sb[j]
-        if dS < 0.0:
-            dS = 0.0
-        w = t2 - tb[j]
-        h2 = dS * dS
-        h2 = h2 * h2
-        h2 = h2 * dS
-        h2 = h2 / (w * w * w)
-        if h2 > best2:
-            best2 = h2
-            ibest = j - s0
-    if ibest < 0:
-        return 0.0, -1
-    return sqrt(best2), ibest
 
 
 @cython.boundscheck(False)
