@@ -1921,7 +1921,7 @@ def _burst_part(ctx: tuple, datas: list, seqs: list, shedding: cython.bint,
     ``datas`` (at least one) with their sequence numbers ``seqs``: ``(status, j, lag0,
     cols)`` with status 1 or 2 as :func:`node_burst` gives them, or 3: every sample
     processed and its gaps counted, the states appended to ``out``."""
-    take, msg_type, limit, seqc, frames_cache, clock, cov_cache, p, gaps, frame_id, model = ctx
+    _take, _type, _limit, seqc, frames_cache, clock, cov_cache, p, gaps, _frame, _model = ctx
     n: cython.Py_ssize_t = len(datas)
     seqc.seen_all(seqs)
     if shedding:
@@ -1990,9 +1990,8 @@ def node_burst(ctx: tuple, datas: list, seqs: list, shedding: cython.bint,
       pair, with ``rest`` the status tuple (1 or 2, as above) of those, their states to
       go after ``out``'s in the same publish.
     """
-    take = ctx[0]
-    msg_type = ctx[1]
-    limit: cython.Py_ssize_t = ctx[2]
+    take, msg_type, limit_, _seqc, _frames, _clock, _covs, _p, _gaps, frame_id, model = ctx
+    limit: cython.Py_ssize_t = limit_
     take_queued(take, msg_type, datas, seqs, limit)
     if len(datas) == 0:
         return -1, 0, lag0, None
@@ -2011,7 +2010,7 @@ def node_burst(ctx: tuple, datas: list, seqs: list, shedding: cython.bint,
         datas.extend(more)
         seqs.extend(more_seqs)
         lag0 = rest[2]
-    send(brain_state_batch_cdr(out[len(out) - 1][0], ctx[9], out, ctx[10]))
+    send(brain_state_batch_cdr(out[len(out) - 1][0], frame_id, out, model))
     return 4, len(datas), lag0, None
 
 
