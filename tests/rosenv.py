@@ -52,13 +52,41 @@ def wait_until(pred, timeout: float, step: float = 0.05) -> bool:
     return pred()
 
 
+def spin_until(ex, pred, timeout: float) -> bool:
+    """Run the callbacks of ``ex`` (an executor, or a node for rclpy's global executor) until
+    ``pred()`` holds or ``timeout`` [s] has passed; returns ``pred()``.
+
+    ``spin_once`` runs at most one callback, so a wait that spins once per ``wait_until``
+    step takes one message per step: a backlog of a few hundred states (a slow machine:
+    the test process could not keep up while it published) then needs tens of seconds, and
+    such a wait failed CI with every state queued in the test's own reader. This spins
+    without sleeping between callbacks."""
+    if hasattr(ex, "spin_once"):
+        once = ex.spin_once
+    else:
+        import rclpy
+        def once(timeout_sec):
+            rclpy.spin_once(ex, timeout_sec=timeout_sec)
+    deadline = time.monotonic() + timeout
+    while not pred():
+        left = deadline - time.monotonic()
+        if left <= 0:
+            return pred()
+        once(timeout_sec=min(0.05, left))
+    return True
+
+
+def spin_for(ex, seconds: float) -> None:
+    """Run the callbacks of the executor ``ex`` for ``seconds``."""
+    spin_until(ex, lambda: False, seconds)
+
+
 def interrupt_and_drain(node, ex, timeout: float = 15.0, drain: int = 20) -> None:
     """SIGINT the node process, spin the executor ``ex`` until the process has exited, then
-    ``drain`` more turns: what it published last (an open impact's end, the accounting)."""
+    ``drain`` x 50 ms more: what it published last (an open impact's end, the accounting)."""
     node.send_signal(signal.SIGINT)
-    wait_until(lambda: (ex.spin_once(timeout_sec=0.05), node.poll() is not None)[1], timeout)
-    for _ in range(drain):
-        ex.spin_once(timeout_sec=0.05)
+    spin_until(ex, lambda: node.poll() is not None, timeout)
+    spin_for(ex, drain * 0.05)
 
 
 def reap(node) -> str:

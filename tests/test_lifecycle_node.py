@@ -22,7 +22,8 @@ from brain_motion_msgs.msg import BrainState, InjuryRisk  # noqa: E402
 from brain_motion_node.io.bags import DIAGNOSTICS_TOPIC, RISK_TOPIC, STATE_TOPIC  # noqa: E402
 from brain_motion_node.evaluation.synth import ImpactSpec, StreamSpec, kinematics  # noqa: E402
 
-from rosenv import fresh_domain, ros_env, start, wait_until  # noqa: E402
+from rosenv import fresh_domain, ros_env, spin_for, spin_until, start  # noqa: E402
+from rclpy.executors import SingleThreadedExecutor  # noqa: E402
 
 SPEC = StreamSpec(rate_hz=1000.0, duration_s=3.0, impacts=[ImpactSpec(2.2, 4000.0, 0.01, 40.0)])
 
@@ -50,6 +51,8 @@ class Peer:
 
     def __init__(self):
         self.n = rclpy.create_node("lifecycle_test_peer")
+        self.ex = SingleThreadedExecutor()
+        self.ex.add_node(self.n)
         self.change = self.n.create_client(ChangeState, f"/{NAME}/change_state")
         self.get = self.n.create_client(GetState, f"/{NAME}/get_state")
         self.states, self.risks, self.diags = [], [], []
@@ -67,11 +70,11 @@ class Peer:
         self.sent = 0
 
     def spin(self, s=0.05):
-        rclpy.spin_once(self.n, timeout_sec=s)
+        self.ex.spin_once(timeout_sec=s)
 
     def call(self, client, req, timeout=10.0):
         fut = client.call_async(req)
-        assert wait_until(lambda: (self.spin(0.02), fut.done())[1], timeout), "no service reply"
+        assert spin_until(self.ex, lambda: fut.done(), timeout), "no service reply"
         return fut.result()
 
     def state(self) -> int:
@@ -84,8 +87,8 @@ class Peer:
         """The node's IMU subscription matched our publisher and its state publisher our
         reader (a writer made again by configure after cleanup is matched anew: states sent
         before that are not delivered to this volatile reader)."""
-        return wait_until(lambda: (self.spin(0.05), self.pub.get_subscription_count() > 0
-                                   and self.state_sub.get_publisher_count() > 0)[1], timeout)
+        return spin_until(self.ex, lambda: self.pub.get_subscription_count() > 0
+                                   and self.state_sub.get_publisher_count() > 0, timeout)
 
     def send(self, k):
         """Publish the next k samples at 1 kHz; returns their count."""
@@ -105,7 +108,7 @@ class Peer:
             while time.monotonic() < t_end:
                 self.spin(0.05)
             return True
-        return wait_until(lambda: (self.spin(0.05), len(self.states) >= want)[1], timeout)
+        return spin_until(self.ex, lambda: len(self.states) >= want, timeout)
 
 
 @pytest.fixture
@@ -160,7 +163,7 @@ def test_lifecycle_transitions_over_dds(node_and_peer):
     assert p.settle(n1), f"{len(p.states)} of {n1} states"
     assert len(p.states) == n1
     assert p.states[0].header.stamp == p.msgs[first].header.stamp  # the first active sample
-    assert wait_until(lambda: (p.spin(0.05), len(p.diags) > 0)[1], 3)
+    assert spin_until(p.ex, lambda: len(p.diags) > 0, 3)
 
     assert p.transition(Transition.TRANSITION_DEACTIVATE)
     assert p.state() == State.PRIMARY_STATE_INACTIVE
@@ -171,7 +174,7 @@ def test_lifecycle_transitions_over_dds(node_and_peer):
     assert len(p.states) == n1 and len(p.diags) == n_diag
 
     assert p.transition(Transition.TRANSITION_ACTIVATE)
-    assert wait_until(lambda: (p.spin(0.05), p.pub.get_subscription_count() > 0)[1], 10)
+    assert spin_until(p.ex, lambda: p.pub.get_subscription_count() > 0, 10)
     time.sleep(0.3)
     second = p.sent
     n2 = p.send(1000)
@@ -194,9 +197,8 @@ def test_lifecycle_transitions_over_dds(node_and_peer):
     assert p.settle(n1 + n2 + n3), f"{len(p.states)} of {n1 + n2 + n3} states"
     # shutdown from active: the open impact is closed and published, the process ends
     assert p.transition(Transition.TRANSITION_ACTIVE_SHUTDOWN)
-    assert wait_until(lambda: (p.spin(0.05), node.poll() is not None)[1], 10)
-    for _ in range(10):
-        p.spin(0.05)
+    assert spin_until(p.ex, lambda: node.poll() is not None, 10)
+    spin_for(p.ex, 0.5)
     out = node.communicate()[0]
     assert node.returncode == 0, out
     assert "Traceback" not in out
@@ -220,11 +222,11 @@ def test_bad_parameter_fails_configure_and_node_keeps_running(tmp_path):
         assert change.wait_for_service(timeout_sec=20)
         fut = change.call_async(ChangeState.Request(
             transition=Transition(id=Transition.TRANSITION_CONFIGURE)))
-        assert wait_until(lambda: (rclpy.spin_once(n, timeout_sec=0.05), fut.done())[1], 10)
+        assert spin_until(n, lambda: fut.done(), 10)
         assert not fut.result().success
         get = n.create_client(GetState, f"/{NAME}/get_state")
         fut = get.call_async(GetState.Request())
-        assert wait_until(lambda: (rclpy.spin_once(n, timeout_sec=0.05), fut.done())[1], 10)
+        assert spin_until(n, lambda: fut.done(), 10)
         assert fut.result().current_state.id == State.PRIMARY_STATE_UNCONFIGURED
         assert node.poll() is None
         node.terminate()  # SIGTERM: ends cleanly
@@ -292,13 +294,13 @@ def test_managed_node_serves_several_sensors(tmp_path):
         diags = {}
         peer.n.create_subscription(DiagnosticArray, "/diagnostics", lambda m: diags.update(
             {s.name: {k.key: k.value for k in s.values} for s in m.status}), 10)
-        assert wait_until(lambda: (peer.spin(0.05), peer.get.service_is_ready())[1], 20)
+        assert spin_until(peer.ex, lambda: peer.get.service_is_ready(), 20)
         assert peer.transition(Transition.TRANSITION_CONFIGURE)
         assert peer.transition(Transition.TRANSITION_ACTIVATE)
-        assert wait_until(lambda: (peer.spin(0.05), all(
+        assert spin_until(peer.ex, lambda: all(
             p.get_subscription_count() > 0 for p in pubs.values()) and all(
             peer.n.count_publishers(f"{x}/brain/{t}") > 0 for x in ns
-            for t in ("state", "state_batch")))[1], 20)
+            for t in ("state", "state_batch")), 20)
         peer.settle()
         k = {ns[0]: 300, ns[1]: 500}
         due = time.perf_counter()
@@ -309,12 +311,12 @@ def test_managed_node_serves_several_sensors(tmp_path):
             due += 0.001
             while time.perf_counter() < due:
                 peer.spin(0.0005)
-        assert wait_until(lambda: (peer.spin(0.05), all(
-            len(got[x]["state"]) >= k[x] for x in ns))[1], 15), \
+        assert spin_until(peer.ex, lambda: all(
+            len(got[x]["state"]) >= k[x] for x in ns), 15), \
             ([len(got[x]["state"]) for x in ns], [len(got[x]["batch"]) for x in ns], diags)
-        assert wait_until(lambda: (peer.spin(0.05), all(
+        assert spin_until(peer.ex, lambda: all(
             diags.get(f"brain_motion {x}: input", {}).get("processed") == str(k[x])
-            for x in ns))[1], 10), diags.keys()
+            for x in ns), 10), diags.keys()
         for x in ns:
             assert len(got[x]["state"]) == k[x]
             assert [s for b in got[x]["batch"] for s in b.states] == got[x]["state"]

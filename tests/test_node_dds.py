@@ -21,7 +21,7 @@ from brain_motion_node.evaluation.report import load_outputs  # noqa: E402
 from brain_motion_node.evaluation.evaluate import evaluate  # noqa: E402
 from brain_motion_node.evaluation.synth import ImpactSpec, StreamSpec, kinematics  # noqa: E402
 
-from rosenv import BIN, REPO, fresh_domain, interrupt_and_drain, reap, ros_env, start, wait_until  # noqa: E402
+from rosenv import BIN, REPO, fresh_domain, interrupt_and_drain, reap, ros_env, spin_for, spin_until, start  # noqa: E402
 
 THRESHOLD_PARAMS = None
 
@@ -68,8 +68,8 @@ def test_node_over_dds_custom_messages(domain):
         n.create_subscription(InjuryRisk, RISK_TOPIC, risks.append, qos)
         pub = n.create_publisher(Imu, "/head/imu", QoSProfile(
             reliability=ReliabilityPolicy.BEST_EFFORT, history=HistoryPolicy.KEEP_LAST, depth=1000))
-        assert wait_until(lambda: (rclpy.spin_once(n, timeout_sec=0.05), pub.get_subscription_count() > 0
-                                   and n.count_publishers(STATE_TOPIC) > 0)[1], 20), "node not discovered"
+        assert spin_until(n, lambda: pub.get_subscription_count() > 0
+                                   and n.count_publishers(STATE_TOPIC) > 0, 20), "node not discovered"
         time.sleep(0.5)
         spec = StreamSpec(rate_hz=1000.0, duration_s=0.6, impacts=[ImpactSpec(0.1, 4000.0, 0.01, 40.0)])
         t, omega, _a, f = kinematics(spec)
@@ -84,7 +84,7 @@ def test_node_over_dds_custom_messages(domain):
             due += 0.001
             while time.perf_counter() < due:
                 ex.spin_once(timeout_sec=0.0005)
-        wait_until(lambda: (ex.spin_once(timeout_sec=0.05), len(states) >= len(msgs))[1], 10)
+        spin_until(ex, lambda: len(states) >= len(msgs), 10)
         # the node closes the impact at shutdown at the latest
         interrupt_and_drain(node, ex, 10, 20)
         n.destroy_node()
@@ -216,15 +216,14 @@ def test_state_decimation(domain):
         from rclpy.experimental import EventsExecutor
         ex = EventsExecutor()
         ex.add_node(n)
-        assert wait_until(lambda: (ex.spin_once(timeout_sec=0.05), pub.get_subscription_count() > 0
-                                   and n.count_publishers(STATE_TOPIC) > 0)[1], 20)
-        for _ in range(10):
-            ex.spin_once(timeout_sec=0.05)
+        assert spin_until(ex, lambda: pub.get_subscription_count() > 0
+                                   and n.count_publishers(STATE_TOPIC) > 0, 20)
+        spin_for(ex, 0.5)
         t0 = 2_000_000_000_000
         for i in range(300):
             pub.publish(_imu_msg(t0 + i * 1_000_000, (0.0, 0.1, 0.0), (0.0, 0.0, 9.81)))
             ex.spin_once(timeout_sec=0.001)
-        wait_until(lambda: (ex.spin_once(timeout_sec=0.05), len(states) >= 100)[1], 10)
+        spin_until(ex, lambda: len(states) >= 100, 10)
         interrupt_and_drain(node, ex, 10, 0)
         n.destroy_node()
     finally:

@@ -27,7 +27,7 @@ from brain_motion_node.ros.sensors import (SequenceLossCounter, load_team, plan_
                                            sensor_topics)
 from brain_motion_node.evaluation.synth import ImpactSpec, StreamSpec, kinematics  # noqa: E402
 
-from rosenv import fresh_domain, interrupt_and_drain, reap, ros_env, start, wait_until  # noqa: E402
+from rosenv import fresh_domain, interrupt_and_drain, reap, ros_env, spin_for, spin_until, start, wait_until  # noqa: E402
 
 RELIABLE = QoSProfile(reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST,
                       depth=5000)
@@ -221,11 +221,10 @@ def test_two_sensors_outputs_kept_apart(tmp_path):
         from rclpy.experimental import EventsExecutor
         ex = EventsExecutor()
         ex.add_node(n)
-        assert wait_until(lambda: (ex.spin_once(timeout_sec=0.05), all(
+        assert spin_until(ex, lambda: all(
             p.get_subscription_count() > 0 for p in pubs.values())
-            and n.count_publishers("/b/brain/state_batch") > 0)[1], 20), "node not discovered"
-        for _ in range(10):
-            ex.spin_once(timeout_sec=0.05)
+            and n.count_publishers("/b/brain/state_batch") > 0, 20), "node not discovered"
+        spin_for(ex, 0.5)
         # interleaved, in bursts of 5 per sensor (a FIFO read-out), about 1 kHz each
         a, b = streams["/a"], streams["/b"]
         due = time.perf_counter()
@@ -237,11 +236,10 @@ def test_two_sensors_outputs_kept_apart(tmp_path):
             due += 0.005
             while time.perf_counter() < due:
                 ex.spin_once(timeout_sec=0.001)
-        wait_until(lambda: (ex.spin_once(timeout_sec=0.05), all(
-            len(got[ns]["state"]) >= len(streams[ns]) for ns in streams))[1], 20)
-        wait_until(lambda: (ex.spin_once(timeout_sec=0.05),
-                            diags.get("brain_motion /b: input", {}).get("processed")
-                            == str(len(b)))[1], 5)
+        spin_until(ex, lambda: all(
+            len(got[ns]["state"]) >= len(streams[ns]) for ns in streams), 20)
+        spin_until(ex, lambda: diags.get("brain_motion /b: input", {}).get("processed")
+                            == str(len(b)), 5)
         interrupt_and_drain(node, ex, 15, 20)
         n.destroy_node()
     finally:
@@ -352,10 +350,9 @@ def _bursts_through_node(params):
         from rclpy.experimental import EventsExecutor
         ex = EventsExecutor()
         ex.add_node(n)
-        assert wait_until(lambda: (ex.spin_once(timeout_sec=0.05), pub.get_subscription_count() > 0
-                                   and n.count_publishers("/brain/state_batch") > 0)[1], 20)
-        for _ in range(10):
-            ex.spin_once(timeout_sec=0.05)
+        assert spin_until(ex, lambda: pub.get_subscription_count() > 0
+                                   and n.count_publishers("/brain/state_batch") > 0, 20)
+        spin_for(ex, 0.5)
         for m in data[:300]:
             pub.publish(m)
         due = time.perf_counter()
@@ -367,8 +364,7 @@ def _bursts_through_node(params):
             while time.perf_counter() < due:
                 ex.spin_once(timeout_sec=0.001)
         # served by the loop: all of it arrives with the node still running
-        assert wait_until(lambda: (ex.spin_once(timeout_sec=0.05),
-                                   sum(len(b.states) for b in batches) >= len(data))[1], 10), \
+        assert spin_until(ex, lambda: sum(len(b.states) for b in batches) >= len(data), 10), \
             f"{sum(len(b.states) for b in batches)} of {len(data)} states before shutdown"
         assert node.poll() is None
         interrupt_and_drain(node, ex, 15, 10)
