@@ -5,6 +5,7 @@ import math
 import numpy as np
 import pytest
 
+from brain_motion_node.core import kernels
 from brain_motion_node.core.estimation import EstimatorConfig, smooth_offline
 from brain_motion_node.identification.brain_layer import (BrainData, _nonlinear, predict_brain,
                                                           shift)
@@ -280,3 +281,61 @@ def test_tauf_shifts_only_the_accelerometer_channels():
     got = predict_one(data, {"tauf_s": k * dt})
     np.testing.assert_allclose(got, want, atol=1e-12)
     np.testing.assert_array_equal(got[..., :3], predict_one(data, {})[..., :3])
+
+
+@pytest.mark.skipif(not kernels.COMPILED, reason=f"kernels: {kernels.describe()}")
+def test_the_compiled_brain_layer_gives_the_numpy_loops_numbers(monkeypatch):
+    """predict_brain's nonlinear model in one compiled call (kernels.brain_pec_run) against
+    the numpy loop over steps it replaces: the same operations per element; with the
+    cubic and quadratic moments, several parameter sets, gravity and impacts of
+    different lengths (padded)."""
+    p = load_params("subject1")
+    d = _pulse_brain_data(M=3, n=260)
+    d.n[:] = (260, 200, 130)
+    sets = [{}, {"k": 1.3 * p.k, "c": 0.7 * p.c, "d_x": p.d_x + 0.002},
+            {"k3": 40.0, "c2": 0.02, "d_z": p.d_z - 0.003}]
+    from brain_motion_node.identification import brain_layer
+    got = predict_brain(d, p, sets)
+    monkeypatch.setattr(brain_layer.kernels, "COMPILED", False)
+    want = predict_brain(d, p, sets)
+    assert np.max(np.abs(want)) > 0.05 and np.all(np.isfinite(got))
+    np.testing.assert_allclose(got, want, rtol=0.0, atol=1e-12 * np.max(np.abs(want)))
+
+
+@pytest.mark.parametrize("shape, fc_hz, dt", [((5, 200, 3), 100.0, 1e-3), ((3, 10, 1), 300.0, 1e-4),
+                                              ((2, 400), 1000.0, 1e-3)])
+def test_zero_phase_lowpass_is_scipys_filtfilt_bit_for_bit(shape, fc_hz, dt):
+    from scipy import signal
+
+    from brain_motion_node.identification.terms import butter2, zero_phase_lowpass2
+    x = np.random.default_rng(len(shape)).standard_normal(shape + (2,))[..., 0]  # a strided view
+    want = signal.filtfilt(*butter2(fc_hz, dt), x, axis=1, padtype="constant")
+    assert np.array_equal(zero_phase_lowpass2(x, fc_hz, dt), want)
+
+
+@pytest.mark.parametrize("layer", ["brain", "sensing"])
+def test_residual_batch_is_the_scaled_error_at_the_measured_samples(layer):
+    """Problem.residual_batch gathers the measured elements before the arithmetic: the
+    same values as the whole padded arrays' (pred - meas) / scale masked after."""
+    rng = np.random.default_rng(7)
+    if layer == "brain":
+        d = _pulse_brain_data(M=3)
+        d.meas[:] = rng.normal(0.0, 0.01, d.meas.shape)
+        d.meas[1, 150:] = np.nan
+        d.meas[2, ::7] = np.nan
+        prob = Problem("brain", [d], load_params("subject1"))
+        sets = [{}, {"k3": 10.0}]
+        meas, scale = d.meas, prob.scale[0]
+    else:
+        est = rng.normal(0, 1.0, (3, 300, 12))
+        ref = rng.normal(0, 2.0, (3, 300, 6))
+        ref[0, 250:] = np.nan
+        ref[1, 100:120, 4] = np.nan
+        d = _sensing_data(est, ref)
+        prob = Problem("sensing", [d])
+        sets = [{}, {"gain_w": 0.01, "gain_f": -0.02}, {"tau_s": 3e-4}]
+        meas, scale = d.ref, prob.scale
+    pred = prob.predict(sets)[0]
+    want = ((pred - meas[None]) / scale)[:, np.isfinite(meas)]
+    got = prob.residual_batch(sets)
+    assert got.shape == (len(sets), int(np.isfinite(meas).sum())) and np.array_equal(got, want)

@@ -125,6 +125,36 @@ def test_iir2_run_is_bit_identical(n, seed, z, c):
 
 
 @needs_compiled
+@settings(max_examples=40, deadline=None)
+@given(seed=st.integers(0, 2**31), S=st.integers(1, 3), M=st.integers(1, 3), N=st.integers(1, 60),
+       has_nl=st.booleans())
+def test_brain_pec_run_is_bit_identical(seed, S, M, N, has_nl):
+    # identification's brain layer (brain_layer._nonlinear_compiled): compiled against the
+    # kernel's own Python build, on a prior's parameters perturbed, their FOH steps and
+    # impact-sized random inputs
+    from brain_motion_node.identification.lti import discrete_step_floats
+    from brain_motion_node.model import load_params
+    pr = load_params("subject1")
+    rng = np.random.default_rng(seed)
+    v = rng.normal(0.0, 300.0, (S, M, N))
+    w, a, fx, fz = (rng.normal(0.0, sd, (M, N)) for sd in (5.0, 1000.0, 50.0, 50.0))
+    th_eq = rng.normal(0.0, 0.02, (S, M))
+    par = np.empty((S, 16))
+    for s in range(S):
+        k, c = pr.k * rng.uniform(0.5, 2.0), pr.c * rng.uniform(0.5, 2.0)
+        icor = pr.I + pr.m * ((pr.alpha - pr.d_z) ** 2 + (pr.beta + pr.d_x) ** 2)
+        ad, b0, b1 = discrete_step_floats(k / icor, c / icor, 1e-3)
+        par[s] = (*ad, *b0, *b1, k / icor, c / icor, k, c, pr.d_x + rng.normal(0.0, 0.002),
+                  pr.d_z + rng.normal(0.0, 0.002), rng.uniform(0.0, 50.0), rng.uniform(0.0, 0.05))
+    const = (pr.m, pr.I, pr.alpha, pr.beta, has_nl)
+    one, two = np.empty((S, M, N)), np.empty((S, M, N))
+    kernels.brain_pec_run(one, v, w, a, fx, fz, th_eq, par, *const)
+    kernels.PURE["brain_pec_run"](two, v, w, a, fx, fz, th_eq, par, *const)
+    assert np.all(np.isfinite(one))
+    assert [x.hex() for x in one.ravel().tolist()] == [x.hex() for x in two.ravel().tolist()]
+
+
+@needs_compiled
 @pytest.mark.parametrize("rate_hz", [1000.0, 4000.0, 20000.0])
 def test_online_hic_builds_agree_bit_for_bit(monkeypatch, rate_hz):
     # OnlineHic15 with the compiled window scan against its numpy pass (the Python build)

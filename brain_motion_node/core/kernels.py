@@ -37,6 +37,8 @@ Functions (units of the callers: rad, rad/s, rad/s^2, m/s^2, s):
 - :func:`quiet_run`: the pipeline's common case (a valid sample on a steady timeline, no
   impact open or starting) over a run of samples, the state of the per-sample classes in
   C locals (:meth:`~brain_motion_node.core.pipeline.Pipeline.process_run`).
+- :func:`brain_pec_run`: the nonlinear brain model of identification's brain layer over
+  impacts and parameter sets (``identification/brain_layer.py``, ``_nonlinear_full``).
 - :func:`iir2_run`: one pass of a second-order IIR section over a record (the offline CFC
   filters of :mod:`~brain_motion_node.core.signal`, in ``scipy.signal.lfilter``'s order of
   operations, so without importing scipy).
@@ -75,7 +77,7 @@ c_round = round  # the compiled build has libm's round (halves away from 0): see
 
 __all__ = ["brain_rk4_foh", "brain_rk4_foh3", "kalman_shared_update", "kalman_axis_step", "sdof_foh_coefficients",
            "damage_foh_coefficients", "damage_modal_input", "damage_modal_step",
-           "hic_update", "iir2_run", "QuietState", "quiet_load", "quiet_store", "quiet_run", "gaps_steady_run",
+           "hic_update", "iir2_run", "brain_pec_run", "QuietState", "quiet_load", "quiet_store", "quiet_run", "gaps_steady_run",
            "imu_burst_columns", "brain_state_batch_cdr", "sequence_run", "take_queued", "rows_view", "node_burst", "channel_burst", "wait_burst"]
 
 
@@ -607,6 +609,132 @@ def iir2_run(x: cython.double[:], y: cython.double[:], b0: cython.double, b1: cy
         z0 = z1 + xn * b1 - yn * a1
         z1 = xn * b2 - yn * a2
     return z0, z1
+
+
+# -- the brain layer of identification (identification/brain_layer.py) -------------------
+
+@cython.cfunc
+@cython.inline
+def _brain_accel_full(th: cython.double, om: cython.double, w: cython.double,
+                      a: cython.double, fx: cython.double, fz: cython.double,
+                      k: cython.double, c: cython.double, dx: cython.double,
+                      dz: cython.double, k3: cython.double, c2: cython.double,
+                      m: cython.double, inertia: cython.double, al: cython.double,
+                      be: cython.double, d2: cython.double, ab2: cython.double,
+                      has_nl: cython.bint) -> cython.double:
+    """``brain_layer._accel_full`` of one parameter set and one sample (its expressions, in
+    numpy's order of operations)."""
+    sn: cython.double = sin(th)
+    co: cython.double = cos(th)
+    u: cython.double = dx * sn - dz * co
+    v: cython.double = dx * co + dz * sn
+    jx: cython.double = al + u
+    jz: cython.double = be + v
+    A: cython.double = al * u + be * v
+    B: cython.double = be * u - al * v
+    br: cython.double = (a * (A + th * B + d2) - B * om * om - w * w * (th * (ab2 + A) + B)
+                         + jx * fx + jz * fz)
+    rhs: cython.double = -k * th - c * om - inertia * a - m * br
+    if has_nl:
+        rhs = rhs - k3 * th * th * th - c2 * abs(om) * om
+    return rhs / (inertia + m * (jx * jx + jz * jz))
+
+
+@cython.boundscheck(False)
+@cython.wraparound(False)
+def brain_pec_run(out: cython.double[:, :, ::1], v: cython.double[:, :, ::1],
+                  w: cython.double[:, ::1], a: cython.double[:, ::1],
+                  fx: cython.double[:, ::1], fz: cython.double[:, ::1],
+                  th_eq: cython.double[:, ::1], par: cython.double[:, ::1],
+                  m: cython.double, inertia: cython.double, al: cython.double,
+                  be: cython.double, has_nl: cython.bint) -> None:
+    """``brain_layer._nonlinear_full`` without library terms: ``theta_b - theta_eq`` of the
+    nonlinear constrained brain model (plus ``k3``, ``c2``) into ``out`` (S, M, N) [rad],
+    the exact FOH step of the linearised model carrying the state and the remainder of the
+    full equation of motion as its extra input, predictor-corrector (PEC).
+
+    ``v`` (S, M, N): the linear model's input [rad/s^2]; ``w``, ``a``, ``fx``, ``fz``
+    (M, N): skull sagittal angular velocity [rad/s] and acceleration [rad/s^2], specific
+    force at the CG [m/s^2]; ``th_eq`` (S, M): the equilibria [rad]; ``par`` (S, 16) per
+    parameter set: the FOH step ``e11 e12 e21 e22 b00 b01 b10 b11``, ``a0`` [1/s^2], ``a1``
+    [1/s], ``k c d_x d_z k3 c2``; ``m`` [kg], ``inertia`` [kg m^2], ``al``, ``be`` [m]: the
+    prior's; ``has_nl``: any set has ``k3`` or ``c2``. The numpy version loops over the N
+    steps with (S, M) arrays: the same operations in the same order, per element."""
+    S: cython.Py_ssize_t = out.shape[0]
+    M: cython.Py_ssize_t = out.shape[1]
+    N: cython.Py_ssize_t = out.shape[2]
+    s: cython.Py_ssize_t
+    j: cython.Py_ssize_t
+    i: cython.Py_ssize_t
+    e11: cython.double
+    e12: cython.double
+    e21: cython.double
+    e22: cython.double
+    b00: cython.double
+    b01: cython.double
+    b10: cython.double
+    b11: cython.double
+    a0: cython.double
+    a1: cython.double
+    k: cython.double
+    c: cython.double
+    dx: cython.double
+    dz: cython.double
+    k3: cython.double
+    c2: cython.double
+    d2: cython.double
+    ab2: cython.double = al * al + be * be
+    te: cython.double
+    phi: cython.double
+    om: cython.double
+    r0: cython.double
+    r1: cython.double
+    u0: cython.double
+    v1: cython.double
+    base_p: cython.double
+    base_o: cython.double
+    p_phi: cython.double
+    p_om: cython.double
+    for s in range(S):
+        e11 = par[s, 0]
+        e12 = par[s, 1]
+        e21 = par[s, 2]
+        e22 = par[s, 3]
+        b00 = par[s, 4]
+        b01 = par[s, 5]
+        b10 = par[s, 6]
+        b11 = par[s, 7]
+        a0 = par[s, 8]
+        a1 = par[s, 9]
+        k = par[s, 10]
+        c = par[s, 11]
+        dx = par[s, 12]
+        dz = par[s, 13]
+        k3 = par[s, 14]
+        c2 = par[s, 15]
+        d2 = dx * dx + dz * dz
+        for j in range(M):
+            te = th_eq[s, j]
+            phi = 0.0
+            om = 0.0
+            out[s, j, 0] = 0.0
+            r0 = _brain_accel_full(te + phi, om, w[j, 0], a[j, 0], fx[j, 0], fz[j, 0], k, c,
+                                   dx, dz, k3, c2, m, inertia, al, be, d2, ab2, has_nl) \
+                - (-a0 * phi - a1 * om + v[s, j, 0])
+            for i in range(1, N):
+                u0 = v[s, j, i - 1] + r0
+                base_p = e11 * phi + e12 * om + b00 * u0
+                base_o = e21 * phi + e22 * om + b01 * u0
+                v1 = v[s, j, i]
+                p_phi = base_p + b10 * (v1 + r0)
+                p_om = base_o + b11 * (v1 + r0)
+                r1 = _brain_accel_full(te + p_phi, p_om, w[j, i], a[j, i], fx[j, i], fz[j, i],
+                                       k, c, dx, dz, k3, c2, m, inertia, al, be, d2, ab2,
+                                       has_nl) - (-a0 * p_phi - a1 * p_om + v1)
+                phi = base_p + b10 * (v1 + r1)
+                om = base_o + b11 * (v1 + r1)
+                r0 = r1
+                out[s, j, i] = phi
 
 
 # -- the quiet-sample fast path of the pipeline (core/pipeline.py, Pipeline.process_run) ------

@@ -59,6 +59,14 @@ class Problem:
                 scale = np.array(s)
         self.scale = np.asarray(scale, dtype=float)
         self.n = int(sum(int(m.sum()) for m in self._masks))
+        # residual_batch's rows: the measured elements of each group (flat, in the boolean
+        # mask's order), their measurements and scales, gathered once
+        self._rows = []
+        for g, m in zip(groups, self._masks):
+            idx = np.flatnonzero(m)
+            sc = self.scale[0] if layer == "brain" else \
+                np.broadcast_to(self.scale, m.shape).reshape(-1)[idx]
+            self._rows.append((idx, self.measured(g).reshape(-1)[idx], sc))
         # impact index of every element of residual_batch's rows (impact-major per group):
         # the clusters of the impact-robust covariance
         ids, base = [], 0
@@ -85,13 +93,10 @@ class Problem:
     def residual_batch(self, param_sets: list[dict]) -> np.ndarray:
         """(S, n) normalised residuals ``(pred - meas) / scale`` at the measured samples."""
         out = []
-        for g, m, pred in zip(self.groups, self._masks, self.predict(param_sets)):
-            meas = self.measured(g)
-            if self.layer == "brain":
-                r = (pred - meas[None]) / self.scale[0]
-            else:
-                r = (pred - meas[None]) / self.scale
-            out.append(r[:, m])
+        for (idx, meas, scale), pred in zip(self._rows, self.predict(param_sets)):
+            # the measured elements first, then the arithmetic (the same values as on the
+            # whole padded arrays, masked after)
+            out.append((pred.reshape(pred.shape[0], -1).take(idx, axis=1) - meas) / scale)
         return np.concatenate(out, axis=1)
 
     def residuals(self, params: dict) -> list[np.ndarray]:

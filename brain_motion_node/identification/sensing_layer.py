@@ -52,7 +52,7 @@ from scipy import signal
 
 from .brain_layer import shift
 from .kinematics import skull_kinematics
-from .terms import butter2, sensing_term_signal, sensing_terms_in
+from .terms import butter2, sensing_term_signal, sensing_terms_in, zero_phase_lowpass2
 
 __all__ = ["SensingData", "prepare_sensing", "predict_sensing", "CHANNELS", "CHANNEL_UNITS"]
 
@@ -124,7 +124,9 @@ def _band_limit(x: np.ndarray, fc_hz: float, dt: float, zero_phase: bool) -> np.
     way crash-test channels are filtered under SAE J211)."""
     b, a = butter2(float(fc_hz), float(dt))
     if zero_phase:
-        return signal.filtfilt(b, a, x, axis=1, padtype="constant" if x.shape[1] > 9 else None)
+        if x.shape[1] > 9:
+            return zero_phase_lowpass2(x, fc_hz, dt)
+        return signal.filtfilt(b, a, x, axis=1, padtype=None)
     return signal.lfilter(b, a, x, axis=1)
 
 

@@ -28,7 +28,7 @@ from typing import Callable, Optional
 import numpy as np
 from scipy import signal
 
-__all__ = ["BrainKind", "BRAIN_KINDS", "brain_terms_in", "BrainMoment", "lowpass2", "lowpass1",
+__all__ = ["BrainKind", "BRAIN_KINDS", "brain_terms_in", "BrainMoment", "lowpass2", "lowpass1", "zero_phase_lowpass2",
            "delay", "SENSING_SOURCES", "sensing_term_signal", "sensing_terms_in", "sensing_formula"]
 
 
@@ -41,6 +41,34 @@ def butter2(fc_hz: float, dt: float) -> tuple:
     b.setflags(write=False)
     a.setflags(write=False)
     return b, a
+
+
+@functools.lru_cache(maxsize=4096)
+def _butter2_zi(fc_hz: float, dt: float) -> np.ndarray:
+    """``signal.lfilter_zi`` of :func:`butter2` (read-only, cached: filtfilt computes it on
+    every call, a third of its time here)."""
+    zi = signal.lfilter_zi(*butter2(fc_hz, dt))
+    zi.setflags(write=False)
+    return zi
+
+
+def zero_phase_lowpass2(x: np.ndarray, fc_hz, dt: float) -> np.ndarray:
+    """``signal.filtfilt(b, a, x, axis=1, padtype="constant")`` of :func:`butter2` on an
+    array of at least two dimensions with more than 9 samples along axis 1: scipy's
+    steps (constant extension of 9 samples, forward pass from the steady state of the
+    first value, backward pass from that of the last), with the filter's steady state
+    cached, so the same values bit for bit (tests/test_identification_units.py)."""
+    fc_hz, dt = float(fc_hz), float(dt)
+    b, a = butter2(fc_hz, dt)
+    edge = 3 * max(len(a), len(b))
+    shape = [1] * x.ndim
+    shape[1] = 2
+    zi = _butter2_zi(fc_hz, dt).reshape(shape)
+    ext = np.concatenate([np.repeat(x[:, :1], edge, axis=1), x, np.repeat(x[:, -1:], edge, axis=1)],
+                         axis=1)
+    y, _ = signal.lfilter(b, a, ext, axis=1, zi=zi * ext[:, :1])
+    y, _ = signal.lfilter(b, a, y[:, ::-1], axis=1, zi=zi * y[:, -1:])
+    return y[:, ::-1][:, edge:-edge]
 
 
 def lowpass2(x: np.ndarray, fc_hz, dt: float, axis: int = -1) -> np.ndarray:
