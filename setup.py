@@ -80,8 +80,10 @@ def compiled_kernels():
     ext = Extension(
         package_name + ".core._ckernels",
         [os.path.relpath(build_src, here)],
-        # no fused multiply-add: the compiled build must round exactly as Python does
-        extra_compile_args=["-O2", "-ffp-contract=off"],
+        # no fused multiply-add: the compiled build must round exactly as Python does;
+        # no debug information (Python's flags ask for -g): the 3.5 MB of generated C
+        # compiles in 26 s instead of 38 s here, at every set-up and colcon build
+        extra_compile_args=["-O2", "-ffp-contract=off", "-g0"],
         optional=True,  # a failed compile leaves the Python build in use
     )
     try:

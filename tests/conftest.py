@@ -22,3 +22,30 @@ def measured_dir():
     if not os.path.isdir(path):
         pytest.skip(f"measured data not found at {path} (set BRAIN_MOTION_MEASURED)")
     return path
+
+
+@pytest.fixture(scope="session")
+def truth_cases(measured_dir, tmp_path_factory):
+    """``truth_cases(layers, cases=None) -> (folder, manifest)``: the case bags of
+    ``identification.truth_sim.write_cases`` (30 impacts of the measured skull kinematics,
+    seed 0: what the identification tests use), each written once per session into one
+    folder as ``<layer>_<case>.mcap``. Three test modules diagnose the same cases; they read
+    the bags and write nowhere beside them."""
+    from brain_motion_node.identification.truth_sim import (BRAIN_CASES, SENSING_CASES,
+                                                            load_skull_kinematics, write_case)
+    root = tmp_path_factory.mktemp("truth_cases")
+    kin = load_skull_kinematics(measured_dir, 30)
+    assert kin, "no skull kinematics in the measured data"
+    written = {}
+
+    def get(layers, cases=None):
+        manifest = []
+        for layer in layers:
+            for case in (BRAIN_CASES if layer == "brain" else SENSING_CASES):
+                if cases is not None and case not in cases:
+                    continue
+                if (layer, case) not in written:
+                    written[(layer, case)] = write_case(root / f"{layer}_{case}.mcap", layer, case, kin)
+                manifest.append(written[(layer, case)])
+        return root, manifest
+    return get

@@ -14,15 +14,16 @@ import json
 import pytest
 
 from brain_motion_node.identification.diagnose import diagnose
-from brain_motion_node.identification.truth_sim import BRAIN_CASES, SENSING_CASES, write_cases
+from brain_motion_node.identification.truth_sim import BRAIN_CASES, SENSING_CASES
 
 N_IMPACTS = 30
 
 
 @pytest.fixture(scope="module")
-def cases_dir(measured_dir, tmp_path_factory):
-    out = tmp_path_factory.mktemp("ident_cases")
-    manifest = write_cases(out, measured_dir=measured_dir, n_impacts=N_IMPACTS)
+def cases_dir(truth_cases):
+    # write_cases(out, measured_dir=..., n_impacts=30): every case, written once per session
+    out, manifest = truth_cases(("brain", "sensing"))
+    assert len(manifest) == len(BRAIN_CASES) + len(SENSING_CASES) and N_IMPACTS == 30
     assert all(m["source"] == "mouthguard_pairs" for m in manifest)
     return out
 

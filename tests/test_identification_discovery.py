@@ -23,8 +23,7 @@ from brain_motion_node.identification.brain_layer import prepare_brain, predict_
 from brain_motion_node.identification.dataset import load_impacts
 from brain_motion_node.identification.diagnose import diagnose
 from brain_motion_node.identification.discovery import sparse_search, stlsq
-from brain_motion_node.identification.truth_sim import (BRAIN_CASES, brain_truth, load_skull_kinematics,
-                                                        write_cases)
+from brain_motion_node.identification.truth_sim import BRAIN_CASES, brain_truth, load_skull_kinematics
 from brain_motion_node.model import load_params
 
 N_IMPACTS = 30
@@ -119,11 +118,11 @@ def test_library_terms_in_the_integrator_reproduce_the_truth_simulator(kinematic
 # ------------------------------------------------------------------ cases
 
 @pytest.fixture(scope="module")
-def cases_dir(measured_dir, tmp_path_factory):
-    out = tmp_path_factory.mktemp("discovery_cases")
-    write_cases(out, layers=("brain",), cases=BRAIN, measured_dir=measured_dir, n_impacts=N_IMPACTS)
-    write_cases(out / "s", layers=("sensing",), cases=SENSING, measured_dir=measured_dir, n_impacts=N_IMPACTS)
-    return out
+def cases_dir(truth_cases):
+    # write_cases(out, ..., n_impacts=30) of these cases, shared by the session (conftest.py)
+    assert N_IMPACTS == 30
+    truth_cases(("sensing",), SENSING)
+    return truth_cases(("brain",), BRAIN)[0]
 
 
 @pytest.fixture(scope="module")
@@ -134,7 +133,7 @@ def runs(cases_dir):
 def _run(cases_dir, runs, layer, case, **kw):
     key = (layer, case, tuple(sorted(kw.items())))
     if key not in runs:
-        path = cases_dir / f"brain_{case}.mcap" if layer == "brain" else cases_dir / "s" / f"sensing_{case}.mcap"
+        path = cases_dir / f"{layer}_{case}.mcap"
         # the main split only (folds=0; the folds repeat discovery in test_identification_loop.py)
         runs[key] = diagnose(path, None, figures=False, **{"folds": 0, **kw})
     return runs[key]

@@ -23,7 +23,7 @@ import pytest
 
 from brain_motion_node.identification.diagnose import diagnose, fold_assignment, run_layer
 from brain_motion_node.identification.noise_floor import above_floor, hf_noise
-from brain_motion_node.identification.truth_sim import BRAIN_NOISE_RAD, write_cases
+from brain_motion_node.identification.truth_sim import BRAIN_NOISE_RAD
 
 N_IMPACTS = 30
 
@@ -49,12 +49,11 @@ def test_hf_noise_ignores_a_smooth_signal():
 # -- diagnose with the stability check on built cases ----------------------------------
 
 @pytest.fixture(scope="module")
-def cases(measured_dir, tmp_path_factory):
-    out = tmp_path_factory.mktemp("loop_cases")
-    write_cases(out, layers=("brain", "sensing"), cases=["null", "second_mode", "outside",
-                                                          "sensor_misalignment", "outside_piecewise"],
-                measured_dir=measured_dir, n_impacts=N_IMPACTS)
-    return out
+def cases(truth_cases):
+    # write_cases(out, ..., n_impacts=30) of these cases, shared by the session (conftest.py)
+    assert N_IMPACTS == 30
+    return truth_cases(("brain", "sensing"), ["null", "second_mode", "outside",
+                                              "sensor_misalignment", "outside_piecewise"])[0]
 
 
 @pytest.fixture(scope="module")

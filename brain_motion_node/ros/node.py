@@ -891,14 +891,30 @@ def run_node(make_node, program: str, args=None, done=lambda node: False,
         if node is not None:
             try:
                 finish(node)
-                t_end = time.monotonic() + 0.3
-                while time.monotonic() < t_end and rclpy.ok():
-                    time.sleep(0.05)
+                _wait_for_acks(node, 0.3)
             finally:
                 node.destroy_node()
         if rclpy.ok():
             rclpy.shutdown()
     return 0
+
+
+def _wait_for_acks(node, timeout_s: float) -> bool:
+    """Wait until every reliable subscriber has acknowledged what ``node`` published (the
+    end of an open impact, the last diagnostics), at most ``timeout_s`` in all; True when
+    all did. (A fixed 0.3 s sleep before: every stop took it, with or without subscribers.)"""
+    from rclpy.duration import Duration
+    t_end = time.monotonic() + timeout_s
+    for pub in list(node.publishers):
+        left = t_end - time.monotonic()
+        if left <= 0.0 or not rclpy.ok():
+            return False
+        try:
+            if not pub.wait_for_all_acked(Duration(nanoseconds=int(left * 1e9))):
+                return False
+        except Exception:  # noqa: BLE001 - a publisher already destroyed: nothing to wait for
+            continue
+    return True
 
 
 def main(args=None) -> int:
