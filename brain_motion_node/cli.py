@@ -365,8 +365,9 @@ def _stop_children(node, rec) -> None:
     old_term = signal.signal(signal.SIGTERM, signal.SIG_IGN)
     try:
         if node is not None and node.poll() is None:
+            # the node exits once the recorder has acknowledged its last messages (at most
+            # 0.3 s), and the recorder writes what it holds before it closes the bag
             _stop(node)
-            time.sleep(1.0)
         if rec is not None and rec.poll() is None:
             _stop(rec, sig=signal.SIGTERM)
     finally:

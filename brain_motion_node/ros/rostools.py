@@ -202,6 +202,8 @@ def record(out: str, topics: list[str] | None = None, duration_s: float | None =
                     now - node.last_rx >= idle_timeout_s:
                 break
     finally:
+        if rclpy.ok():
+            _drain(ex, node)
         n = node.count
         node.destroy_node()
         rclpy.try_shutdown()
@@ -216,6 +218,19 @@ def record(out: str, topics: list[str] | None = None, duration_s: float | None =
         stop.get("signum"), "")
     log(f"brain-motion record: wrote {n} message(s) to {out_path}{how}")
     return 0
+
+
+def _drain(ex, node, quiet_s: float = 0.05, max_s: float = 2.0) -> None:
+    """Write what the readers hold already before the bag is closed: spin until ``quiet_s``
+    pass without a new message (at most ``max_s``). A node stopped just before (``live``)
+    has had its last messages acknowledged by this recorder's readers, so they are here."""
+    t_end = time.monotonic() + max_s
+    last = -1
+    while node.count != last and time.monotonic() < t_end:
+        last = node.count
+        q_end = time.monotonic() + quiet_s
+        while time.monotonic() < q_end:
+            ex.spin_once(timeout_sec=0.01)
 
 
 def main_play(argv=None) -> int:  # pragma: no cover - thin wrappers for python -m
