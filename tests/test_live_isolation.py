@@ -65,12 +65,12 @@ def test_two_live_runs_at_once_with_the_defaults_do_not_mix(tmp_path):
     samples, 3 impacts for a bag of 1). The user's own domain (ROS_DOMAIN_ID) is left alone."""
     env = dict(os.environ, ROS_DOMAIN_ID="0")
     env.pop("ROS_AUTOMATIC_DISCOVERY_RANGE", None)  # the defaults a new user has
-    # half speed and no load shedding: on a loaded test host a missing impact must not
-    # come from shedding (rejected.overload), only from mixing
+    # no load shedding: on a loaded test host a missing impact must not come from shedding
+    # (rejected.overload: the node would be 30 s behind a 6 s bag), only from mixing
     params = tmp_path / "p.yaml"
     params.write_text("brain_motion:\n  ros__parameters:\n    qos_depth: 20000\n"
                       "    overload_max_lag_s: 30.0\n")
-    extra = ("--rate", "0.5", "--params", str(params))
+    extra = ("--params", str(params))
     a = _live(REPO / "bags" / "demo.mcap", tmp_path / "a", *extra, env=env)
     time.sleep(0.3)
     b = _live(REPO / "bags" / "sim_sports_impact.mcap", tmp_path / "b", *extra, env=env)
