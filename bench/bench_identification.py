@@ -37,7 +37,12 @@ def best_of(fn, reps=3):
     return b
 
 
-def main():
+def main(argv=None):
+    import argparse
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--diagnose", action="store_true",
+                    help="also time a brain diagnosis with and without the compiled kernel (~1 min)")
+    args = ap.parse_args(argv)
     rng = np.random.default_rng(0)
     n, dt = 400, 1e-3
     t = np.arange(n) * dt
@@ -72,6 +77,43 @@ def main():
     ref = best_of(reference, reps=1)
     print(f"nonlinear brain model, {S} sets x {M} impacts x {N} samples: per-sample stepper {ref * 1e3:.0f} ms, "
           f"batched {new * 1e3:.1f} ms, ratio {ref / new:.1f}x")
+
+    from brain_motion_node.core import kernels
+    if not kernels.COMPILED:
+        print(f"kernels: {kernels.describe()}: no compiled kernel to compare")
+        return
+    M, S = 30, 8
+    big = BrainData(dt, [str(j) for j in range(M)], np.full(M, N), np.tile(wv, (2, 1))[:M],
+                    np.tile(a, (2, 1))[:M], np.zeros((M, N)), np.zeros((M, N)), np.zeros((M, N)),
+                    np.zeros((M, N)) + 9.81, np.zeros((M, N)))
+    sets = [{"k": 78.6 * (1 + 0.1 * s), "k3": 5.0 * (s % 2)} for s in range(S)]
+    fast = best_of(lambda: predict_brain(big, p, sets), reps=5)
+    kernels.COMPILED = False  # brain_layer reads it per call: its numpy loop
+    try:
+        slow = best_of(lambda: predict_brain(big, p, sets), reps=5)
+    finally:
+        kernels.COMPILED = True
+    print(f"batched brain model, {S} sets x {M} impacts x {N} samples: numpy loop {slow * 1e3:.1f} ms, "
+          f"compiled kernel {fast * 1e3:.1f} ms, ratio {slow / fast:.1f}x")
+    if args.diagnose:
+        import tempfile
+        from brain_motion_node.identification.diagnose import diagnose
+        from brain_motion_node.identification.truth_sim import load_skull_kinematics, write_case
+        kin = load_skull_kinematics(n_impacts=30)
+        if not kin:
+            print("diagnose: no measured skull kinematics here; skipped")
+            return
+        bag = Path(tempfile.mkdtemp(prefix="bench_identification_")) / "brain_outside_piecewise.mcap"
+        write_case(bag, "brain", "outside_piecewise", kin)
+        times = {}
+        for compiled in (True, False):
+            kernels.COMPILED = compiled
+            t0 = time.perf_counter()
+            diagnose(bag, None, figures=False, folds=5, workers=1)
+            times[compiled] = time.perf_counter() - t0
+        kernels.COMPILED = True
+        print(f"brain diagnosis, 30 impacts, 5 folds, 1 worker: numpy loop {times[False]:.1f} s, "
+              f"compiled kernel {times[True]:.1f} s, ratio {times[False] / times[True]:.1f}x")
 
 
 if __name__ == "__main__":

@@ -198,8 +198,9 @@ def _nonlinear_full(data, P, a0, a1, v, th_eq, extra=None):
 
 def _nonlinear_compiled(data, P, a0, a1, v, th_eq, coef):
     """:func:`_nonlinear_full` without library terms in one compiled call
-    (``kernels.brain_pec_run``: the same steps per impact and parameter set; 40x faster
-    than the numpy loop over steps, whose (S, M) arrays are too small for numpy to pay)."""
+    (``kernels.brain_pec_run``: the same steps per impact and parameter set; one predict
+    of 8 sets x 30 impacts 6.4x faster than the numpy loop over steps, whose (S, M) arrays
+    are too small for numpy to pay: ``bench/bench_identification.py``)."""
     S = v.shape[0]
     M, N = data.a.shape
     par = np.empty((S, 16))
