@@ -29,7 +29,7 @@ Reported per round: p50 and p99 of each part and of the total, the p99 inside th
 after each impact's onset and outside them, and by the sample's place in its 1 ms burst.
 Results: a table on stdout, ``--json`` (default ``out/bench_latency_parts.json``) and a
 figure (``--figure``, default ``out/figures/latency_parts.png``: the distribution of each
-part; ``--replot FILE.json`` draws it again). All clocks are the host's ``CLOCK_REALTIME``. The load average is printed beside.
+part; ``--replot FILE.json`` draws it again). All clocks are the host's ``CLOCK_REALTIME``. The load average and the share of CPU time the hypervisor stole (``steal %``, as in ``bench_realtime.py``) are printed beside.
 """
 
 from __future__ import annotations
@@ -77,17 +77,20 @@ def run_one(kind: str, work: Path, seconds: float, settle_s: float) -> dict:
             if not rt._wait_line(work / f"{tag}_out.log", "ready", 30, recv):
                 raise RuntimeError(f"{kind}: the receiver found no publisher")
         load0 = rt.loadavg()
+        ticks0 = rt.host_cpu_ticks()
         pub = start([py, rt.ROLES, "publish", "--schedule", f"4000:{seconds:g}", "--settle", str(settle_s),
                      "--npz", str(written), "--out", str(work / f"{tag}_pub.json")], "pub")
         pub.wait(seconds + settle_s + 120)
         recv.wait(60)  # the receiver ends after 2 s without a message
         load1 = rt.loadavg()
+        ticks1 = rt.host_cpu_ticks()
     finally:
         for p in reversed(procs):
             rt._stop(p)
         for f in files:
             f.close()
-    return {"kind": kind, "load": [load0, load1], **analyse(kind, written, out)}
+    return {"kind": kind, "load": [load0, load1], "steal_pct": rt.steal_pct(ticks0, ticks1),
+            **analyse(kind, written, out)}
 
 
 def analyse(kind: str, written_npz: Path, out_npz: Path) -> dict:
@@ -182,8 +185,8 @@ def plot(results: list[dict], path: Path) -> None:
 def table(results: list[dict]) -> str:
     names = ["publisher", "node", "transport", "receiver"]
     lines = ["| round | kind | " + " | ".join(f"{n} p50 / p99 ms" for n in names)
-             + " | total p50 / p99 ms | p99 in / out of impacts ms | of > 2 ms: in impacts | load |",
-             "|---|---|" + "---|" * len(names) + "---|---|---|---|"]
+             + " | total p50 / p99 ms | p99 in / out of impacts ms | of > 2 ms: in impacts | load | steal % |",
+             "|---|---|" + "---|" * len(names) + "---|---|---|---|---|"]
     for r in results:
         cells = []
         for n in names:
@@ -192,7 +195,8 @@ def table(results: list[dict]) -> str:
         lines.append(f"| {r['round']} | {r['kind']} | " + " | ".join(cells)
                      + f" | {r['total']['p50_ms']:.2f} / **{r['total']['p99_ms']:.2f}** | "
                      f"{r['p99_inside_impacts_ms']:.2f} / {r['p99_outside_impacts_ms']:.2f} | "
-                     f"{100 * r['share_over_2ms_inside_impacts']:.0f} % | {r['load'][0]:.1f}-{r['load'][1]:.1f} |")
+                     f"{100 * r['share_over_2ms_inside_impacts']:.0f} % | {r['load'][0]:.1f}-{r['load'][1]:.1f} | "
+                     f"{rt._fmt(r.get('steal_pct'), '{:.1f}')} |")
     return "\n".join(lines)
 
 

@@ -34,7 +34,11 @@ arrived; includes up to one 1 ms FIFO tick), CPU per message of the process unde
 (``/proc/<pid>/stat`` utime+stime from the first sample sent to the end of the drain,
 divided by the messages it received) and its ratio to the do-nothing subscriber, and its
 resident memory (``VmRSS``) at the start and the end. The machine has 2 cores and others
-may be using them: compare the ratios, and look at the load average printed beside them.
+may be using them: compare the ratios, and look at the load average printed beside them,
+at the share of the machine's CPU time the hypervisor stole during the stream (``steal %``,
+``/proc/stat``: our virtual CPUs wanted to run and did not), and at the machine's own
+wake-up tail (``bench/wakeup_probe.py``, 1 s just before each measurement: p99 of a
+cross-process wake-up, and of a timer wake-up in brackets).
 
 Results: a table on stdout, ``--json`` (default ``out/bench_realtime.json``) and
 ``out/figures/realtime_rates.png`` (``--rates-figure``); the soak writes
@@ -68,6 +72,9 @@ CLK_TCK = os.sysconf("SC_CLK_TCK")
 
 sys.path.insert(0, str(REPO / "tests"))
 from rosenv import ros_env as _tests_ros_env  # noqa: E402
+
+sys.path.insert(0, str(REPO / "bench"))
+from wakeup_probe import probe as wakeup_probe  # noqa: E402
 
 
 def ros_env(domain_id: int) -> dict:
@@ -127,6 +134,19 @@ def proc_rss_mb(pid: int) -> float | None:
 
 def loadavg() -> float:
     return float(Path("/proc/loadavg").read_text().split()[0])
+
+
+def host_cpu_ticks() -> tuple[int, int]:
+    """(steal, total) clock ticks of all CPUs since boot (``/proc/stat``). Steal is the time
+    the hypervisor ran something else while one of our virtual CPUs wanted to run."""
+    f = [int(x) for x in Path("/proc/stat").read_text().splitlines()[0].split()[1:]]
+    return f[7], sum(f[:8])
+
+
+def steal_pct(t0: tuple[int, int], t1: tuple[int, int]) -> float | None:
+    """Percent of the machine's CPU time stolen by the hypervisor between two readings."""
+    total = t1[1] - t0[1]
+    return 100.0 * (t1[0] - t0[0]) / total if total > 0 else None
 
 
 class Monitor:
@@ -203,6 +223,7 @@ def run_one(kind: str, schedule: str, work: Path, monitor_period: float = 0.25,
     subscriber and the stream (rt_roles publish --settle). ``subscriber_profile``: a Fast
     DDS XML profile for the receiver of
     the node's output only (FASTRTPS_DEFAULT_PROFILES_FILE; default: Fast DDS' own)."""
+    wake = wakeup_probe(1.0)  # the machine's own wake-up tail, just before (round 14)
     d = fresh_domain()
     env = ros_env(d)
     recv_env = dict(env, FASTRTPS_DEFAULT_PROFILES_FILE=subscriber_profile) \
@@ -276,6 +297,7 @@ def run_one(kind: str, schedule: str, work: Path, monitor_period: float = 0.25,
             raise RuntimeError(f"{tag}: publisher did not start: {(work / f'{tag}_pub.log').read_text()}")
         start = mon.sample()
         load0 = loadavg()
+        ticks0 = host_cpu_ticks()
         if profile:  # py-spy (pip install py-spy) on the process under test: collapsed stacks
             dur = sum(float(x.split(":")[1]) for x in schedule.split(","))
             spy = subprocess.Popen([str(BIN / "py-spy"), "record", "--pid", str(dut.pid), "--nonblocking",
@@ -294,6 +316,7 @@ def run_one(kind: str, schedule: str, work: Path, monitor_period: float = 0.25,
         if kind_parts(kind)[0] == "node_nostate":
             time.sleep(2.0)  # the same 2 s drain as the receivers' idle time
         end = mon.last if kind.startswith("null") else mon.sample()
+        ticks1 = host_cpu_ticks()
         pub.wait(30)
         load1 = loadavg()
         for p in procs:
@@ -312,7 +335,8 @@ def run_one(kind: str, schedule: str, work: Path, monitor_period: float = 0.25,
            "cpu_s": end[1] - start[1], "wall_s": end[0] - start[0],
            "rss_start_mb": start[2], "rss_end_mb": end[2],
            "rss_max_mb": max(s[2] for s in mon.series), "load_start": load0, "load_end": load1,
-           "subscriber_profile": subscriber_profile}
+           "subscriber_profile": subscriber_profile, "wakeup_probe": wake,
+           "steal_pct": steal_pct(ticks0, ticks1)}
     if kind.startswith("null"):
         r = json.loads((work / f"{tag}_dut.json").read_text())
         res["received_dut"] = r["count"]
@@ -376,8 +400,9 @@ def summary(results: list[dict]) -> str:
     base, _ = _baselines(results)
     rows = ["| rate Hz | process | rounds | CPU us/msg median (range) | ratio to null median (range) | "
             "p99 ms median (range) | rounds p99 < 2 ms | p99 after 3 s, ms, median (range) | "
-            "rounds p99 after 3 s < 2 ms | rounds with a stall | load |",
-            "|---|---|---|---|---|---|---|---|---|---|---|"]
+            "rounds p99 after 3 s < 2 ms | rounds with a stall | load | steal % median (range) | "
+            "wake-up p99 us median (range) |",
+            "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     groups: dict = {}
     for r in results:
         groups.setdefault((r["phases"][0]["rate_hz"], r["kind"]), []).append(r)
@@ -389,6 +414,9 @@ def summary(results: list[dict]) -> str:
         steady = [r["lat_p99_steady_ms"] for r in rs if r.get("lat_p99_steady_ms") is not None]
         gaps = [r.get("max_receive_gap_ms") for r in rs if r.get("max_receive_gap_ms") is not None]
         loads = [x for r in rs for x in (r["load_start"], r["load_end"])]
+        steal = [r["steal_pct"] for r in rs if r.get("steal_pct") is not None]
+        wakes = [r["wakeup_probe"]["p99_us"] for r in rs
+                 if (r.get("wakeup_probe") or {}).get("p99_us") is not None]
 
         def rng(v, f="{:.1f}"):
             return f"{f.format(st.median(v))} ({f.format(min(v))}-{f.format(max(v))})" if v else "-"
@@ -396,14 +424,14 @@ def summary(results: list[dict]) -> str:
                     f"{rng(p99, '{:.2f}')} | {sum(x < 2.0 for x in p99) if p99 else '-'} of {len(p99)} | "
                     f"{rng(steady, '{:.2f}')} | {sum(x < 2.0 for x in steady) if steady else '-'} of {len(steady)} | "
                     f"{sum(g >= STALL_MS for g in gaps) if gaps else '-'} of {len(gaps)} | "
-                    f"{min(loads):.1f}-{max(loads):.1f} |")
+                    f"{min(loads):.1f}-{max(loads):.1f} | {rng(steal)} | {rng(wakes, '{:.0f}')} |")
     return "\n".join(rows)
 
 
 def table(results: list[dict]) -> str:
     rows = ["| rate Hz | process | sent | in (node acct.) | out received | received Hz | loss % | p50 ms | "
-            "p99 ms | longest gap ms | CPU us/msg | ratio to null | ratio to null_ws | main thread us/msg | RSS start/end MB | load |",
-            "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+            "p99 ms | longest gap ms | CPU us/msg | ratio to null | ratio to null_ws | main thread us/msg | RSS start/end MB | load | steal % | wake-up p99 us (timer) |",
+            "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     base, base_ws = _baselines(results)
     for r in results:
         rate = r["phases"][0]["rate_hz"]
@@ -425,8 +453,15 @@ def table(results: list[dict]) -> str:
                     f"{r['loss_pct']:.2f} | {_fmt(r['lat_p50_ms'], '{:.2f}')} | {_fmt(r['lat_p99_ms'], '{:.2f}')} | "
                     f"{_fmt(r.get('max_receive_gap_ms'))} | {r['cpu_us_per_msg']:.1f} | {_fmt(ratio, '{:.2f}')} | {_fmt(ratio_ws, '{:.2f}')} | "
                     f"{_fmt(main)} | {r['rss_start_mb']:.0f} / {r['rss_end_mb']:.0f} | "
-                    f"{r['load_start']:.1f}-{r['load_end']:.1f} |")
+                    f"{r['load_start']:.1f}-{r['load_end']:.1f} | {_fmt(r.get('steal_pct'), '{:.1f}')} | {_wake(r)} |")
     return "\n".join(rows)
+
+
+def _wake(r: dict) -> str:
+    w = r.get("wakeup_probe") or {}
+    if w.get("p99_us") is None:
+        return "-"
+    return f"{w['p99_us']:.0f} ({w['timer_late_p99_us']:.0f})"
 
 
 def soak_windows(npz_path: Path, phase: dict, window_s: float = 10.0) -> list[dict]:

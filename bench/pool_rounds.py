@@ -15,7 +15,10 @@ Over the rounds of all the files this prints, for the kind ``--kind`` (default
   resamples of the rounds, seeded), and in how many rounds each target was met
   (CPU ratio <= ``--cpu-target``, p99 < ``--p99-target-ms``), and both at once;
 - the ratio of the summed CPU per message (node over null, every round weighted alike);
-- samples lost (sent minus received by the node's subscriber).
+- samples lost (sent minus received by the node's subscriber);
+- where the files have it (round 14 on), the share of CPU time the hypervisor stole in each
+  round, and the p99 verdict over the rounds with less than ``--quiet-steal-pct`` steal
+  beside the verdict over all of them (never instead of it).
 
 The do-nothing subscriber's own CPU moves by up to half between rounds on this shared
 2-core machine, so single rounds scatter around the target; the median and its interval
@@ -45,7 +48,8 @@ def rounds(paths, kind: str) -> list[dict]:
                 out.append({"ratio": a["cpu_us_per_msg"] / n["cpu_us_per_msg"],
                             "p99_ms": a["lat_p99_ms"], "cpu": a["cpu_us_per_msg"],
                             "null_cpu": n["cpu_us_per_msg"],
-                            "lost": a["sent"] - a["received_out"], "file": path})
+                            "lost": a["sent"] - a["received_out"], "file": path,
+                            "steal_pct": a.get("steal_pct")})
     return out
 
 
@@ -64,6 +68,8 @@ def main(argv=None) -> int:
     ap.add_argument("--cpu-target", type=float, default=1.5)
     ap.add_argument("--p99-target-ms", type=float, default=2.0)
     ap.add_argument("--resamples", type=int, default=10000)
+    ap.add_argument("--quiet-steal-pct", type=float, default=1.0,
+                    help="a round with less hypervisor steal than this is counted as quiet as well")
     a = ap.parse_args(argv)
     rs = rounds(a.files, a.kind)
     if not rs:
@@ -85,6 +91,18 @@ def main(argv=None) -> int:
           f"range {p99.min():.2f}-{p99.max():.2f}; < {a.p99_target_ms:g} ms in {p99_ok.sum()} of {n}")
     print(f"both in the same round: {(cpu_ok & p99_ok).sum()} of {n}; samples lost: "
           f"{sum(r['lost'] for r in rs)}")
+    steal = [r["steal_pct"] for r in rs if r.get("steal_pct") is not None]
+    if steal:  # recorded since round 14: the hypervisor's share, beside the verdict
+        quiet = [r for r in rs if r.get("steal_pct") is not None and r["steal_pct"] < a.quiet_steal_pct]
+        print(f"steal during the node's rounds: median {np.median(steal):.1f} % "
+              f"(range {min(steal):.1f}-{max(steal):.1f}); {len(quiet)} of {len(steal)} rounds "
+              f"under {a.quiet_steal_pct:g} %"
+              + (f", their p99 median {np.median([r['p99_ms'] for r in quiet]):.2f} ms, "
+                 f"< {a.p99_target_ms:g} ms in {sum(r['p99_ms'] < a.p99_target_ms for r in quiet)} of {len(quiet)}"
+                 if quiet else ""))
+        print("per round (steal %, p99 ms): " + ", ".join(
+            f"{r['steal_pct']:.1f} {r['p99_ms']:.2f}" for r in sorted(
+                (r for r in rs if r.get("steal_pct") is not None), key=lambda r: r["steal_pct"])))
     return 0
 
 
