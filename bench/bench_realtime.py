@@ -35,8 +35,8 @@ arrived; includes up to one 1 ms FIFO tick), CPU per message of the process unde
 divided by the messages it received) and its ratio to the do-nothing subscriber, and its
 resident memory (``VmRSS``) at the start and the end. The machine has 2 cores and others
 may be using them: compare the ratios, and look at the load average printed beside them,
-at the share of the machine's CPU time the hypervisor stole during the stream (``steal %``,
-``/proc/stat``: our virtual CPUs wanted to run and did not), and at the machine's own
+at the share of the CPU time the machine wanted during the stream that the hypervisor gave
+to something else (``steal %``, ``/proc/stat``: runnable, and not running), and at the machine's own
 wake-up tail (``bench/wakeup_probe.py``, 1 s just before each measurement: p99 of a
 cross-process wake-up, and of a timer wake-up in brackets).
 
@@ -137,16 +137,19 @@ def loadavg() -> float:
 
 
 def host_cpu_ticks() -> tuple[int, int]:
-    """(steal, total) clock ticks of all CPUs since boot (``/proc/stat``). Steal is the time
-    the hypervisor ran something else while one of our virtual CPUs wanted to run."""
+    """(steal, wanted) clock ticks of all CPUs since boot (``/proc/stat``): steal is the
+    time the hypervisor ran something else while one of our virtual CPUs wanted to run;
+    wanted is that plus the time they did run (user, nice, system, irq, softirq)."""
     f = [int(x) for x in Path("/proc/stat").read_text().splitlines()[0].split()[1:]]
-    return f[7], sum(f[:8])
+    user, nice, system, _idle, _iowait, irq, softirq, steal = f[:8]
+    return steal, user + nice + system + irq + softirq + steal
 
 
 def steal_pct(t0: tuple[int, int], t1: tuple[int, int]) -> float | None:
-    """Percent of the machine's CPU time stolen by the hypervisor between two readings."""
-    total = t1[1] - t0[1]
-    return 100.0 * (t1[0] - t0[0]) / total if total > 0 else None
+    """Percent of the CPU time the machine wanted between two readings that the hypervisor
+    gave to something else (0: every runnable moment ran)."""
+    wanted = t1[1] - t0[1]
+    return 100.0 * (t1[0] - t0[0]) / wanted if wanted > 0 else None
 
 
 class Monitor:
