@@ -74,7 +74,7 @@ sys.path.insert(0, str(REPO / "tests"))
 from rosenv import ros_env as _tests_ros_env  # noqa: E402
 
 sys.path.insert(0, str(REPO / "bench"))
-from wakeup_probe import probe as wakeup_probe  # noqa: E402
+from wakeup_probe import probe as wakeup_probe, wait_for_quiet  # noqa: E402
 
 
 def ros_env(domain_id: int) -> dict:
@@ -218,14 +218,18 @@ def kind_parts(kind: str) -> tuple[str, float, float]:
 
 def run_one(kind: str, schedule: str, work: Path, monitor_period: float = 0.25,
             node_args=(), rss_out: list | None = None, profile: bool = False,
-            jitter_ns: int = 0, subscriber_profile: str = "", settle_s: float = 1.0) -> dict:
+            jitter_ns: int = 0, subscriber_profile: str = "", settle_s: float = 1.0,
+            quiet_steal_pct: float = 0.0, quiet_wait_s: float = 0.0) -> dict:
     """One measurement: kind in null / relay / node / node_nostate (the node with
     ``publish_state:=false``, no receiver) / node_batch (the batch topic only) /
     node_batch@MS (the same with ``state_batch_period_s`` MS milliseconds); schedule as
     for rt_roles publish; ``settle_s``: the publisher's wait between its first matched
     subscriber and the stream (rt_roles publish --settle). ``subscriber_profile``: a Fast
     DDS XML profile for the receiver of
-    the node's output only (FASTRTPS_DEFAULT_PROFILES_FILE; default: Fast DDS' own)."""
+    the node's output only (FASTRTPS_DEFAULT_PROFILES_FILE; default: Fast DDS' own).
+    ``quiet_steal_pct`` > 0: first wait (at most ``quiet_wait_s``) until the hypervisor
+    steals less than that share of a wake-up probe's CPU time (``wakeup_probe.wait_for_quiet``)."""
+    quiet = wait_for_quiet(quiet_steal_pct, quiet_wait_s) if quiet_steal_pct > 0 else None
     wake = wakeup_probe(1.0)  # the machine's own wake-up tail, just before (round 14)
     d = fresh_domain()
     env = ros_env(d)
@@ -338,7 +342,7 @@ def run_one(kind: str, schedule: str, work: Path, monitor_period: float = 0.25,
            "cpu_s": end[1] - start[1], "wall_s": end[0] - start[0],
            "rss_start_mb": start[2], "rss_end_mb": end[2],
            "rss_max_mb": max(s[2] for s in mon.series), "load_start": load0, "load_end": load1,
-           "subscriber_profile": subscriber_profile, "wakeup_probe": wake,
+           "subscriber_profile": subscriber_profile, "wakeup_probe": wake, "quiet_wait": quiet,
            "steal_pct": steal_pct(ticks0, ticks1)}
     if kind.startswith("null"):
         r = json.loads((work / f"{tag}_dut.json").read_text())
@@ -686,6 +690,11 @@ def main(argv=None) -> int:
     ap.add_argument("--subscriber-profile", default="",
                     help="a Fast DDS XML profile for the receiver of the node's output only "
                          "(e.g. bench/fastdds_subscriber_shm60.xml: docs/realtime.md round 9)")
+    ap.add_argument("--quiet-steal", type=float, default=0.0,
+                    help="before each measurement wait until the hypervisor steals less than this "
+                         "percent of a wake-up probe's CPU time (bench/wakeup_probe.py; 0: do not wait)")
+    ap.add_argument("--quiet-wait", type=float, default=120.0,
+                    help="at most this many seconds of --quiet-steal waiting per measurement")
     ap.add_argument("--profile", action="store_true",
                     help="py-spy the process under test (perturbs the CPU numbers; a separate run)")
     a = ap.parse_args(argv)
@@ -734,12 +743,16 @@ def main(argv=None) -> int:
             r = run_one(kind, f"{rate:g}:{a.duration:g}", wdir, profile=a.profile,
                          jitter_ns=a.jitter_ns, node_args=tuple(a.node_args.split()),
                          subscriber_profile=str(Path(a.subscriber_profile).resolve())
-                         if a.subscriber_profile else "", settle_s=a.settle)
+                         if a.subscriber_profile else "", settle_s=a.settle,
+                         quiet_steal_pct=a.quiet_steal, quiet_wait_s=a.quiet_wait)
             r["round"] = rnd
             r["settle_s"] = a.settle
             results.append(r)
+            q = r.get("quiet_wait")
             print(f"  {kind:5s} {rate:6.0f} Hz: sent {r['sent']}, out {r['received_out']}, "
-                  f"CPU {r['cpu_us_per_msg']:.1f} us/msg, p99 {_fmt(r['lat_p99_ms'], '{:.2f}')} ms",
+                  f"CPU {r['cpu_us_per_msg']:.1f} us/msg, p99 {_fmt(r['lat_p99_ms'], '{:.2f}')} ms, "
+                  f"steal {_fmt(r.get('steal_pct'))} %"
+                  + (f" (waited {q['waited_s']:.0f} s for quiet: {'yes' if q['quiet'] else 'no'})" if q else ""),
                   flush=True)
             if r.get("threads_us_per_msg"):
                 print("        by thread, us/msg: " + ", ".join(

@@ -16,6 +16,13 @@ code's. ``bench_realtime.py`` runs it for 1 s before every measurement and print
 beside the load (issue 14, round 14: on a shared virtual machine the load average does
 not show a busy host).
 
+Beside it, the share of the probe's CPU time that the hypervisor gave to something else
+(``/proc/stat`` steal over the time wanted): a busy host, which no load average inside
+this machine shows. ``steal_probe`` asks the same with every CPU spinning for a second;
+on the development machine (round 14) a spinning load lost 0 % while a wake-up load lost
+15-45 %: the host is slow to run a virtual CPU again after it halted. ``bench_realtime.py
+--quiet-steal`` waits before each round until the wake-up probe's steal is low.
+
 No ROS, no DDS. The parent's writes are paced with ``time.sleep``; each write carries the
 time it was made, so the pacing's own lateness is not in the wake-up figure. It is reported
 apart: how late each ``time.sleep`` returned (a timer wake-up, as the benchmark publisher's
@@ -35,9 +42,12 @@ import numpy as np
 
 def probe(seconds: float = 1.0, period_us: float = 250.0) -> dict:
     """Wake-up latency of a child process blocked on a pipe, in microseconds:
-    ``{"n", "p50_us", "p99_us", "p999_us", "max_us"}``, and how late the parent's
+    ``{"n", "p50_us", "p99_us", "p999_us", "max_us"}``, how late the parent's
     ``time.sleep`` pacing woke (``timer_late_p50_us``, ``timer_late_p99_us``: a timer
-    wake-up, what the benchmark publisher's 1 ms FIFO tick pays)."""
+    wake-up, what the benchmark publisher's 1 ms FIFO tick pays), and ``steal_pct``: the
+    share of the CPU time this load wanted that the hypervisor gave to others (few clock
+    ticks in a second: coarse)."""
+    ticks0 = _cpu_ticks()
     r, w = os.pipe()
     back_r, back_w = os.pipe()
     pid = os.fork()
@@ -84,10 +94,14 @@ def probe(seconds: float = 1.0, period_us: float = 250.0) -> dict:
         raw += chunk
     os.close(back_r)
     os.waitpid(pid, 0)
+    ticks1 = _cpu_ticks()
     lat_us = np.frombuffer(raw, dtype=np.int64) * 1e-3
     late_us = np.asarray(late[1:]) * 1e6
     out = {"n": int(lat_us.size), "p50_us": None, "p99_us": None, "p999_us": None, "max_us": None,
-           "timer_late_p50_us": None, "timer_late_p99_us": None}
+           "timer_late_p50_us": None, "timer_late_p99_us": None,
+           # the host's share of what this wake-up load wanted (/proc/stat steal over wanted)
+           "steal_pct": (100.0 * (ticks1[0] - ticks0[0]) / (ticks1[1] - ticks0[1])
+                         if ticks1[1] > ticks0[1] else None)}
     if lat_us.size:
         p50, p99, p999 = np.percentile(lat_us, [50, 99, 99.9])
         out.update(p50_us=float(p50), p99_us=float(p99), p999_us=float(p999), max_us=float(lat_us.max()))
@@ -97,6 +111,58 @@ def probe(seconds: float = 1.0, period_us: float = 250.0) -> dict:
     return out
 
 
+def _cpu_ticks() -> tuple[int, int]:
+    """(steal, wanted) clock ticks of all CPUs since boot, ``/proc/stat``."""
+    with open("/proc/stat") as fh:
+        f = [int(x) for x in fh.readline().split()[1:]]
+    user, nice, system, _idle, _iowait, irq, softirq, steal = f[:8]
+    return steal, user + nice + system + irq + softirq + steal
+
+
+def steal_probe(seconds: float = 1.0) -> float | None:
+    """How much of the CPU time this machine wants the hypervisor gives to others now: every
+    CPU is kept busy for ``seconds`` (one spinning process each) and the share of that time
+    stolen (``/proc/stat`` steal over wanted) is returned in percent. An idle machine shows
+    no steal because it wants nothing; this asks for all of it."""
+    n = os.cpu_count() or 1
+    t0 = _cpu_ticks()
+    end = time.monotonic() + seconds
+    pids = []
+    for _ in range(n):
+        pid = os.fork()
+        if pid == 0:
+            while time.monotonic() < end:
+                pass
+            os._exit(0)
+        pids.append(pid)
+    for pid in pids:
+        os.waitpid(pid, 0)
+    t1 = _cpu_ticks()
+    wanted = t1[1] - t0[1]
+    return 100.0 * (t1[0] - t0[0]) / wanted if wanted > 0 else None
+
+
+def wait_for_quiet(max_steal_pct: float, max_wait_s: float, probe_s: float = 2.0,
+                   pause_s: float = 3.0) -> dict:
+    """Run the wake-up probe (:func:`probe`) until the steal during it is under
+    ``max_steal_pct`` or ``max_wait_s`` has passed: ``{"steal_pct": last probe, "waited_s",
+    "quiet": bool}``. (A spinning load, :func:`steal_probe`, is not stolen from on this
+    host: the steal comes with wake-ups, so a wake-up load is what is probed.)"""
+    t0 = time.monotonic()
+    while True:
+        st = probe(probe_s)["steal_pct"]
+        waited = time.monotonic() - t0
+        if st is not None and st < max_steal_pct:
+            return {"steal_pct": st, "waited_s": waited, "quiet": True}
+        if waited >= max_wait_s:
+            return {"steal_pct": st, "waited_s": waited, "quiet": False}
+        time.sleep(pause_s)
+
+
+def _pct(x) -> str:
+    return "-" if x is None else f"{x:.1f} %"
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--seconds", type=float, default=2.0)
@@ -104,9 +170,12 @@ def main(argv=None) -> int:
     ap.add_argument("--json", default="")
     a = ap.parse_args(argv)
     res = probe(a.seconds, a.period_us)
+    res["spin_steal_pct"] = steal_probe(1.0)
     print(f"wake-up of a blocked process, {res['n']} wakes: p50 {res['p50_us']:.0f} us, "
           f"p99 {res['p99_us']:.0f} us, p99.9 {res['p999_us']:.0f} us, max {res['max_us']:.0f} us; "
           f"timer wake-up late p50 {res['timer_late_p50_us']:.0f} us, p99 {res['timer_late_p99_us']:.0f} us; "
+          f"stolen by the hypervisor: {_pct(res['steal_pct'])} of this probe's CPU time, "
+          f"{_pct(res['spin_steal_pct'])} with every CPU spinning for 1 s; "
           f"load {open('/proc/loadavg').read().split()[0]}")
     if a.json:
         sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
