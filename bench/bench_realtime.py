@@ -305,6 +305,7 @@ def run_one(kind: str, schedule: str, work: Path, monitor_period: float = 0.25,
         start = mon.sample()
         load0 = loadavg()
         ticks0 = host_cpu_ticks()
+        wall0 = time.monotonic()
         if profile:  # py-spy (pip install py-spy) on the process under test: collapsed stacks
             dur = sum(float(x.split(":")[1]) for x in schedule.split(","))
             spy = subprocess.Popen([str(BIN / "py-spy"), "record", "--pid", str(dut.pid), "--nonblocking",
@@ -324,6 +325,7 @@ def run_one(kind: str, schedule: str, work: Path, monitor_period: float = 0.25,
             time.sleep(2.0)  # the same 2 s drain as the receivers' idle time
         end = mon.last if kind.startswith("null") else mon.sample()
         ticks1 = host_cpu_ticks()
+        wall1 = time.monotonic()
         pub.wait(30)
         load1 = loadavg()
         for p in procs:
@@ -343,7 +345,10 @@ def run_one(kind: str, schedule: str, work: Path, monitor_period: float = 0.25,
            "rss_start_mb": start[2], "rss_end_mb": end[2],
            "rss_max_mb": max(s[2] for s in mon.series), "load_start": load0, "load_end": load1,
            "subscriber_profile": subscriber_profile, "wakeup_probe": wake, "quiet_wait": quiet,
-           "steal_pct": steal_pct(ticks0, ticks1)}
+           "steal_pct": steal_pct(ticks0, ticks1),
+           # the same in milliseconds stolen per second, both CPUs together: not relative to
+           # what the process under test wanted (a light load shows a larger share)
+           "steal_ms_per_s": (ticks1[0] - ticks0[0]) / CLK_TCK * 1e3 / max(wall1 - wall0, 1e-9)}
     if kind.startswith("null"):
         r = json.loads((work / f"{tag}_dut.json").read_text())
         res["received_dut"] = r["count"]
