@@ -44,6 +44,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import bench_realtime as rt  # noqa: E402
+from rt_roles import _wall_minus_mono_ns  # noqa: E402
 
 CYCLE_S = 2.0          # rt_roles publish --cycle: one impact every 2 s ...
 IMPACT_AT_S = 0.6      # ... at 30 % of the cycle (rt_roles._cycle)
@@ -78,18 +79,23 @@ def run_one(kind: str, work: Path, seconds: float, settle_s: float) -> dict:
                 raise RuntimeError(f"{kind}: the receiver found no publisher")
         load0 = rt.loadavg()
         ticks0 = rt.host_cpu_ticks()
+        offset0 = _wall_minus_mono_ns()
         pub = start([py, rt.ROLES, "publish", "--schedule", f"4000:{seconds:g}", "--settle", str(settle_s),
                      "--npz", str(written), "--out", str(work / f"{tag}_pub.json")], "pub")
         pub.wait(seconds + settle_s + 120)
         recv.wait(60)  # the receiver ends after 2 s without a message
         load1 = rt.loadavg()
         ticks1 = rt.host_cpu_ticks()
+        drift_ms = (_wall_minus_mono_ns() - offset0) * 1e-6
     finally:
         for p in reversed(procs):
             rt._stop(p)
         for f in files:
             f.close()
+    # every part here is on the wall clock (the DDS timestamps are): a run in which it moved
+    # against CLOCK_MONOTONIC is not a measurement of the latency (round 14)
     return {"kind": kind, "load": [load0, load1], "steal_pct": rt.steal_pct(ticks0, ticks1),
+            "wall_clock_drift_ms": drift_ms,
             **analyse(kind, written, out)}
 
 
@@ -185,8 +191,8 @@ def plot(results: list[dict], path: Path) -> None:
 def table(results: list[dict]) -> str:
     names = ["publisher", "node", "transport", "receiver"]
     lines = ["| round | kind | " + " | ".join(f"{n} p50 / p99 ms" for n in names)
-             + " | total p50 / p99 ms | p99 in / out of impacts ms | of > 2 ms: in impacts | load | steal % |",
-             "|---|---|" + "---|" * len(names) + "---|---|---|---|---|"]
+             + " | total p50 / p99 ms | p99 in / out of impacts ms | of > 2 ms: in impacts | load | steal % | wall clock drift ms |",
+             "|---|---|" + "---|" * len(names) + "---|---|---|---|---|---|"]
     for r in results:
         cells = []
         for n in names:
@@ -196,7 +202,7 @@ def table(results: list[dict]) -> str:
                      + f" | {r['total']['p50_ms']:.2f} / **{r['total']['p99_ms']:.2f}** | "
                      f"{r['p99_inside_impacts_ms']:.2f} / {r['p99_outside_impacts_ms']:.2f} | "
                      f"{100 * r['share_over_2ms_inside_impacts']:.0f} % | {r['load'][0]:.1f}-{r['load'][1]:.1f} | "
-                     f"{rt._fmt(r.get('steal_pct'), '{:.1f}')} |")
+                     f"{rt._fmt(r.get('steal_pct'), '{:.1f}')} | {rt._fmt(r.get('wall_clock_drift_ms'), '{:.2f}')} |")
     return "\n".join(lines)
 
 

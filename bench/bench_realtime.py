@@ -242,7 +242,8 @@ def run_one(kind: str, schedule: str, work: Path, monitor_period: float = 0.25,
     try:
         recv = None
         if kind in ("null", "null_ws"):
-            dut, f = _start([py, ROLES, "sink", "--idle", "2", "--out", str(work / f"{tag}_dut.json")]
+            dut, f = _start([py, ROLES, "sink", "--idle", "2", "--out", str(work / f"{tag}_dut.json"),
+                             "--npz", str(work / f"{tag}_dut.npz")]
                             + (["--waitset"] if kind == "null_ws" else []), env, work / f"{tag}_dut.log")
             files.append(f)
         elif kind == "relay":
@@ -372,6 +373,17 @@ def run_one(kind: str, schedule: str, work: Path, monitor_period: float = 0.25,
             res["received_dut"] = None  # the relay does not count; its output is checked
     for k in ("lat_p50_ms", "lat_p99_ms", "lat_p99_steady_ms", "lat_max_ms", "max_receive_gap_ms"):
         res[k] = r.get(k)
+    # the latencies on CLOCK_MONOTONIC (round 14): the wall clock of this machine was seen
+    # slewing by 50 ms per second, which the wall-clock latencies above carry in full
+    res["wall_clock_drift_ms"] = r.get("wall_clock_drift_ms")
+    npz = work / (f"{tag}_dut.npz" if kind.startswith("null") else f"{tag}_recv.npz")
+    if npz.is_file() and pubr.get("clock_origin"):
+        mono = mono_latencies(npz, pubr["clock_origin"])
+        if mono:
+            for k in ("lat_p50_ms", "lat_p99_ms", "lat_p99_steady_ms", "lat_max_ms"):
+                res[k.replace("lat_", "lat_wall_")] = res[k]
+                res[k] = mono[k]
+            res["latency_clock"] = "monotonic"
     res["loss_pct"] = 100.0 * (1 - res["received_out"] / max(res["sent"], 1))
     n_dut = res["received_dut"] if res["received_dut"] is not None else res["received_out"]
     res["cpu_us_per_msg"] = res["cpu_s"] / max(n_dut, 1) * 1e6
@@ -381,6 +393,23 @@ def run_one(kind: str, schedule: str, work: Path, monitor_period: float = 0.25,
             for k, v in sorted(mon.threads_last.items(), key=lambda kv: -kv[1])
             if v - mon.threads_first.get(k, 0.0) > 0}
     return res
+
+
+def mono_latencies(npz_path: Path, origin: dict, steady_after_s: float = 3.0) -> dict:
+    """p50 / p99 / max latency [ms] of a receiver's samples on CLOCK_MONOTONIC: a sample
+    stamped ``s`` was due at ``origin["mono_ns"] + s - origin["wall_ns"]`` (the publisher's
+    stamps are its origin plus i / rate) and arrived at its ``recv_mono_ns``. Immune to the
+    wall clock being slewed or stepped during the run; ``{}`` without the receive times."""
+    import numpy as np
+    d = np.load(npz_path)
+    if "recv_mono_ns" not in d.files or d["recv_mono_ns"].size != d["stamp_ns"].size or not d["stamp_ns"].size:
+        return {}
+    st = d["stamp_ns"]
+    lat = (d["recv_mono_ns"] - (origin["mono_ns"] + (st - origin["wall_ns"]))) * 1e-6
+    steady = lat[st >= st.min() + int(steady_after_s * 1e9)]
+    return {"lat_p50_ms": float(np.percentile(lat, 50)), "lat_p99_ms": float(np.percentile(lat, 99)),
+            "lat_max_ms": float(lat.max()),
+            "lat_p99_steady_ms": float(np.percentile(steady, 99)) if steady.size else None}
 
 
 def _fmt(x, f="{:.1f}"):
@@ -442,8 +471,8 @@ def summary(results: list[dict]) -> str:
 
 def table(results: list[dict]) -> str:
     rows = ["| rate Hz | process | sent | in (node acct.) | out received | received Hz | loss % | p50 ms | "
-            "p99 ms | longest gap ms | CPU us/msg | ratio to null | ratio to null_ws | main thread us/msg | RSS start/end MB | load | steal % | wake-up p99 us (timer) |",
-            "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+            "p99 ms | longest gap ms | CPU us/msg | ratio to null | ratio to null_ws | main thread us/msg | RSS start/end MB | load | steal % | wake-up p99 us (timer) | wall clock drift ms |",
+            "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     base, base_ws = _baselines(results)
     for r in results:
         rate = r["phases"][0]["rate_hz"]
@@ -465,7 +494,8 @@ def table(results: list[dict]) -> str:
                     f"{r['loss_pct']:.2f} | {_fmt(r['lat_p50_ms'], '{:.2f}')} | {_fmt(r['lat_p99_ms'], '{:.2f}')} | "
                     f"{_fmt(r.get('max_receive_gap_ms'))} | {r['cpu_us_per_msg']:.1f} | {_fmt(ratio, '{:.2f}')} | {_fmt(ratio_ws, '{:.2f}')} | "
                     f"{_fmt(main)} | {r['rss_start_mb']:.0f} / {r['rss_end_mb']:.0f} | "
-                    f"{r['load_start']:.1f}-{r['load_end']:.1f} | {_fmt(r.get('steal_pct'), '{:.1f}')} | {_wake(r)} |")
+                    f"{r['load_start']:.1f}-{r['load_end']:.1f} | {_fmt(r.get('steal_pct'), '{:.1f}')} | {_wake(r)} | "
+                    f"{_fmt(r.get('wall_clock_drift_ms'), '{:.2f}')} |")
     return "\n".join(rows)
 
 

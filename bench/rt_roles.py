@@ -17,7 +17,9 @@ Run as ``.venv/bin/python bench/rt_roles.py ROLE ...``:
              it republishes every message's bytes, unchanged, on that topic (the "relay
              node": the cheapest possible node with the same QoS as brain_motion_node).
              Ends after ``--idle`` s without a message (after the first), or on SIGINT.
-             Writes a JSON summary and, with ``--npz``, the stamps and latencies.
+             Writes a JSON summary (with how far the wall clock moved against
+             CLOCK_MONOTONIC meanwhile) and, with ``--npz``, the stamps, the wall-clock
+             latencies and the receive times on CLOCK_MONOTONIC.
              ``--type batch``: brain_motion_msgs/BrainStateBatch, counted and timed per
              state inside.
 
@@ -84,6 +86,17 @@ def _clock_pair() -> tuple[float, int]:
         if b - a < 20e-6:
             break
     return 0.5 * (a + b), wall
+
+
+def _wall_minus_mono_ns() -> int:
+    """CLOCK_REALTIME - CLOCK_MONOTONIC, read together (retried as in :func:`_clock_pair`)."""
+    for _ in range(100):
+        a = time.monotonic_ns()
+        wall = time.time_ns()
+        b = time.monotonic_ns()
+        if b - a < 20_000:
+            break
+    return wall - (a + b) // 2
 
 
 def _parse_schedule(text: str) -> list[tuple[float, float]]:
@@ -176,7 +189,10 @@ def publish(a) -> int:
         wall = wall0 + int(n * period_ns)
     cpu = time.process_time() - cpu0
     time.sleep(a.linger)  # let the best-effort queue drain before the writer goes away
-    out = {"sent": sent_total, "phases": phases, "cpu_s": cpu, "tick_s": a.tick}
+    # the stamps' origin on both clocks: a stamp's due time on CLOCK_MONOTONIC is
+    # mono_ns + (stamp - wall_ns), whatever the wall clock did during the run (round 14)
+    out = {"sent": sent_total, "phases": phases, "cpu_s": cpu, "tick_s": a.tick,
+           "clock_origin": {"mono_ns": int(round(t_start * 1e9)), "wall_ns": wall_start}}
     if a.npz:
         import numpy as np
         np.savez(a.npz, stamp_ns=np.frombuffer(stamps_out, dtype=np.int64),
@@ -202,9 +218,12 @@ def sink(a) -> int:
     node = rclpy.create_node("rt_sink")
     stamps = array("q")
     lats = array("q")
+    monos = array("q")  # the receive time on CLOCK_MONOTONIC, beside the wall clock's
     st = {"last": None, "first_wall": None}
     unpack = _STAMP.unpack_from
     now_ns = time.time_ns
+    mono_ns = time.monotonic_ns
+    offset0 = _wall_minus_mono_ns()
     if a.relay_to:
         out = node.create_publisher(types[a.type], a.relay_to, _qos(True, a.depth))
         publish_ = out.publish
@@ -214,32 +233,27 @@ def sink(a) -> int:
             st["last"] = 1
     elif a.type == "batch":
         from brain_motion_node.io.cdr import decode_brain_state_batch
-        s_app, l_app = stamps.append, lats.append
+        s_app, l_app, m_app = stamps.append, lats.append, monos.append
 
         def cb(data):  # one latency per state: the state's stamp, received with its batch
             t = now_ns()
+            m = mono_ns()
             for d in decode_brain_state_batch(data)[2]:
                 s = d["stamp_ns"]
                 s_app(s)
                 l_app(t - s)
+                m_app(m)
             st["last"] = t
-    elif a.npz:
-        s_app, l_app = stamps.append, lats.append
+    else:
+        s_app, l_app, m_app = stamps.append, lats.append, monos.append
 
         def cb(data):
             t = now_ns()
+            m_app(mono_ns())
             sec, nsec = unpack(data, 4)
             s = sec * 1_000_000_000 + nsec
             s_app(s)
             l_app(t - s)
-            st["last"] = t
-    else:
-        l_app = lats.append
-
-        def cb(data):
-            t = now_ns()
-            sec, nsec = unpack(data, 4)
-            l_app(t - sec * 1_000_000_000 - nsec)
             st["last"] = t
     if a.batch_to:
         # the floor of brain_motion_node: its receive loop (--waitset) and one BrainStateBatch
@@ -330,7 +344,9 @@ def sink(a) -> int:
         elif n and a.idle and now - last_change > a.idle:
             break
     n = count["n"] if a.relay_to or a.batch_to else len(lats)
-    res = {"count": n}
+    # how far the wall clock moved against CLOCK_MONOTONIC while this ran: a slewed or
+    # stepped wall clock is in every wall-clock latency (docs/realtime.md, round 14)
+    res = {"count": n, "wall_clock_drift_ms": (_wall_minus_mono_ns() - offset0) * 1e-6}
     if lats:
         import numpy as np
         lat = np.frombuffer(lats, dtype=np.int64) * 1e-6
@@ -349,7 +365,8 @@ def sink(a) -> int:
                 res["lat_p99_steady_ms"] = float(np.percentile(late, 99))
         if a.npz:
             np.savez(a.npz, stamp_ns=np.frombuffer(stamps, dtype=np.int64),
-                     latency_ns=np.frombuffer(lats, dtype=np.int64))
+                     latency_ns=np.frombuffer(lats, dtype=np.int64),
+                     recv_mono_ns=np.frombuffer(monos, dtype=np.int64))
     if cpu_first is not None:
         res["self_cpu_s"] = cpu_last - cpu_first
     res["diagnostics"] = diags
