@@ -215,3 +215,69 @@ def test_the_rest_of_a_fifo_read_goes_into_the_same_batch(build, tmp_path):
     # bursts to the per-sample code, which stops at the gap: those take a second wake-up
     assert calls - bursts < 0.3 * splits
     assert batches <= calls
+
+
+def _shed_under_clocks(monkeypatch, tmp_path, fast: bool, wall_rate: float, node_ms_per_ms: float) -> dict:
+    """A saturated node (load guard at 0.5) fed a quiet 1 kHz stream in bursts of 4, on
+    fake clocks: CLOCK_MONOTONIC advances ``node_ms_per_ms`` ms per ms of stream (1: the
+    node keeps up exactly, more: it falls behind), the wall clock ``wall_rate`` times as
+    fast as CLOCK_MONOTONIC (1.05: the 50 ms per second slew of round 14). The sensor's
+    stamps run on true time from the wall clock's start. Returns the node's counters."""
+    import time
+
+    from brain_motion_node.ros.node import BrainMotionNode
+    t = {"mono": 5_000_000_000}
+    mono0 = t["mono"]
+    wall0 = 1_790_000_000_000_000_000
+    monkeypatch.setattr(time, "monotonic_ns", lambda: t["mono"])
+    monkeypatch.setattr(time, "time_ns", lambda: wall0 + int((t["mono"] - mono0) * wall_rate))
+    rclpy.init(domain_id=fresh_domain())
+    try:
+        node = BrainMotionNode(parameter_overrides=[
+            rclpy.parameter.Parameter("publish_state", value=False),
+            rclpy.parameter.Parameter("state_batch", value=True),
+            rclpy.parameter.Parameter("overload_max_lag_s", value=0.05),
+            rclpy.parameter.Parameter("state_file", value=str(tmp_path / f"clock-{fast}-{wall_rate}.json"))])
+        node.receive_in_loop = True
+        try:
+            c = node.channels[0]
+            c.pipeline.fast = fast
+            q = collections.deque()
+            c._take = lambda _t, _raw: q.popleft() if q else None
+            c._burst_ctx = (c._take,) + c._burst_ctx[1:]
+            c._send_batch = lambda _b: None
+            c.pub_risk = _Sink()
+            seq = 0
+            for burst in range(750):  # 3 s
+                t["mono"] += int(4 * 1_000_000 * node_ms_per_ms)
+                for k in range(4):
+                    i = burst * 4 + k
+                    seq += 1
+                    data = cdr.encode_imu(wall0 + i * 1_000_000, "mouthguard", (0.0, 0.0, 0.0), (0.0, 0.0, 9.81))
+                    q.append((data, {"publication_sequence_number": seq}))
+                while q:
+                    c._busy = 0.5
+                    c.take_burst()
+            return c.pipeline.counters()
+        finally:
+            node.destroy_node()
+    finally:
+        rclpy.shutdown()
+
+
+@pytest.mark.parametrize("fast", [True, False], ids=["burst_kernel", "per_sample"])
+def test_a_slewing_wall_clock_is_not_falling_behind(monkeypatch, tmp_path, fast):
+    """Round 14: this host's wall clock gained 50 ms per second on CLOCK_MONOTONIC for
+    minutes. A saturated node that keeps up with its sensor must not take that for falling
+    behind (with the wall clock as the load guard's clock it shed from 1 s on, 50 ms
+    behind); one that really falls behind (5 ms of work per 4 ms of stream) still sheds.
+    Every sample is accounted for in both."""
+    if fast and not kernels.COMPILED:
+        pytest.skip(kernels.describe())
+    slewed = _shed_under_clocks(monkeypatch, tmp_path, fast, wall_rate=1.05, node_ms_per_ms=1.0)
+    assert slewed["rejected"]["overload"] == 0, slewed
+    assert slewed["samples_in"] == 3000 and slewed["processed"] + slewed["pending"] == 3000, slewed
+    behind = _shed_under_clocks(monkeypatch, tmp_path, fast, wall_rate=1.0, node_ms_per_ms=1.25)
+    assert behind["rejected"]["overload"] > 0, behind
+    assert behind["samples_in"] == 3000
+    assert behind["processed"] + sum(behind["rejected"].values()) + behind["pending"] == 3000, behind

@@ -1863,7 +1863,7 @@ def gaps_steady_run(stamps: list, i0: cython.Py_ssize_t, i1: cython.Py_ssize_t,
 # The Python build of these two is the CDR module's own code (brain_motion_node.io.cdr); the
 # compiled build reads and writes the bytes in C for the common case only.
 
-#: a lag (wall clock - stamp) this far from the floor restarts it: a new timeline [ns]
+#: a lag (the node's clock, CLOCK_MONOTONIC, - stamp) this far from the floor restarts it: a new timeline [ns]
 #: (the node's load shedding, ros/node.py, and imu_burst_columns)
 LAG_RESTART_NS = 3_600_000_000_000
 

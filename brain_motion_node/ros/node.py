@@ -188,8 +188,9 @@ class SensorChannel:
         self.sub = self.node.create_subscription(Imu, self.topics.imu, self._on_imu, in_qos,
                                                  raw=True)
         self._take = self.sub.handle.take_message
-        # what kernels.node_burst needs of this channel, every burst
-        self._burst_ctx = (self._take, Imu, self.MAX_DRAIN, self.seq, cdr.FRAME_IDS, time.time_ns,
+        # what kernels.node_burst needs of this channel, every burst; the load guard's clock
+        # is CLOCK_MONOTONIC: a slewed or stepped wall clock is not the node falling behind
+        self._burst_ctx = (self._take, Imu, self.MAX_DRAIN, self.seq, cdr.FRAME_IDS, time.monotonic_ns,
                            self._cov_cache, self.pipeline, self.gaps, self.out_frame,
                            self.model_name)
         self.node.inputs_epoch += 1
@@ -426,11 +427,14 @@ class SensorChannel:
         return limit
 
     def _overloaded(self, stamp_ns: int) -> bool:
-        """Load shedding: lag = wall clock - stamp, relative to the smallest lag seen (the
-        clock offset and transport delay); shed while saturated and behind (hysteresis).
+        """Load shedding: lag = CLOCK_MONOTONIC - stamp, relative to the smallest lag seen
+        (the clocks' offset and the transport delay); shed while saturated and behind
+        (hysteresis). Not the wall clock: this host's was seen slewing by 50 ms per second
+        (docs/realtime.md, round 14), which a saturated node would have taken for falling
+        behind, and shed samples it was keeping up with.
         The threshold is capped at half of what the input queue holds at the stream's rate:
         beyond that the queue itself would drop, silently."""
-        lag = time.time_ns() - stamp_ns
+        lag = time.monotonic_ns() - stamp_ns
         if lag < self._lag0 or abs(lag - self._lag0) > kernels.LAG_RESTART_NS:
             self._lag0 = lag  # first sample, faster clock, or a new timeline
         behind = (lag - self._lag0) * 1e-9
