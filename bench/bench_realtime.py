@@ -22,6 +22,9 @@ each rate, in the same run and one after the other:
 ``node_batch``  publisher -> brain_motion_node with ``publish_state:=false state_batch:=true``
            -> receiver on /brain/state_batch (every state, one message per burst; the
            receiver counts and times each state inside)
+``node_batch_ws``  node_batch with a receiver that takes with one rcl wait set per burst
+           (as ``null_ws`` and ``bench_latency_parts.py``'s receivers do) instead of the
+           EventsExecutor: how much of a p99 is the receiver's own (round 14)
 ``node_both``  the same with the per-sample /brain/state too (receiver on the batch)
 ``floor``  publisher -> ``rt_roles.py sink --waitset --batch-to``: the node's receive loop and
            one BrainStateBatch per burst (the node's QoS, profile and encoder) without the
@@ -274,6 +277,7 @@ def run_one(kind: str, schedule: str, work: Path, monitor_period: float = 0.25,
         else:
             base_kind, hold_ms, rx_ms = kind_parts(kind)
             extra = {"node_batch": ["-p", "publish_state:=false", "-p", "state_batch:=true"],
+                     "node_batch_ws": ["-p", "publish_state:=false", "-p", "state_batch:=true"],
                      "node_both": ["-p", "state_batch:=true"]}.get(base_kind, [])
             if hold_ms:
                 extra += ["-p", f"state_batch_period_s:={hold_ms * 1e-3}"]
@@ -289,7 +293,8 @@ def run_one(kind: str, schedule: str, work: Path, monitor_period: float = 0.25,
             recv, f = _start([py, ROLES, "sink", "--topic", "/brain/state_batch" if batch else "/brain/state",
                               "--type", "batch" if batch else "state",
                               "--reliable", "--idle", "2", "--diagnostics", "--npz", str(work / f"{tag}_recv.npz"),
-                              "--out", str(work / f"{tag}_recv.json")],
+                              "--out", str(work / f"{tag}_recv.json")]
+                             + (["--waitset"] if base_kind == "node_batch_ws" else []),
                              recv_env, work / f"{tag}_recv.log")
             files.append(f)
         procs = [p for p in (dut, recv) if p is not None]
@@ -578,7 +583,8 @@ def _labels(kinds) -> dict:
     label = {"null": "do-nothing subscriber", "null_ws": "do-nothing subscriber, wait set",
              "relay": "relay (raw in -> raw out)",
              "node": "brain_motion_node", "node_nostate": "node, publish_state:=false",
-             "node_batch": "node, batch only", "node_both": "node, per-sample + batch",
+             "node_batch": "node, batch only", "node_batch_ws": "node, batch only, receiver on a wait set",
+             "node_both": "node, per-sample + batch",
              "floor": "node's loop + batch publish, no pipeline"}
     out = {}
     for k in kinds:
@@ -589,7 +595,7 @@ def _labels(kinds) -> dict:
     return out
 
 
-_ORDER = ("null", "null_ws", "relay", "floor", "node", "node_nostate", "node_batch", "node_both")
+_ORDER = ("null", "null_ws", "relay", "floor", "node", "node_nostate", "node_batch", "node_batch_ws", "node_both")
 
 
 def plot_repeats(results: list[dict], path: Path) -> None:
