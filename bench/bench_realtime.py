@@ -77,7 +77,7 @@ sys.path.insert(0, str(REPO / "tests"))
 from rosenv import ros_env as _tests_ros_env  # noqa: E402
 
 sys.path.insert(0, str(REPO / "bench"))
-from wakeup_probe import probe as wakeup_probe, wait_for_quiet  # noqa: E402
+from wakeup_probe import host_cpu_ticks, probe as wakeup_probe, steal_pct, wait_for_quiet  # noqa: E402
 
 
 def ros_env(domain_id: int) -> dict:
@@ -137,22 +137,6 @@ def proc_rss_mb(pid: int) -> float | None:
 
 def loadavg() -> float:
     return float(Path("/proc/loadavg").read_text().split()[0])
-
-
-def host_cpu_ticks() -> tuple[int, int]:
-    """(steal, wanted) clock ticks of all CPUs since boot (``/proc/stat``): steal is the
-    time the hypervisor ran something else while one of our virtual CPUs wanted to run;
-    wanted is that plus the time they did run (user, nice, system, irq, softirq)."""
-    f = [int(x) for x in Path("/proc/stat").read_text().splitlines()[0].split()[1:]]
-    user, nice, system, _idle, _iowait, irq, softirq, steal = f[:8]
-    return steal, user + nice + system + irq + softirq + steal
-
-
-def steal_pct(t0: tuple[int, int], t1: tuple[int, int]) -> float | None:
-    """Percent of the CPU time the machine wanted between two readings that the hypervisor
-    gave to something else (0: every runnable moment ran)."""
-    wanted = t1[1] - t0[1]
-    return 100.0 * (t1[0] - t0[0]) / wanted if wanted > 0 else None
 
 
 class Monitor:
@@ -311,7 +295,7 @@ def run_one(kind: str, schedule: str, work: Path, monitor_period: float = 0.25,
         start = mon.sample()
         load0 = loadavg()
         ticks0 = host_cpu_ticks()
-        wall0 = time.monotonic()
+        steal_t0 = time.monotonic()
         if profile:  # py-spy (pip install py-spy) on the process under test: collapsed stacks
             dur = sum(float(x.split(":")[1]) for x in schedule.split(","))
             spy = subprocess.Popen([str(BIN / "py-spy"), "record", "--pid", str(dut.pid), "--nonblocking",
@@ -331,7 +315,7 @@ def run_one(kind: str, schedule: str, work: Path, monitor_period: float = 0.25,
             time.sleep(2.0)  # the same 2 s drain as the receivers' idle time
         end = mon.last if kind.startswith("null") else mon.sample()
         ticks1 = host_cpu_ticks()
-        wall1 = time.monotonic()
+        steal_t1 = time.monotonic()
         pub.wait(30)
         load1 = loadavg()
         for p in procs:
@@ -354,7 +338,7 @@ def run_one(kind: str, schedule: str, work: Path, monitor_period: float = 0.25,
            "steal_pct": steal_pct(ticks0, ticks1),
            # the same in milliseconds stolen per second, both CPUs together: not relative to
            # what the process under test wanted (a light load shows a larger share)
-           "steal_ms_per_s": (ticks1[0] - ticks0[0]) / CLK_TCK * 1e3 / max(wall1 - wall0, 1e-9)}
+           "steal_ms_per_s": (ticks1[0] - ticks0[0]) / CLK_TCK * 1e3 / max(steal_t1 - steal_t0, 1e-9)}
     if kind.startswith("null"):
         r = json.loads((work / f"{tag}_dut.json").read_text())
         res["received_dut"] = r["count"]

@@ -89,14 +89,10 @@ def _clock_pair() -> tuple[float, int]:
 
 
 def _wall_minus_mono_ns() -> int:
-    """CLOCK_REALTIME - CLOCK_MONOTONIC, read together (retried as in :func:`_clock_pair`)."""
-    for _ in range(100):
-        a = time.monotonic_ns()
-        wall = time.time_ns()
-        b = time.monotonic_ns()
-        if b - a < 20_000:
-            break
-    return wall - (a + b) // 2
+    """CLOCK_REALTIME - CLOCK_MONOTONIC [ns], from one :func:`_clock_pair` (CPython's
+    ``perf_counter`` is CLOCK_MONOTONIC on Linux)."""
+    mono_s, wall = _clock_pair()
+    return wall - int(round(mono_s * 1e9))
 
 
 def _parse_schedule(text: str) -> list[tuple[float, float]]:

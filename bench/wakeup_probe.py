@@ -47,7 +47,7 @@ def probe(seconds: float = 1.0, period_us: float = 250.0) -> dict:
     wake-up, what the benchmark publisher's 1 ms FIFO tick pays), and ``steal_pct``: the
     share of the CPU time this load wanted that the hypervisor gave to others (few clock
     ticks in a second: coarse)."""
-    ticks0 = _cpu_ticks()
+    ticks0 = host_cpu_ticks()
     r, w = os.pipe()
     back_r, back_w = os.pipe()
     pid = os.fork()
@@ -94,14 +94,13 @@ def probe(seconds: float = 1.0, period_us: float = 250.0) -> dict:
         raw += chunk
     os.close(back_r)
     os.waitpid(pid, 0)
-    ticks1 = _cpu_ticks()
+    ticks1 = host_cpu_ticks()
     lat_us = np.frombuffer(raw, dtype=np.int64) * 1e-3
     late_us = np.asarray(late[1:]) * 1e6
     out = {"n": int(lat_us.size), "p50_us": None, "p99_us": None, "p999_us": None, "max_us": None,
            "timer_late_p50_us": None, "timer_late_p99_us": None,
-           # the host's share of what this wake-up load wanted (/proc/stat steal over wanted)
-           "steal_pct": (100.0 * (ticks1[0] - ticks0[0]) / (ticks1[1] - ticks0[1])
-                         if ticks1[1] > ticks0[1] else None)}
+           # the host's share of what this wake-up load wanted
+           "steal_pct": steal_pct(ticks0, ticks1)}
     if lat_us.size:
         p50, p99, p999 = np.percentile(lat_us, [50, 99, 99.9])
         out.update(p50_us=float(p50), p99_us=float(p99), p999_us=float(p999), max_us=float(lat_us.max()))
@@ -111,12 +110,21 @@ def probe(seconds: float = 1.0, period_us: float = 250.0) -> dict:
     return out
 
 
-def _cpu_ticks() -> tuple[int, int]:
-    """(steal, wanted) clock ticks of all CPUs since boot, ``/proc/stat``."""
+def host_cpu_ticks() -> tuple[int, int]:
+    """(steal, wanted) clock ticks of all CPUs since boot (``/proc/stat``): steal is the
+    time the hypervisor ran something else while one of our virtual CPUs wanted to run;
+    wanted is that plus the time they did run (user, nice, system, irq, softirq)."""
     with open("/proc/stat") as fh:
         f = [int(x) for x in fh.readline().split()[1:]]
     user, nice, system, _idle, _iowait, irq, softirq, steal = f[:8]
     return steal, user + nice + system + irq + softirq + steal
+
+
+def steal_pct(t0: tuple[int, int], t1: tuple[int, int]) -> float | None:
+    """Percent of the CPU time the machine wanted between two :func:`host_cpu_ticks`
+    readings that the hypervisor gave to something else (0: every runnable moment ran)."""
+    wanted = t1[1] - t0[1]
+    return 100.0 * (t1[0] - t0[0]) / wanted if wanted > 0 else None
 
 
 def steal_probe(seconds: float = 1.0) -> float | None:
@@ -125,7 +133,7 @@ def steal_probe(seconds: float = 1.0) -> float | None:
     stolen (``/proc/stat`` steal over wanted) is returned in percent. An idle machine shows
     no steal because it wants nothing; this asks for all of it."""
     n = os.cpu_count() or 1
-    t0 = _cpu_ticks()
+    t0 = host_cpu_ticks()
     end = time.monotonic() + seconds
     pids = []
     for _ in range(n):
@@ -137,9 +145,7 @@ def steal_probe(seconds: float = 1.0) -> float | None:
         pids.append(pid)
     for pid in pids:
         os.waitpid(pid, 0)
-    t1 = _cpu_ticks()
-    wanted = t1[1] - t0[1]
-    return 100.0 * (t1[0] - t0[0]) / wanted if wanted > 0 else None
+    return steal_pct(t0, host_cpu_ticks())
 
 
 def wait_for_quiet(max_steal_pct: float, max_wait_s: float, probe_s: float = 2.0,

@@ -78,60 +78,67 @@ class _Sink:
         self.sent.append(bytes(data))
 
 
+@contextlib.contextmanager
+def _queued_channel(params: dict):
+    """A real ``BrainMotionNode`` with ``params`` (name -> value) on a domain of its own,
+    receiving in its loop; its first channel's take served from the deque it yields with
+    the channel: ``(channel, queue)``."""
+    from brain_motion_node.ros.node import BrainMotionNode
+    rclpy.init(domain_id=fresh_domain())
+    try:
+        node = BrainMotionNode(parameter_overrides=[rclpy.parameter.Parameter(k, value=v)
+                                                    for k, v in params.items()])
+        node.receive_in_loop = True
+        try:
+            c = node.channels[0]
+            q = collections.deque()
+            c._take = lambda _t, _raw: q.popleft() if q else None
+            c._burst_ctx = (c._take,) + c._burst_ctx[1:]
+            yield c, q
+        finally:
+            node.destroy_node()
+    finally:
+        rclpy.shutdown()
+
+
 def _run_node(msgs: list, build: str, busy: float, tmp_path, fast: bool = True,
               split: bool = False) -> dict:
     """The node's states, risks and counters for ``msgs`` in bursts of 1 to 8. With
     ``split`` a burst of two or more arrives in two parts: the take finds nothing (None)
     after the first part, as when the rest of a sensor's FIFO read is still on its way."""
-    from brain_motion_node.ros.node import BrainMotionNode
-    rclpy.init(domain_id=fresh_domain())
-    try:
-        with kernels_of(build):
-            node = BrainMotionNode(parameter_overrides=[
-                rclpy.parameter.Parameter("publish_state", value=False),
-                rclpy.parameter.Parameter("state_batch", value=True),
-                rclpy.parameter.Parameter(
-                    "state_file", value=str(tmp_path / f"{build}-{fast}-{split}-{busy}.json"))])
-            node.receive_in_loop = True
-            try:
-                c = node.channels[0]
-                c.pipeline.fast = fast  # False: every sample through _sample (per sample)
-                q = collections.deque()
-                c._take = lambda _t, _raw: q.popleft() if q else None
-                c._burst_ctx = (c._take,) + c._burst_ctx[1:]
-                batches = []
-                c._send_batch = batches.append
-                risks = _Sink()
-                c.pub_risk = risks
-                rng = np.random.default_rng(3)
-                cuts = np.random.default_rng(5)  # apart: the bursts and losses stay the same
-                seq, i, taken, calls, bursts, splits = 0, 0, 0, 0, 0, 0
-                while i < len(msgs):
-                    b = int(rng.integers(1, 9))
-                    cut = int(cuts.integers(1, b)) if split and b > 1 else -1
-                    for k, data in enumerate(msgs[i:i + b]):
-                        if k == cut:
-                            q.append(None)  # the take finds nothing here
-                            splits += 1
-                        seq += 1 + (rng.random() < 0.01)  # now and then one lost before us
-                        q.append((data, {"publication_sequence_number": seq}))
-                    while q:  # the next wake-up takes what the last one left
-                        c._busy = busy  # the load guard's reading (back to back it saturates)
-                        taken += c.take_burst()
-                        calls += 1
-                    i += b
-                    bursts += 1
-                assert taken == len(msgs)
-                states = [_bits(s) for b in batches for s in cdr.decode_brain_state_batch(b)[2]]
-                return {"states": states, "risks": [_bits(cdr.decode_injury_risk(r))
-                                                    for r in risks.sent],
-                        "counters": _bits(c.pipeline.counters()), "lost": c.seq.lost,
-                        "gaps": (c.gaps.last, _bits(c.gaps.period), c.gaps.lost),
-                        "calls": (calls, bursts, splits, len(batches))}
-            finally:
-                node.destroy_node()
-    finally:
-        rclpy.shutdown()
+    params = {"publish_state": False, "state_batch": True,
+              "state_file": str(tmp_path / f"{build}-{fast}-{split}-{busy}.json")}
+    with kernels_of(build), _queued_channel(params) as (c, q):
+        c.pipeline.fast = fast  # False: every sample through _sample (per sample)
+        batches = []
+        c._send_batch = batches.append
+        risks = _Sink()
+        c.pub_risk = risks
+        rng = np.random.default_rng(3)
+        cuts = np.random.default_rng(5)  # apart: the bursts and losses stay the same
+        seq, i, taken, calls, bursts, splits = 0, 0, 0, 0, 0, 0
+        while i < len(msgs):
+            b = int(rng.integers(1, 9))
+            cut = int(cuts.integers(1, b)) if split and b > 1 else -1
+            for k, data in enumerate(msgs[i:i + b]):
+                if k == cut:
+                    q.append(None)  # the take finds nothing here
+                    splits += 1
+                seq += 1 + (rng.random() < 0.01)  # now and then one lost before us
+                q.append((data, {"publication_sequence_number": seq}))
+            while q:  # the next wake-up takes what the last one left
+                c._busy = busy  # the load guard's reading (back to back it saturates)
+                taken += c.take_burst()
+                calls += 1
+            i += b
+            bursts += 1
+        assert taken == len(msgs)
+        states = [_bits(s) for b in batches for s in cdr.decode_brain_state_batch(b)[2]]
+        return {"states": states, "risks": [_bits(cdr.decode_injury_risk(r))
+                                            for r in risks.sent],
+                "counters": _bits(c.pipeline.counters()), "lost": c.seq.lost,
+                "gaps": (c.gaps.last, _bits(c.gaps.period), c.gaps.lost),
+                "calls": (calls, bursts, splits, len(batches))}
 
 
 def _reference(msgs: list, config) -> dict:
@@ -225,44 +232,30 @@ def _shed_under_clocks(monkeypatch, tmp_path, fast: bool, wall_rate: float, node
     stamps run on true time from the wall clock's start. Returns the node's counters."""
     import time
 
-    from brain_motion_node.ros.node import BrainMotionNode
     t = {"mono": 5_000_000_000}
     mono0 = t["mono"]
     wall0 = 1_790_000_000_000_000_000
+    # before the node is made: its burst context keeps the clock function it finds
     monkeypatch.setattr(time, "monotonic_ns", lambda: t["mono"])
     monkeypatch.setattr(time, "time_ns", lambda: wall0 + int((t["mono"] - mono0) * wall_rate))
-    rclpy.init(domain_id=fresh_domain())
-    try:
-        node = BrainMotionNode(parameter_overrides=[
-            rclpy.parameter.Parameter("publish_state", value=False),
-            rclpy.parameter.Parameter("state_batch", value=True),
-            rclpy.parameter.Parameter("overload_max_lag_s", value=0.05),
-            rclpy.parameter.Parameter("state_file", value=str(tmp_path / f"clock-{fast}-{wall_rate}.json"))])
-        node.receive_in_loop = True
-        try:
-            c = node.channels[0]
-            c.pipeline.fast = fast
-            q = collections.deque()
-            c._take = lambda _t, _raw: q.popleft() if q else None
-            c._burst_ctx = (c._take,) + c._burst_ctx[1:]
-            c._send_batch = lambda _b: None
-            c.pub_risk = _Sink()
-            seq = 0
-            for burst in range(750):  # 3 s
-                t["mono"] += int(4 * 1_000_000 * node_ms_per_ms)
-                for k in range(4):
-                    i = burst * 4 + k
-                    seq += 1
-                    data = cdr.encode_imu(wall0 + i * 1_000_000, "mouthguard", (0.0, 0.0, 0.0), (0.0, 0.0, 9.81))
-                    q.append((data, {"publication_sequence_number": seq}))
-                while q:
-                    c._busy = 0.5
-                    c.take_burst()
-            return c.pipeline.counters()
-        finally:
-            node.destroy_node()
-    finally:
-        rclpy.shutdown()
+    params = {"publish_state": False, "state_batch": True, "overload_max_lag_s": 0.05,
+              "state_file": str(tmp_path / f"clock-{fast}-{wall_rate}.json")}
+    with _queued_channel(params) as (c, q):
+        c.pipeline.fast = fast
+        c._send_batch = lambda _b: None
+        c.pub_risk = _Sink()
+        seq = 0
+        for burst in range(750):  # 3 s
+            t["mono"] += int(4 * 1_000_000 * node_ms_per_ms)
+            for k in range(4):
+                i = burst * 4 + k
+                seq += 1
+                data = cdr.encode_imu(wall0 + i * 1_000_000, "mouthguard", (0.0, 0.0, 0.0), (0.0, 0.0, 9.81))
+                q.append((data, {"publication_sequence_number": seq}))
+            while q:
+                c._busy = 0.5
+                c.take_burst()
+        return c.pipeline.counters()
 
 
 @pytest.mark.parametrize("fast", [True, False], ids=["burst_kernel", "per_sample"])
